@@ -1,0 +1,35 @@
+# The limitrace fleet. This file is the one description of the fleet:
+#   docker compose -f deploy/compose.yaml up        runs it in containers;
+#   limitrace up  (make up)                          runs the same commands as local processes,
+#                                                    with an embedded Zenoh router in place of
+#                                                    the `router` service.
+# Adding a service to the fleet means adding it here and nothing else.
+name: limitrace
+
+x-fleet-env: &fleet-env
+  # containers carry no multicast: every service connects to the router explicitly
+  LIMITRACE_ZENOH_CONNECT: tcp/router:7447
+  LIMITRACE_CAR: ${LIMITRACE_CAR:-ego}
+  LIMITRACE_LOG_LEVEL: ${LIMITRACE_LOG_LEVEL:-INFO}
+
+x-service: &service
+  image: limitrace:${LIMITRACE_TAG:-latest}
+  build:
+    context: ..
+    dockerfile: deploy/Dockerfile
+  environment: *fleet-env
+  restart: on-failure
+  depends_on:
+    router:
+      condition: service_started
+
+services:
+  router:
+    image: eclipse/zenoh:1.10.2
+    command: ["--cfg", "mode:\"router\"", "--cfg", "scouting/multicast/enabled:false",
+              "-l", "tcp/0.0.0.0:7447"]
+    ports: ["7447:7447"]
+    restart: unless-stopped
+    x-limitrace:
+      role: router   # `limitrace up` embeds this router instead of running the image
+      port: 7447

@@ -1,0 +1,7 @@
+"""``python -m services`` is the ``limitrace`` command."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

@@ -1,0 +1,337 @@
+"""The ``limitrace`` command line. ``limitrace SUBCOMMAND --help`` documents each one."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import os
+import secrets
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+__all__ = ["SERVICES", "build_parser", "main"]
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_COMPOSE = REPO / "deploy" / "compose.yaml"
+
+#: fleet services: name → "module:main"; ``main(argv) -> int`` parses its own options
+SERVICES: dict[str, str] = {}
+
+
+def _cmd_up(args: argparse.Namespace) -> int:
+    from .launcher import ComposeError, Launcher, load_compose
+
+    try:
+        fleet = load_compose(args.compose)
+    except ComposeError as exc:
+        print(f"limitrace up: {exc}", file=sys.stderr)
+        return 2
+    if args.only:
+        wanted = set(args.only.split(","))
+        unknown = wanted - set(fleet.names())
+        if unknown:
+            print(
+                f"limitrace up: unknown services {sorted(unknown)}; known: {fleet.names()}",
+                file=sys.stderr,
+            )
+            return 2
+        fleet = type(fleet)(
+            tuple(s for s in fleet.services if s.name in wanted),
+            fleet.router_endpoint,
+            fleet.router_service,
+        )
+    env = dict(os.environ)
+    env.setdefault("LIMITRACE_TOKEN", secrets.token_urlsafe(18))
+
+    def ready() -> None:
+        names = ", ".join(fleet.names()) or "no services"
+        print(f"limitrace: fleet up ({names}); router {fleet.router_endpoint}")
+        if "dashboard" in fleet.names():
+            port = env.get("LIMITRACE_DASHBOARD_PORT", "8080")
+            print(f"limitrace: dashboard  http://127.0.0.1:{port}")
+        print(f"limitrace: operator token  {env['LIMITRACE_TOKEN']}")
+        print("limitrace: Ctrl-C stops the fleet", flush=True)
+
+    return Launcher(fleet, env=env, embedded_router=not args.no_router, on_ready=ready).run()
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    from .fleet import observe_fleet
+    from .report import format_table
+    from .runtime.run import settings_from_args
+
+    view = observe_fleet(car=args.car, settings=settings_from_args(args), wait_s=args.wait)
+    rows = []
+    for a in view.alive:
+        h = view.health_of(a)
+        dropped = sum(t.dropped for t in h.topics.values()) if h else 0
+        rows.append(
+            [
+                a.service,
+                a.version,
+                a.instance,
+                f"{h.uptime_s:.0f}" if h else "—",
+                f"{h.loop_hz:.1f}" if h else "—",
+                f"{h.handler_p99_ms:.2f}" if h else "—",
+                dropped if h else "—",
+                (h.status if h.ready else "not ready") if h else "no health",
+            ]
+        )
+    if args.json:
+        print(
+            json.dumps(
+                [
+                    dict(
+                        zip(
+                            [
+                                "service",
+                                "version",
+                                "instance",
+                                "uptime_s",
+                                "loop_hz",
+                                "handler_p99_ms",
+                                "dropped",
+                                "status",
+                            ],
+                            map(str, r),
+                            strict=True,
+                        )
+                    )
+                    for r in rows
+                ],
+                indent=2,
+            )
+        )
+    elif rows:
+        print(
+            format_table(
+                [
+                    "service",
+                    "version",
+                    "instance",
+                    "uptime s",
+                    "loop Hz",
+                    "p99 ms",
+                    "dropped",
+                    "status",
+                ],
+                rows,
+            )
+        )
+    else:
+        print("no live services (is the fleet up? `make up`)")
+    return 0 if rows else 1
+
+
+def _cmd_health(args: argparse.Namespace) -> int:
+    from .fleet import observe_fleet
+    from .runtime.run import settings_from_args
+
+    view = observe_fleet(car=args.car, settings=settings_from_args(args), wait_s=args.timeout)
+    ok = [
+        h
+        for a in view.alive
+        if a.service == args.service
+        if (h := view.health_of(a)) is not None and h.ready and h.status == "ok"
+    ]
+    if ok:
+        print(f"{args.service}: healthy ({len(ok)} instance(s))")
+        return 0
+    print(f"{args.service}: not healthy", file=sys.stderr)
+    return 1
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    target = SERVICES.get(args.service)
+    if target is None:
+        known = ", ".join(sorted(SERVICES)) or "none yet"
+        print(f"limitrace run: unknown service {args.service!r}; known: {known}", file=sys.stderr)
+        return 2
+    module, _, func = target.partition(":")
+    service_main: Callable[[Sequence[str]], int] = getattr(importlib.import_module(module), func)
+    return service_main(args.service_args)
+
+
+def _cmd_echo(args: argparse.Namespace) -> int:
+    from schemas import topic
+
+    from .runtime import run_node, setup_logging
+    from .tools import Echo
+
+    for t in args.topics:
+        try:
+            topic(t)
+        except KeyError as exc:
+            print(f"limitrace echo: {exc.args[0]}", file=sys.stderr)
+            return 2
+    setup_logging(args.log_level)
+    node = Echo(args.topics, count=args.count, car=args.car, instance=args.instance, seed=args.seed)
+    return run_node(node, args, clock="wall")
+
+
+def _cmd_topics(_args: argparse.Namespace) -> int:
+    from schemas.topics import readme_table
+
+    print(readme_table())
+    return 0
+
+
+def _cmd_schemas_export(args: argparse.Namespace) -> int:
+    import schemas
+
+    out = Path(args.dir)
+    out.mkdir(parents=True, exist_ok=True)
+    index = {}
+    for cls in schemas.all_messages():
+        doc = cls.model_json_schema(by_alias=True)
+        doc["$id"] = cls.schema_id()
+        path = out / f"{cls.SCHEMA_NAME}.json"
+        path.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
+        index[cls.SCHEMA_NAME] = {"version": cls.schema_id(), "file": path.name}
+    topics = {
+        t.name: {
+            "kind": t.kind,
+            "message": t.message.SCHEMA_NAME,
+            "reply": t.reply.SCHEMA_NAME if t.reply else None,
+        }
+        for t in schemas.TOPICS.values()
+    }
+    (out / "index.json").write_text(
+        json.dumps(
+            {
+                "messages": index,
+                "topics": topics,
+                "key_prefix": "limitrace/{car}/",
+                "encoding": "msgpack; numpy arrays as ext type 1 [dtype, shape, bytes]",
+            },
+            indent=2,
+            sort_keys=True,
+        )
+        + "\n"
+    )
+    print(f"wrote {len(index)} message schemas and index.json to {out}")
+    return 0
+
+
+def _cmd_bench_bus(args: argparse.Namespace) -> int:
+    from .bench_bus import main as bench_main
+
+    return bench_main(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from .runtime import add_fleet_args
+
+    p = argparse.ArgumentParser(
+        prog="limitrace",
+        description="limitrace: a world-model-centric autonomous racing agent as a Zenoh fleet.",
+    )
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    up = sub.add_parser(
+        "up",
+        help="run the fleet of deploy/compose.yaml as local processes",
+        description="Run every service of the compose file as a local process, "
+        "with an embedded Zenoh router; Ctrl-C stops them all.",
+    )
+    up.add_argument(
+        "--compose",
+        default=os.environ.get("LIMITRACE_COMPOSE", str(DEFAULT_COMPOSE)),
+        help="compose file (default deploy/compose.yaml)",
+    )
+    up.add_argument("--only", default="", help="comma-separated services to run (default all)")
+    up.add_argument(
+        "--no-router", action="store_true", help="do not embed a router (one is already running)"
+    )
+    up.set_defaults(func=_cmd_up)
+
+    st = sub.add_parser(
+        "status",
+        help="list live services, versions and health",
+        description="List the services alive in the fleet (liveliness tokens) "
+        "with their latest health. Exit code 1 if none is alive.",
+    )
+    add_fleet_args(st)
+    st.add_argument("--wait", type=float, default=1.5, help="seconds to wait for answers")
+    st.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    st.set_defaults(func=_cmd_status)
+
+    he = sub.add_parser(
+        "health",
+        help="exit 0 if SERVICE reports healthy (compose healthcheck)",
+        description="Wait for a health message of SERVICE; exit 0 if one "
+        "instance is ready and ok, 1 otherwise.",
+    )
+    he.add_argument("service")
+    he.add_argument("--timeout", type=float, default=2.5, help="seconds to wait")
+    add_fleet_args(he)
+    he.set_defaults(func=_cmd_health)
+
+    run = sub.add_parser(
+        "run",
+        help="run one fleet service in the foreground",
+        description="Run one service; options after the name go to the service "
+        "(`limitrace run NAME --help`).",
+    )
+    run.add_argument("service", help="service name")
+    run.add_argument("service_args", nargs=argparse.REMAINDER, help="the service's own options")
+    run.set_defaults(func=_cmd_run)
+
+    ec = sub.add_parser(
+        "echo",
+        help="print messages of topics as they arrive",
+        description="Subscribe to topics (relative keys such as state/ego) and "
+        "print one line per valid message.",
+    )
+    ec.add_argument("topics", nargs="+", help="topics, e.g. state/ego control/command")
+    ec.add_argument("--count", type=int, default=0, help="stop after N messages (0: never)")
+    add_fleet_args(ec)
+    ec.set_defaults(func=_cmd_echo)
+
+    tp = sub.add_parser(
+        "topics",
+        help="print the wire contract's topic table",
+        description="Print every key expression with its message type.",
+    )
+    tp.set_defaults(func=_cmd_topics)
+
+    sc = sub.add_parser("schemas", help="wire-contract tools", description="Wire-contract tools.")
+    scs = sc.add_subparsers(dest="schemas_command", required=True, metavar="ACTION")
+    ex = scs.add_parser(
+        "export",
+        help="write JSON Schema of every message to DIR",
+        description="Write one JSON Schema file per message and an index.json "
+        "with topics, for clients in other languages.",
+    )
+    ex.add_argument("dir", help="output folder")
+    ex.set_defaults(func=_cmd_schemas_export)
+
+    be = sub.add_parser(
+        "bench",
+        help="benchmarks (each prints a table; --json PATH writes it)",
+        description="Benchmarks. Each prints a table and, with --json PATH, "
+        "writes a flat JSON object of metric → number (units in the keys).",
+    )
+    bes = be.add_subparsers(dest="bench_command", required=True, metavar="BENCH")
+    from .bench_bus import add_arguments as bus_args
+
+    bb = bes.add_parser(
+        "bus",
+        help="Zenoh latency and throughput between two processes",
+        description="One-way latency p50/p99 and messages/s through the router "
+        "for an ego-state message and a LiDAR scan.",
+    )
+    bus_args(bb)
+    bb.set_defaults(func=_cmd_bench_bus)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args.func(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

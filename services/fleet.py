@@ -1,0 +1,85 @@
+"""Looking at a running fleet from outside: who is alive, their health (DESIGN §5)."""
+
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import dataclass
+
+import zenoh
+
+from schemas import DEFAULT_CAR, PREFIX, DecodeError, Health, decode
+
+from .runtime.zenoh_bus import ZenohSettings, zenoh_config
+
+__all__ = ["AliveService", "FleetView", "observe_fleet"]
+
+
+@dataclass(frozen=True)
+class AliveService:
+    """One liveliness token: ``fleet/alive/{service}/{version}/{instance}``."""
+
+    service: str
+    version: str
+    instance: str
+
+
+@dataclass
+class FleetView:
+    alive: list[AliveService]
+    health: dict[tuple[str, str], Health]  # (service, instance) → latest health
+
+    def health_of(self, a: AliveService) -> Health | None:
+        return self.health.get((a.service, a.instance))
+
+
+def parse_alive_key(key_expr: str) -> AliveService | None:
+    parts = key_expr.split("/")
+    # limitrace/{car}/fleet/alive/{service}/{version}/{instance}
+    if len(parts) != 7 or parts[0] != PREFIX or parts[2:4] != ["fleet", "alive"]:
+        return None
+    return AliveService(parts[4], parts[5], parts[6])
+
+
+def observe_fleet(
+    *,
+    car: str = DEFAULT_CAR,
+    settings: ZenohSettings | None = None,
+    wait_s: float = 1.5,
+    session: zenoh.Session | None = None,
+) -> FleetView:
+    """Liveliness tokens now, and the health messages that arrive within ``wait_s``."""
+    own = session is None
+    sess = session or zenoh.open(zenoh_config(settings or ZenohSettings.from_env()))
+    health: dict[tuple[str, str], Health] = {}
+    lock = threading.Lock()
+
+    def on_health(sample: zenoh.Sample) -> None:
+        try:
+            h = decode(bytes(sample.payload.to_bytes()), Health)
+        except DecodeError:
+            return
+        with lock:
+            health[(h.service, h.instance)] = h
+
+    sub = sess.declare_subscriber(f"{PREFIX}/{car}/fleet/health/*", on_health)
+    try:
+        alive: list[AliveService] = []
+        for reply in sess.liveliness().get(f"{PREFIX}/{car}/fleet/alive/**", timeout=wait_s):
+            if reply.ok is not None:
+                a = parse_alive_key(str(reply.ok.key_expr))
+                if a is not None:
+                    alive.append(a)
+        deadline = time.monotonic() + wait_s
+        while time.monotonic() < deadline:
+            with lock:
+                if alive and all((a.service, a.instance) in health for a in alive):
+                    break
+            time.sleep(0.05)
+    finally:
+        sub.undeclare()
+        if own:
+            sess.close()
+    alive.sort(key=lambda a: (a.service, a.version, a.instance))
+    with lock:
+        return FleetView(alive, dict(health))

@@ -1,0 +1,345 @@
+"""``limitrace up``: run the fleet of ``deploy/compose.yaml`` as local processes (DESIGN §5).
+
+compose.yaml is the one description of the fleet. Here, where no container
+engine runs, the launcher reads it and runs the same commands as child
+processes: the Zenoh router service (marked ``x-limitrace: {role: router}``) is
+replaced by a router embedded in the launcher; ``tcp/<compose service>:port``
+endpoints are rewritten to ``tcp/127.0.0.1:port``; every child's output lines
+are prefixed with its service name; children restart per their ``restart``
+policy; Ctrl-C or SIGTERM stops everything.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import shlex
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import yaml
+
+__all__ = [
+    "ComposeError",
+    "Fleet",
+    "Launcher",
+    "ServiceSpec",
+    "load_compose",
+    "local_command",
+]
+
+log = logging.getLogger("limitrace.launcher")
+
+RESTART_POLICIES = ("no", "always", "on-failure", "unless-stopped")
+_VAR = re.compile(r"\$\{([A-Za-z_][A-Za-z0-9_]*)(?::?-([^}]*))?\}")
+
+
+class ComposeError(ValueError):
+    """compose.yaml says something the launcher cannot run."""
+
+
+@dataclass(frozen=True)
+class ServiceSpec:
+    name: str
+    command: tuple[str, ...]
+    environment: Mapping[str, str] = field(default_factory=dict)
+    restart: str = "no"
+    depends_on: tuple[str, ...] = ()
+    healthcheck: tuple[str, ...] = ()
+    profiles: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Fleet:
+    services: tuple[ServiceSpec, ...]  # in start order (dependencies first)
+    router_endpoint: str  # where the embedded router listens, e.g. tcp/127.0.0.1:7447
+    router_service: str  # the compose service the embedded router replaces
+
+    def names(self) -> list[str]:
+        return [s.name for s in self.services]
+
+
+def _interpolate(value: str, env: Mapping[str, str]) -> str:
+    def sub(m: re.Match[str]) -> str:
+        name, default = m.group(1), m.group(2)
+        return env.get(name) or (default if default is not None else "")
+
+    return _VAR.sub(sub, value)
+
+
+def _as_command(raw: Any, where: str, env: Mapping[str, str]) -> tuple[str, ...]:
+    if isinstance(raw, str):
+        parts = shlex.split(raw)
+    elif isinstance(raw, list) and all(isinstance(p, str | int | float) for p in raw):
+        parts = [str(p) for p in raw]
+    else:
+        raise ComposeError(f"{where}: command must be a string or a list of strings")
+    return tuple(_interpolate(p, env) for p in parts)
+
+
+def _as_env(raw: Any, where: str, env: Mapping[str, str]) -> dict[str, str]:
+    if raw is None:
+        return {}
+    if isinstance(raw, list):
+        out = {}
+        for item in raw:
+            k, sep, v = str(item).partition("=")
+            if not sep:
+                raise ComposeError(f"{where}: environment entry {item!r} is not KEY=VALUE")
+            out[k] = _interpolate(v, env)
+        return out
+    if isinstance(raw, dict):
+        return {str(k): _interpolate(str(v), env) for k, v in raw.items()}
+    raise ComposeError(f"{where}: environment must be a map or a list")
+
+
+def _order(specs: dict[str, ServiceSpec]) -> list[ServiceSpec]:
+    done: list[str] = []
+    visiting: set[str] = set()
+
+    def visit(name: str, chain: tuple[str, ...]) -> None:
+        if name in done:
+            return
+        if name in visiting:
+            raise ComposeError(f"dependency cycle: {' -> '.join((*chain, name))}")
+        visiting.add(name)
+        for dep in specs[name].depends_on:
+            if dep in specs:
+                visit(dep, (*chain, name))
+        visiting.discard(name)
+        done.append(name)
+
+    for n in specs:
+        visit(n, ())
+    return [specs[n] for n in done]
+
+
+def load_compose(path: str | Path, env: Mapping[str, str] | None = None) -> Fleet:
+    """Parse a compose file into the fleet the launcher runs.
+
+    Raises :class:`ComposeError` with the offending service named when a service
+    has no command, an unknown restart policy, or depends on an unknown service.
+    """
+    env = dict(os.environ if env is None else env)
+    path = Path(path)
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ComposeError(f"cannot read {path}: {exc}") from None
+    if not isinstance(doc, dict) or not isinstance(doc.get("services"), dict):
+        raise ComposeError(f"{path}: no 'services' map")
+    router_service, router_endpoint = "", "tcp/127.0.0.1:7447"
+    specs: dict[str, ServiceSpec] = {}
+    for name, body in doc["services"].items():
+        where = f"{path.name}: service {name!r}"
+        if not isinstance(body, dict):
+            raise ComposeError(f"{where}: must be a map")
+        ext = body.get("x-limitrace") or {}
+        if ext.get("role") == "router":
+            router_service = name
+            port = int(ext.get("port", 7447))
+            router_endpoint = f"tcp/127.0.0.1:{port}"
+            continue
+        if "command" not in body:
+            raise ComposeError(f"{where}: has no command")
+        raw_restart = body.get("restart", "no")
+        restart = "no" if raw_restart is False else str(raw_restart)  # YAML 1.1 reads no as False
+        if restart not in RESTART_POLICIES:
+            raise ComposeError(f"{where}: restart {restart!r} is not one of {RESTART_POLICIES}")
+        deps = body.get("depends_on") or ()
+        deps = tuple(deps.keys() if isinstance(deps, dict) else deps)
+        hc = body.get("healthcheck") or {}
+        test = hc.get("test", ()) if isinstance(hc, dict) else ()
+        if isinstance(test, list) and test and test[0] in ("CMD", "CMD-SHELL"):
+            test = test[1:] if test[0] == "CMD" else shlex.split(test[1])
+        specs[name] = ServiceSpec(
+            name=name,
+            command=_as_command(body["command"], where, env),
+            environment=_as_env(body.get("environment"), where, env),
+            restart=restart,
+            depends_on=deps,
+            healthcheck=tuple(str(t) for t in test),
+            profiles=tuple(body.get("profiles") or ()),
+        )
+    known = set(specs) | ({router_service} if router_service else set())
+    for s in specs.values():
+        for dep in s.depends_on:
+            if dep not in known:
+                raise ComposeError(f"service {s.name!r} depends on unknown service {dep!r}")
+    return Fleet(tuple(_order(specs)), router_endpoint, router_service)
+
+
+def local_command(spec: ServiceSpec) -> list[str]:
+    """The command as a local process: ``limitrace …`` runs this interpreter's CLI."""
+    cmd = list(spec.command)
+    if cmd and cmd[0] == "limitrace":
+        return [sys.executable, "-m", "services", *cmd[1:]]
+    return cmd
+
+
+def local_environment(spec: ServiceSpec, fleet: Fleet, base: Mapping[str, str]) -> dict[str, str]:
+    """The child's environment: compose's, with compose hostnames rewritten to loopback."""
+    env = dict(base)
+    names = {s.name for s in fleet.services} | {fleet.router_service}
+    host = re.compile(r"(tcp|udp)/(" + "|".join(re.escape(n) for n in names if n) + r"):(\d+)")
+    for k, v in spec.environment.items():
+        env[k] = host.sub(r"\1/127.0.0.1:\3", v)
+    env.setdefault("LIMITRACE_ZENOH_CONNECT", fleet.router_endpoint)
+    env["PYTHONUNBUFFERED"] = "1"
+    return env
+
+
+@dataclass
+class _Child:
+    spec: ServiceSpec
+    proc: subprocess.Popen[bytes] | None = None
+    restarts: int = 0
+    next_start: float = 0.0
+    stopped: bool = False  # stopped on purpose: no restart
+
+
+class Launcher:
+    """Runs a :class:`Fleet`; ``run()`` blocks until ``stop()`` or a signal."""
+
+    def __init__(
+        self,
+        fleet: Fleet,
+        *,
+        env: Mapping[str, str] | None = None,
+        embedded_router: bool = True,
+        out: IO[str] | None = None,
+        on_ready: Callable[[], None] | None = None,
+    ) -> None:
+        self.fleet = fleet
+        self.base_env = dict(os.environ if env is None else env)
+        self.embedded_router = embedded_router
+        self.out = out or sys.stdout
+        self.on_ready = on_ready
+        self.children = {s.name: _Child(s) for s in fleet.services}
+        self._stop = threading.Event()
+        self._out_lock = threading.Lock()
+        self._router: Any = None
+        width = max((len(n) for n in self.children), default=6)
+        self._width = max(width, len("router"))
+
+    # ---- public -------------------------------------------------------------------------
+    def run(self) -> int:
+        prev = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            if self.embedded_router:
+                self._start_router()
+            for child in self.children.values():
+                self._spawn(child)
+            if self.on_ready:
+                self.on_ready()
+            while not self._stop.wait(0.2):
+                self._supervise()
+        finally:
+            self._shutdown()
+            for s, h in prev.items():
+                signal.signal(s, h)
+        return 0
+
+    def stop(self) -> None:
+        self._stop.set()
+
+    def pids(self) -> dict[str, int]:
+        return {n: c.proc.pid for n, c in self.children.items() if c.proc and c.proc.poll() is None}
+
+    # ---- internals ----------------------------------------------------------------------
+    def _on_signal(self, signum: int, _frame: object) -> None:
+        self._emit("launcher", f"signal {signum}: stopping the fleet")
+        self._stop.set()
+
+    def _emit(self, name: str, line: str) -> None:
+        with self._out_lock:
+            self.out.write(f"{name:<{self._width}} | {line}\n")
+            self.out.flush()
+
+    def _start_router(self) -> None:
+        import zenoh
+
+        from .runtime.zenoh_bus import ZenohSettings, zenoh_config
+
+        conf = zenoh_config(ZenohSettings(mode="router", listen=(self.fleet.router_endpoint,)))
+        self._router = zenoh.open(conf)
+        self._emit("router", f"embedded Zenoh router listening on {self.fleet.router_endpoint}")
+
+    def _spawn(self, child: _Child) -> None:
+        cmd = local_command(child.spec)
+        env = local_environment(child.spec, self.fleet, self.base_env)
+        try:
+            child.proc = subprocess.Popen(
+                cmd,
+                env=env,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                start_new_session=True,
+            )
+        except OSError as exc:
+            self._emit(child.spec.name, f"cannot start {shlex.join(cmd)}: {exc}")
+            child.proc = None
+            child.next_start = time.monotonic() + self._backoff(child)
+            return
+        self._emit(
+            child.spec.name, f"started pid {child.proc.pid}: {shlex.join(child.spec.command)}"
+        )
+        threading.Thread(target=self._pump, args=(child.spec.name, child.proc), daemon=True).start()
+
+    def _pump(self, name: str, proc: subprocess.Popen[bytes]) -> None:
+        assert proc.stdout is not None
+        for raw in iter(proc.stdout.readline, b""):
+            self._emit(name, raw.decode(errors="replace").rstrip("\n"))
+
+    def _backoff(self, child: _Child) -> float:
+        return min(1.0 * 2 ** min(child.restarts, 4), 10.0)
+
+    def _supervise(self) -> None:
+        now = time.monotonic()
+        for child in self.children.values():
+            if child.stopped:
+                continue
+            if child.proc is None:
+                if child.spec.restart != "no" and now >= child.next_start:
+                    child.restarts += 1
+                    self._spawn(child)
+                continue
+            code = child.proc.poll()
+            if code is None:
+                continue
+            self._emit(child.spec.name, f"exited with code {code}")
+            child.proc = None
+            policy = child.spec.restart
+            if policy in ("always", "unless-stopped") or (policy == "on-failure" and code != 0):
+                child.next_start = now + self._backoff(child)
+                self._emit(child.spec.name, f"restart ({policy}) in {child.next_start - now:.0f} s")
+            else:
+                child.stopped = True
+
+    def _shutdown(self) -> None:
+        live = [c for c in self.children.values() if c.proc and c.proc.poll() is None]
+        for c in live:
+            assert c.proc is not None
+            c.stopped = True
+            c.proc.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + 5.0
+        for c in live:
+            assert c.proc is not None
+            try:
+                c.proc.wait(timeout=max(deadline - time.monotonic(), 0.1))
+            except subprocess.TimeoutExpired:
+                self._emit(c.spec.name, "did not stop within 5 s: killing")
+                c.proc.kill()
+                c.proc.wait()
+        if self._router is not None:
+            self._router.close()
+            self._router = None
+        self._emit("launcher", "fleet stopped")

@@ -1,0 +1,19 @@
+"""What a node needs from a bus (DESIGN §3)."""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+__all__ = ["Bus"]
+
+
+class Bus(Protocol):
+    def now(self) -> float:
+        """Bus time [s]."""
+        ...
+
+    def publish(self, key: str, payload: bytes) -> None: ...
+
+    def query(self, key: str, payload: bytes, timeout: float) -> bytes | None:
+        """The first reply's payload, or None if no queryable answered in time."""
+        ...

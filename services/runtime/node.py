@@ -1,0 +1,295 @@
+"""The Node: what a service declares, independent of the bus that hosts it (DESIGN §3).
+
+A service subclasses :class:`Node`, and in ``__init__`` declares its inputs
+(:meth:`Node.subscribe`), outputs (:meth:`Node.publisher`), timers
+(:meth:`Node.timer`, rate in Hz of the bus clock) and queryables
+(:meth:`Node.queryable`). A bus (:class:`~services.runtime.local.LocalBus` or
+:class:`~services.runtime.zenoh_bus.ZenohBus`) binds the declarations and calls
+the handlers one at a time, so node code needs no locks.
+
+Payloads that fail to decode are dropped, counted per topic and logged at a
+limited rate; a handler that raises is logged and counted; neither stops the node.
+"""
+
+from __future__ import annotations
+
+import logging
+import secrets
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, ClassVar, Generic, TypeVar
+
+import numpy as np
+
+from schemas import DEFAULT_CAR, DecodeError, Health, Message, decode, encode, key, topic
+
+from .stats import HandlerTimes, RateLimitedLog, TopicCounters
+
+if TYPE_CHECKING:
+    from .bus import Bus
+
+__all__ = ["Node", "Publisher", "Queryable", "Subscription", "Timer", "package_version"]
+
+M = TypeVar("M", bound=Message)
+
+HEALTH_HZ = 1.0  # [Hz] health publication rate (DESIGN §5: 1–2 Hz)
+
+
+def package_version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("limitrace")
+    except PackageNotFoundError:
+        return "0.0.0"
+
+
+@dataclass
+class Subscription:
+    topic: str
+    key: str
+    message: type[Message]
+    handler: Callable[[Any], None]
+
+
+@dataclass
+class Timer:
+    hz: float
+    callback: Callable[[], None]
+    wall: bool = False  # True: wall clock (health), False: bus clock
+    main: bool = False  # its rate is reported as the node's loop rate
+    next_due: float = 0.0
+    fired: int = 0
+
+    @property
+    def period(self) -> float:
+        return 1.0 / self.hz
+
+
+@dataclass
+class Queryable:
+    topic: str
+    key: str
+    request: type[Message]
+    reply: type[Message]
+    handler: Callable[[Any], Message]
+
+
+@dataclass
+class Publisher(Generic[M]):
+    """Handle returned by :meth:`Node.publisher`; ``put`` stamps and sends."""
+
+    node: Node
+    topic: str
+    key: str
+    message: type[M]
+    seq: int = field(default=0)
+
+    def put(self, msg: M, *, stamp: float | None = None) -> None:
+        if not isinstance(msg, self.message):
+            raise TypeError(
+                f"{self.topic} carries {self.message.__name__}, not {type(msg).__name__}"
+            )
+        h = msg.header
+        h.stamp = self.node.now() if stamp is None else stamp
+        h.seq = self.seq
+        h.source = self.node.source
+        h.instance = self.node.instance
+        self.seq += 1
+        payload = encode(msg)
+        self.node.counters.get(self.topic).published += 1
+        self.node._bus_required().publish(self.key, payload)
+
+
+class Node:
+    """Base class of every service. Subclasses set ``name`` and declare in ``__init__``."""
+
+    name: ClassVar[str] = ""
+
+    def __init__(
+        self,
+        *,
+        car: str = DEFAULT_CAR,
+        variant: str = "",
+        instance: str | None = None,
+        version: str | None = None,
+        seed: int = 0,
+    ) -> None:
+        if not self.name:
+            raise TypeError(f"{type(self).__name__} must set the class attribute 'name'")
+        self.car = car
+        base = version or package_version()
+        self.version = f"{base}+{variant}" if variant else base
+        self.instance = instance or secrets.token_hex(3)
+        self.instance_given = instance is not None  # LocalBus replaces a random one
+        self.source = f"{self.name}@{self.version}"
+        self.log = logging.getLogger(self.name)
+        self.rng = np.random.default_rng(seed)  # LocalBus reseeds it from the bus seed
+        self.ready = True  # False until the node produces its outputs; reported in health
+        self.stop_requested = False  # set by request_stop(); the bus then stops the node
+        self.subscriptions: list[Subscription] = []
+        self.publishers: dict[str, Publisher[Any]] = {}
+        self.timers: list[Timer] = []
+        self.queryables: list[Queryable] = []
+        self.counters = TopicCounters()
+        self.handler_times = HandlerTimes()
+        self._drops = RateLimitedLog(self.log)
+        self._bus: Bus | None = None
+        self._wall_start = time.monotonic()
+        self._loop_mark: tuple[float, int] = (0.0, 0)
+        self._loop_hz = 0.0
+        self._health = self.publisher(f"fleet/health/{self.name}")
+        self.timer(HEALTH_HZ, self.publish_health, wall=True)
+
+    # ---- declarations --------------------------------------------------------------
+    def subscribe(self, name: str, handler: Callable[[Any], None]) -> Subscription:
+        """Call ``handler(msg)`` for every valid message on topic ``name``."""
+        sub = Subscription(name, key(name, self.car), topic(name).message, handler)
+        self.subscriptions.append(sub)
+        return sub
+
+    def publisher(self, name: str) -> Publisher[Any]:
+        """The output handle for topic ``name`` (one per topic)."""
+        if name not in self.publishers:
+            t = topic(name)
+            if t.kind != "pub":
+                raise ValueError(f"{name} is a queryable, not a published topic")
+            self.publishers[name] = Publisher(self, name, key(name, self.car), t.message)
+        return self.publishers[name]
+
+    def timer(
+        self, hz: float, callback: Callable[[], None], *, main: bool = False, wall: bool = False
+    ) -> Timer:
+        """Call ``callback()`` at ``hz`` on the bus clock (``wall=True``: wall clock)."""
+        if not hz > 0:
+            raise ValueError(f"timer rate must be positive, got {hz}")
+        t = Timer(hz, callback, wall=wall, main=main)
+        self.timers.append(t)
+        return t
+
+    def queryable(self, name: str, handler: Callable[[Any], Message]) -> Queryable:
+        """Answer queries on ``name``: ``handler(request) -> reply``."""
+        t = topic(name)
+        if t.kind != "query" or t.reply is None:
+            raise ValueError(f"{name} is not a queryable topic")
+        q = Queryable(name, key(name, self.car), t.message, t.reply, handler)
+        self.queryables.append(q)
+        return q
+
+    # ---- services for handlers -----------------------------------------------------
+    def now(self) -> float:
+        """Bus time [s]: simulated time in the fleet and on LocalBus."""
+        return self._bus_required().now()
+
+    def query(self, name: str, request: Message, *, timeout: float = 1.0) -> Any | None:
+        """Send a query on ``name`` and return the decoded reply, or None if none came."""
+        t = topic(name)
+        if t.reply is None:
+            raise ValueError(f"{name} is not a queryable topic")
+        payload = self._bus_required().query(key(name, self.car), encode(request), timeout)
+        if payload is None:
+            return None
+        try:
+            return decode(payload, t.reply)
+        except DecodeError as exc:
+            self._drops.warning(f"reply:{name}", f"bad reply on {name}: {exc}")
+            return None
+
+    def request_stop(self) -> None:
+        """Ask the hosting bus to stop this node after the current handler."""
+        self.stop_requested = True
+
+    def on_start(self) -> None:
+        """Called once after the bus is bound, before the first timer or message."""
+
+    def on_stop(self) -> None:
+        """Called once when the node stops."""
+
+    # ---- called by the bus ------------------------------------------------------------
+    def bind(self, bus: Bus) -> None:
+        self._bus = bus
+
+    def _bus_required(self) -> Bus:
+        if self._bus is None:
+            raise RuntimeError(f"{self.name} is not attached to a bus")
+        return self._bus
+
+    def deliver(self, sub: Subscription, payload: bytes) -> None:
+        """Decode a payload for ``sub`` and run its handler, counting drops and errors."""
+        st = self.counters.get(sub.topic)
+        st.received += 1
+        try:
+            msg = decode(payload, sub.message)
+        except DecodeError as exc:
+            st.dropped += 1
+            st.last_drop_reason = exc.reason.value
+            self._drops.warning(f"drop:{sub.topic}", f"dropped a payload on {sub.topic}: {exc}")
+            return
+        self._run(sub.topic, sub.handler, msg)
+
+    def fire(self, timer: Timer) -> None:
+        timer.fired += 1
+        self._run("timer", timer.callback)
+
+    def serve(self, q: Queryable, payload: bytes) -> bytes:
+        """Answer one query; raises ``ValueError`` with a message for a bad request."""
+        st = self.counters.get(q.topic)
+        st.received += 1
+        try:
+            req = decode(payload, q.request)
+        except DecodeError as exc:
+            st.dropped += 1
+            st.last_drop_reason = exc.reason.value
+            raise ValueError(str(exc)) from None
+        t0 = time.perf_counter()
+        try:
+            reply = q.handler(req)
+        finally:
+            self.handler_times.add(time.perf_counter() - t0)
+        reply.header.stamp = self.now()
+        reply.header.source = self.source
+        reply.header.instance = self.instance
+        return encode(reply)
+
+    def _run(self, what: str, fn: Callable[..., None], *args: Any) -> None:
+        t0 = time.perf_counter()
+        try:
+            fn(*args)
+        except Exception as exc:
+            self.counters.get(f"error:{what}").dropped += 1
+            self.log.exception("handler for %s failed: %s", what, exc)
+        finally:
+            self.handler_times.add(time.perf_counter() - t0)
+
+    # ---- health -----------------------------------------------------------------------
+    def loop_hz(self) -> float:
+        """Measured rate of the main timer (or the fastest bus timer) in bus time."""
+        bus_timers = [t for t in self.timers if not t.wall]
+        if not bus_timers:
+            return 0.0
+        main = next((t for t in bus_timers if t.main), max(bus_timers, key=lambda t: t.hz))
+        now = self.now()
+        t_mark, n_mark = self._loop_mark
+        if now > t_mark:
+            if t_mark > 0.0 or n_mark > 0:
+                self._loop_hz = (main.fired - n_mark) / (now - t_mark)
+            self._loop_mark = (now, main.fired)
+        return self._loop_hz
+
+    def health(self) -> Health:
+        p50, p99 = self.handler_times.percentiles_ms()
+        return Health(
+            service=self.name,
+            version=self.version,
+            instance=self.instance,
+            uptime_s=time.monotonic() - self._wall_start,
+            loop_hz=self.loop_hz(),
+            handler_p50_ms=p50,
+            handler_p99_ms=p99,
+            topics=self.counters.snapshot(),
+            ready=self.ready,
+        )
+
+    def publish_health(self) -> None:
+        self._health.put(self.health())

@@ -1,0 +1,76 @@
+"""Running one node as a fleet process: common options, logging, signals."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import os
+import signal
+import threading
+from typing import Literal
+
+from schemas import DEFAULT_CAR
+
+from .node import Node
+from .zenoh_bus import ZenohBus, ZenohSettings
+
+__all__ = ["add_fleet_args", "run_node", "setup_logging"]
+
+LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+
+
+def add_fleet_args(parser: argparse.ArgumentParser) -> None:
+    """Options every fleet process takes (defaults from the environment)."""
+    g = parser.add_argument_group("fleet")
+    g.add_argument(
+        "--car", default=os.environ.get("LIMITRACE_CAR", DEFAULT_CAR), help="car name in keys"
+    )
+    g.add_argument(
+        "--connect",
+        default=None,
+        help="Zenoh endpoints, comma separated (env LIMITRACE_ZENOH_CONNECT; "
+        "default tcp/127.0.0.1:7447)",
+    )
+    g.add_argument("--mode", default=None, choices=["client", "peer"], help="Zenoh mode")
+    g.add_argument(
+        "--instance",
+        default=os.environ.get("LIMITRACE_INSTANCE"),
+        help="instance id (default: random)",
+    )
+    g.add_argument("--seed", type=int, default=0, help="seed of the node's random generator")
+    g.add_argument(
+        "--log-level", default=os.environ.get("LIMITRACE_LOG_LEVEL", "INFO"), help="logging level"
+    )
+
+
+def setup_logging(level: str) -> None:
+    logging.basicConfig(level=level.upper(), format=LOG_FORMAT)
+
+
+def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
+    connect = tuple(e.strip() for e in (args.connect or "").split(",") if e.strip())
+    return ZenohSettings.from_env(connect=connect, mode=args.mode)
+
+
+def run_node(
+    node: Node,
+    args: argparse.Namespace,
+    *,
+    clock: Literal["sim", "wall"] = "sim",
+    rate: float = 1.0,
+) -> int:
+    """Host ``node`` on a ZenohBus until SIGTERM or SIGINT; returns the exit code."""
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        logging.getLogger(node.name).info("signal %d: stopping", signum)
+        stop.set()
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    bus = ZenohBus(settings_from_args(args), clock=clock, rate=rate)
+    try:
+        bus.run(node, stop)
+    finally:
+        bus.close()
+    return 0

@@ -1,0 +1,331 @@
+"""ZenohBus: one process per node, talking over real Zenoh (DESIGN §3).
+
+Zenoh delivers samples and queries on its own threads; this bus queues them and
+runs every handler, timer and query on one executor thread, so node code is
+single-threaded. Timers read the bus clock: in the fleet that is the
+simulator's ``sim/clock`` (like ROS ``use_sim_time``); the simulator itself runs
+on a scaled wall clock. A timer that falls behind skips the missed ticks rather
+than bursting.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import queue
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import zenoh
+
+from schemas import Clock, DecodeError, decode, key
+from schemas.topics import alive_key
+
+from .node import Node, Queryable, Subscription, Timer
+
+__all__ = ["ScaledWallClock", "SimClock", "ZenohBus", "ZenohSettings", "zenoh_config"]
+
+log = logging.getLogger("limitrace.zenoh")
+
+DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
+ENV_CONNECT = "LIMITRACE_ZENOH_CONNECT"
+ENV_MODE = "LIMITRACE_ZENOH_MODE"
+ENV_LISTEN = "LIMITRACE_ZENOH_LISTEN"
+
+
+@dataclass(frozen=True)
+class ZenohSettings:
+    """How a process joins the fleet. Environment: ``LIMITRACE_ZENOH_CONNECT`` (comma
+    separated endpoints), ``LIMITRACE_ZENOH_MODE``, ``LIMITRACE_ZENOH_LISTEN``."""
+
+    connect: tuple[str, ...] = (DEFAULT_ROUTER,)  # endpoints to connect to
+    listen: tuple[str, ...] = ()  # endpoints to listen on (router mode)
+    mode: Literal["client", "peer", "router"] = "client"  # client: all traffic via the router
+
+    @classmethod
+    def from_env(cls, **overrides: Any) -> ZenohSettings:
+        def endpoints(var: str, default: tuple[str, ...]) -> tuple[str, ...]:
+            raw = os.environ.get(var, "")
+            return tuple(e.strip() for e in raw.split(",") if e.strip()) or default
+
+        values: dict[str, Any] = {
+            "connect": endpoints(ENV_CONNECT, cls.connect),
+            "listen": endpoints(ENV_LISTEN, cls.listen),
+            "mode": os.environ.get(ENV_MODE, cls.mode),
+        }
+        values.update({k: v for k, v in overrides.items() if v})
+        if values["mode"] not in ("client", "peer", "router"):
+            raise ValueError(f"zenoh mode must be client, peer or router, got {values['mode']!r}")
+        return cls(**values)
+
+
+def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
+    """A Zenoh config with multicast scouting off (containers carry no multicast)."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", json.dumps(settings.mode))
+    if settings.connect and settings.mode != "router":
+        conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+    if settings.listen:
+        conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+class ScaledWallClock:
+    """Simulated time that runs at ``rate`` × wall time; the simulator's own clock."""
+
+    def __init__(self, rate: float = 1.0, start: float = 0.0) -> None:
+        self._lock = threading.Lock()
+        self._t0, self._w0, self._rate = start, time.monotonic(), rate
+
+    @property
+    def rate(self) -> float:
+        return self._rate
+
+    def now(self) -> float:
+        with self._lock:
+            return self._t0 + (time.monotonic() - self._w0) * self._rate
+
+    def set_rate(self, rate: float) -> None:
+        if rate < 0:
+            raise ValueError("rate must be >= 0")
+        with self._lock:
+            w = time.monotonic()
+            self._t0 += (w - self._w0) * self._rate
+            self._w0, self._rate = w, rate
+
+    def wall_delay(self, t: float) -> float:
+        """Wall seconds until bus time ``t`` (inf while paused)."""
+        dt = t - self.now()
+        if dt <= 0:
+            return 0.0
+        return math.inf if self._rate <= 0 else dt / self._rate
+
+
+class SimClock:
+    """Bus time from ``sim/clock`` messages, extrapolated between them.
+
+    Extrapolation stops ``max_extrapolation_s`` wall seconds after the last
+    message, so a stalled or dead simulator freezes time instead of running on.
+    Before the first message, time is 0 and bus timers do not fire.
+    """
+
+    def __init__(self, max_extrapolation_s: float = 0.25) -> None:
+        self._lock = threading.Lock()
+        self._stamp: float | None = None
+        self._wall = 0.0
+        self._rate = 0.0
+        self._max = max_extrapolation_s
+
+    def update(self, msg: Clock) -> None:
+        with self._lock:
+            stamp = msg.header.stamp
+            if self._stamp is not None and stamp < self._stamp - 1.0:
+                log.info("sim clock went back from %.3f to %.3f s (reset)", self._stamp, stamp)
+            self._stamp = stamp
+            self._wall = time.monotonic()
+            self._rate = msg.rate if msg.running else 0.0
+
+    @property
+    def rate(self) -> float:
+        return self._rate
+
+    def now(self) -> float:
+        with self._lock:
+            if self._stamp is None:
+                return 0.0
+            ahead = min(time.monotonic() - self._wall, self._max)
+            return self._stamp + ahead * self._rate
+
+    def wall_delay(self, t: float) -> float:
+        with self._lock:
+            if self._stamp is None or self._rate <= 0:
+                return math.inf
+        dt = t - self.now()
+        return 0.0 if dt <= 0 else dt / self._rate
+
+
+_DELIVER, _FIRE, _SERVE = 0, 1, 2
+
+
+class ZenohBus:
+    """Hosts one node on a Zenoh session.
+
+    Args:
+        settings: endpoints and mode.
+        clock: ``"sim"`` to follow ``sim/clock``; ``"wall"`` for a scaled wall clock
+            (the simulator's), at ``rate``.
+        session: an already open session to reuse (tests, the launcher's router).
+    """
+
+    def __init__(
+        self,
+        settings: ZenohSettings | None = None,
+        *,
+        clock: Literal["sim", "wall"] = "sim",
+        rate: float = 1.0,
+        session: zenoh.Session | None = None,
+    ) -> None:
+        self.settings = settings or ZenohSettings.from_env()
+        self._own_session = session is None
+        self.session = session or zenoh.open(zenoh_config(self.settings))
+        self.clock: ScaledWallClock | SimClock = (
+            ScaledWallClock(rate) if clock == "wall" else SimClock()
+        )
+        self._queue: queue.SimpleQueue[tuple[int, Any, Any]] = queue.SimpleQueue()
+        self._wake = threading.Event()
+        self._pubs: dict[str, Any] = {}
+        self._declared: list[Any] = []
+        self._pending: set[int] = set()
+        self._pending_lock = threading.Lock()
+
+    # ---- Bus protocol -------------------------------------------------------------------
+    def now(self) -> float:
+        return self.clock.now()
+
+    def publish(self, key_expr: str, payload: bytes) -> None:
+        pub = self._pubs.get(key_expr)
+        if pub is None:
+            pub = self._pubs[key_expr] = self.session.declare_publisher(key_expr)
+        pub.put(payload)
+
+    def query(self, key_expr: str, payload: bytes, timeout: float) -> bytes | None:
+        for reply in self.session.get(key_expr, payload=payload, timeout=timeout):
+            if reply.ok is not None:
+                return bytes(reply.ok.payload.to_bytes())
+            log.warning("query %s answered with an error: %s", key_expr, _err_text(reply))
+        return None
+
+    # ---- hosting ------------------------------------------------------------------------
+    def run(self, node: Node, stop: threading.Event) -> None:
+        """Bind ``node``, serve it until ``stop`` is set, then undeclare everything."""
+        node.bind(self)
+        if isinstance(self.clock, SimClock):
+            self._declared.append(
+                self.session.declare_subscriber(key("sim/clock", node.car), self._on_clock)
+            )
+        for sub in node.subscriptions:
+            self._declared.append(self.session.declare_subscriber(sub.key, self._sample_cb(sub)))
+        for q in node.queryables:
+            self._declared.append(self.session.declare_queryable(q.key, self._query_cb(q)))
+        for pub_key in (p.key for p in node.publishers.values()):
+            self._pubs[pub_key] = self.session.declare_publisher(pub_key)
+        token = self.session.liveliness().declare_token(
+            alive_key(node.name, node.version, node.instance, node.car)
+        )
+        node.on_start()
+        ticker = threading.Thread(target=self._tick_loop, args=(node, stop), daemon=True)
+        ticker.start()
+        log.info("%s %s (%s) up", node.name, node.version, node.instance)
+        try:
+            self._executor(node, stop)
+        finally:
+            stop.set()
+            self._wake.set()
+            ticker.join(timeout=1.0)
+            try:
+                node.on_stop()
+            finally:
+                token.undeclare()
+                for obj in self._declared:
+                    obj.undeclare()
+                for pub in self._pubs.values():
+                    pub.undeclare()
+                self._declared.clear()
+                self._pubs.clear()
+
+    def close(self) -> None:
+        if self._own_session:
+            self.session.close()
+
+    # ---- internals ------------------------------------------------------------------------
+    def _on_clock(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = decode(bytes(sample.payload.to_bytes()), Clock)
+        except DecodeError as exc:
+            log.warning("bad sim/clock payload: %s", exc)
+            return
+        assert isinstance(self.clock, SimClock)
+        self.clock.update(msg)
+        self._wake.set()
+
+    def _sample_cb(self, sub: Subscription) -> Any:
+        put = self._queue.put
+
+        def cb(sample: zenoh.Sample) -> None:
+            put((_DELIVER, sub, bytes(sample.payload.to_bytes())))
+
+        return cb
+
+    def _query_cb(self, q: Queryable) -> Any:
+        put = self._queue.put
+
+        def cb(query: zenoh.Query) -> None:
+            put((_SERVE, q, query))
+
+        return cb
+
+    def _executor(self, node: Node, stop: threading.Event) -> None:
+        get = self._queue.get
+        while not stop.is_set() and not node.stop_requested:
+            try:
+                kind, what, data = get(timeout=0.1)
+            except queue.Empty:
+                continue
+            if kind == _DELIVER:
+                node.deliver(what, data)
+            elif kind == _FIRE:
+                with self._pending_lock:
+                    self._pending.discard(id(what))
+                node.fire(what)
+            else:
+                self._answer(node, what, data)
+
+    def _answer(self, node: Node, q: Queryable, query: zenoh.Query) -> None:
+        payload = bytes(query.payload.to_bytes()) if query.payload is not None else b""
+        try:
+            reply = node.serve(q, payload)
+        except Exception as exc:
+            query.reply_err(str(exc).encode())
+            return
+        query.reply(query.key_expr, reply)
+
+    def _tick_loop(self, node: Node, stop: threading.Event) -> None:
+        wall = ScaledWallClock(1.0)
+        for t in node.timers:
+            t.next_due = (wall.now() if t.wall else self.clock.now()) + t.period
+        while not stop.is_set():
+            wait = 0.05
+            for t in node.timers:
+                clk = wall if t.wall else self.clock
+                now = clk.now()
+                if now >= t.next_due:
+                    self._enqueue_fire(t)
+                    missed = math.floor((now - t.next_due) / t.period)
+                    t.next_due += (missed + 1) * t.period
+                elif now < t.next_due - 2.0 * t.period - 1.0:
+                    t.next_due = now + t.period  # the clock went back (a reset)
+                wait = min(wait, clk.wall_delay(t.next_due))
+            self._wake.wait(max(wait, 0.0))
+            self._wake.clear()
+
+    def _enqueue_fire(self, t: Timer) -> None:
+        with self._pending_lock:
+            if id(t) in self._pending:
+                return  # the executor has not run the last tick yet: skip, do not burst
+            self._pending.add(id(t))
+        self._queue.put((_FIRE, t, None))
+
+
+def _err_text(reply: zenoh.Reply) -> str:
+    err = reply.err
+    if err is None:
+        return ""
+    try:
+        return bytes(err.payload.to_bytes()).decode(errors="replace")
+    except Exception:
+        return "?"

@@ -1,0 +1,63 @@
+"""Shared fixtures: repository paths, free ports, an embedded Zenoh router."""
+
+from __future__ import annotations
+
+import socket
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+
+
+@pytest.fixture(scope="session")
+def repo_root() -> Path:
+    return REPO
+
+
+@pytest.fixture(scope="session")
+def shared_tracks() -> Path:
+    path = SHARED / "tracks"
+    if not path.is_dir():
+        pytest.skip(f"real circuit data not found at {path}")
+    return path
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@pytest.fixture
+def router_endpoint() -> Iterator[str]:
+    """A Zenoh router embedded in the test process, on a free loopback port."""
+    import zenoh
+
+    from services.runtime import ZenohSettings, zenoh_config
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    router = zenoh.open(zenoh_config(ZenohSettings(mode="router", listen=(endpoint,))))
+    try:
+        yield endpoint
+    finally:
+        router.close()
+
+
+@pytest.fixture
+def client_session(router_endpoint: str) -> Iterator[object]:
+    import zenoh
+
+    from services.runtime import ZenohSettings, zenoh_config
+
+    sess = zenoh.open(zenoh_config(ZenohSettings(connect=(router_endpoint,))))
+    try:
+        yield sess
+    finally:
+        sess.close()
+
+
+PYTHON = sys.executable

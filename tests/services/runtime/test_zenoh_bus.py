@@ -1,0 +1,139 @@
+"""Real processes over real Zenoh: garbage is survived and counted; SIGTERM stops cleanly."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+
+from schemas import Clock, Health, Imu, OpticalSpeed, decode, encode, key
+from services.runtime import Node, SimClock, ZenohBus, ZenohSettings
+
+pytestmark = pytest.mark.fleet
+
+
+def wait_for(pred: Any, timeout: float, what: str) -> Any:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = pred()
+        if value:
+            return value
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+def alive(session: Any, service: str) -> list[str]:
+    return [
+        str(r.ok.key_expr)
+        for r in session.liveliness().get(f"limitrace/ego/fleet/alive/{service}/**", timeout=0.5)
+        if r.ok is not None
+    ]
+
+
+def start_echo(endpoint: str, *topics: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "services", "echo", *topics, "--connect", endpoint],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def test_node_survives_garbage_and_counts_it(router_endpoint: str, client_session: Any) -> None:
+    proc = start_echo(router_endpoint, "sensors/imu")
+    try:
+        wait_for(lambda: alive(client_session, "echo"), 20, "the echo node's liveliness token")
+        health: list[Health] = []
+        sub = client_session.declare_subscriber(
+            key("fleet/health/echo"),
+            lambda s: health.append(decode(bytes(s.payload.to_bytes()), Health)),
+        )
+        time.sleep(0.3)
+        imu_key = key("sensors/imu")
+        garbage = [
+            bytes(np.random.default_rng(0).integers(0, 256, 200, dtype=np.uint8)),  # random bytes
+            encode(OpticalSpeed(t_meas=0.0, vx=3.0, vy=0.0)),  # the wrong message type
+            msgpack.packb({"header": {"schema": "Imu/1.0"}, "t_meas": 1.0}),  # missing fields
+            msgpack.packb({"header": {"schema": "Imu/9.0"}, "t_meas": 1.0}),  # newer major
+        ]
+        for payload in garbage * 5:
+            client_session.put(imu_key, payload)
+        client_session.put(imu_key, encode(Imu(t_meas=4.5, acc=np.ones(3), gyro=np.zeros(3))))
+
+        def counted() -> bool:
+            st = health[-1].topics.get("sensors/imu") if health else None
+            return st is not None and st.dropped == 20 and st.received == 21
+
+        wait_for(counted, 10, "health to count 20 drops of 21 received")
+        assert proc.poll() is None, "the node died"
+        sub.undeclare()
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=10)
+    assert "Imu/1.0" in out and "t_meas=4.5" in out
+    assert "dropped a payload on sensors/imu" in out
+
+
+def test_sigterm_stops_within_two_seconds(router_endpoint: str, client_session: Any) -> None:
+    proc = start_echo(router_endpoint, "sensors/imu", "state/ego")
+    wait_for(lambda: alive(client_session, "echo"), 20, "the echo node's liveliness token")
+    t0 = time.monotonic()
+    proc.send_signal(signal.SIGTERM)
+    proc.communicate(timeout=10)
+    assert time.monotonic() - t0 < 2.0
+    assert proc.returncode == 0
+    wait_for(lambda: not alive(client_session, "echo"), 5, "the liveliness token to go")
+
+
+class Ticker(Node):
+    name = "ticker"
+
+    def __init__(self, **kw: Any) -> None:
+        super().__init__(**kw)
+        self.stamps: list[float] = []
+        self.timer(50.0, lambda: self.stamps.append(self.now()), main=True)
+
+
+def test_bus_timers_follow_the_sim_clock(router_endpoint: str, client_session: Any) -> None:
+    bus = ZenohBus(ZenohSettings(connect=(router_endpoint,)), clock="sim")
+    node = Ticker()
+    stop = threading.Event()
+    th = threading.Thread(target=bus.run, args=(node, stop), daemon=True)
+    th.start()
+    try:
+        time.sleep(0.5)
+        assert node.stamps == [], "bus timers must wait for sim/clock"
+        pub = client_session.declare_publisher(key("sim/clock"))
+        t_sim = 100.0
+        t_end = time.monotonic() + 1.0
+        while time.monotonic() < t_end:  # the sim runs at 2x real time
+            clock = Clock(rate=2.0)
+            clock.header.stamp = t_sim
+            pub.put(encode(clock))
+            time.sleep(0.01)
+            t_sim += 0.02
+        wait_for(lambda: len(node.stamps) > 40, 5, "ticks")
+        stamps = np.array(node.stamps)
+        assert stamps[0] >= 100.0
+        # ~50 Hz in simulated time: 2 s of sim time in 1 s of wall time → ~100 ticks
+        assert 60 <= len(stamps) <= 115
+    finally:
+        stop.set()
+        th.join(timeout=5)
+        bus.close()
+
+
+def test_sim_clock_freezes_when_the_simulator_stops() -> None:
+    clock = SimClock(max_extrapolation_s=0.1)
+    msg = Clock(rate=1.0)
+    msg.header.stamp = 10.0
+    clock.update(msg)
+    time.sleep(0.3)
+    assert 10.0 < clock.now() <= 10.1 + 1e-6

@@ -1,0 +1,194 @@
+"""The launcher runs compose.yaml as local processes; status sees them; SIGTERM stops them."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from services.cli import SERVICES, build_parser
+from services.fleet import observe_fleet
+from services.launcher import ComposeError, load_compose, local_command, local_environment
+from services.runtime import ZenohSettings
+
+from ..conftest import free_port
+
+
+def write(tmp_path: Path, body: str) -> Path:
+    p = tmp_path / "compose.yaml"
+    p.write_text(textwrap.dedent(body))
+    return p
+
+
+def test_the_shipped_compose_file_is_runnable(repo_root: Path) -> None:
+    """Every compose service has a command (and healthcheck) the launcher can run."""
+    fleet = load_compose(repo_root / "deploy" / "compose.yaml", env={})
+    assert fleet.router_service == "router"
+    assert fleet.router_endpoint == "tcp/127.0.0.1:7447"
+    parser = build_parser()
+    for spec in fleet.services:
+        for cmd in (spec.command, spec.healthcheck):
+            if not cmd:
+                continue
+            assert cmd[0] == "limitrace", f"{spec.name}: {cmd} does not run limitrace"
+            args = parser.parse_args(list(cmd[1:]))
+            if args.command == "run":
+                assert args.service in SERVICES, f"{spec.name}: no service {args.service!r}"
+        env = local_environment(spec, fleet, {})
+        assert "router" not in env["LIMITRACE_ZENOH_CONNECT"]
+
+
+def test_compose_errors_name_the_service(tmp_path: Path) -> None:
+    bad = {
+        "services:\n  a:\n    image: x\n": "has no command",
+        "services:\n  a:\n    command: [limitrace]\n    restart: sometimes\n": "restart",
+        "services:\n  a:\n    command: [limitrace]\n    depends_on: [b]\n": "unknown service 'b'",
+        "services:\n  a:\n    command: [x]\n    depends_on: [b]\n  b:\n    command: [y]\n"
+        "    depends_on: [a]\n": "cycle",
+        "nothing: here\n": "no 'services'",
+    }
+    for body, message in bad.items():
+        with pytest.raises(ComposeError, match=message):
+            load_compose(write(tmp_path, body), env={})
+
+
+def test_interpolation_order_and_rewrite(tmp_path: Path) -> None:
+    path = write(
+        tmp_path,
+        """
+        services:
+          router:
+            image: eclipse/zenoh
+            x-limitrace: {role: router, port: 7500}
+          late:
+            command: ["limitrace", "echo", "${TOPIC:-state/ego}"]
+            depends_on: {early: {condition: service_healthy}}
+            environment: {LIMITRACE_ZENOH_CONNECT: "tcp/router:7500"}
+            restart: "no"
+          early:
+            command: limitrace echo sensors/imu
+            restart: always
+        """,
+    )
+    fleet = load_compose(path, env={})
+    assert fleet.names() == ["early", "late"]
+    late = fleet.services[1]
+    assert late.command == ("limitrace", "echo", "state/ego")
+    assert local_command(late)[:3] == [sys.executable, "-m", "services"]
+    env = local_environment(late, fleet, {})
+    assert env["LIMITRACE_ZENOH_CONNECT"] == "tcp/127.0.0.1:7500"
+    assert (
+        load_compose(path, env={"TOPIC": "sensors/gnss"}).services[1].command[-1] == "sensors/gnss"
+    )
+
+
+def _launch(compose: Path) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "services", "up", "--compose", str(compose)],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+
+
+@pytest.mark.fleet
+def test_launcher_runs_the_fleet_status_sees_it_sigterm_stops_it(tmp_path: Path) -> None:
+    port = free_port()
+    compose = write(
+        tmp_path,
+        f"""
+        services:
+          router:
+            image: eclipse/zenoh
+            x-limitrace: {{role: router, port: {port}}}
+          watch_imu:
+            command: ["limitrace", "echo", "sensors/imu"]
+            environment: {{LIMITRACE_ZENOH_CONNECT: "tcp/router:{port}", LIMITRACE_INSTANCE: a1}}
+          watch_ego:
+            command: ["limitrace", "echo", "state/ego"]
+            environment: {{LIMITRACE_ZENOH_CONNECT: "tcp/router:{port}", LIMITRACE_INSTANCE: b2}}
+        """,
+    )
+    proc = _launch(compose)
+    settings = ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",))
+    try:
+        deadline = time.monotonic() + 30
+        instances: set[str] = set()
+        while time.monotonic() < deadline and instances != {"a1", "b2"}:
+            time.sleep(0.5)
+            try:
+                view = observe_fleet(settings=settings, wait_s=1.0)
+            except Exception:  # the router may not be up yet
+                continue
+            instances = {a.instance for a in view.alive if a.service == "echo"}
+        assert instances == {"a1", "b2"}, "status did not see both services"
+        status = subprocess.run(
+            [sys.executable, "-m", "services", "status", "--connect", settings.connect[0]],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+        assert status.returncode == 0 and "a1" in status.stdout and "b2" in status.stdout
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=15)
+    assert proc.returncode == 0
+    assert "watch_imu" in out and "watch_ego" in out and "fleet stopped" in out
+    assert "operator token" in out
+
+
+@pytest.mark.fleet
+def test_restart_policy(tmp_path: Path) -> None:
+    compose = write(
+        tmp_path,
+        f"""
+        services:
+          router:
+            image: eclipse/zenoh
+            x-limitrace: {{role: router, port: {free_port()}}}
+          flaky:
+            command: ["{sys.executable}", "-c", "print('flaky run'); raise SystemExit(3)"]
+            restart: on-failure
+          once:
+            command: ["{sys.executable}", "-c", "print('ran once')"]
+            restart: on-failure
+        """,
+    )
+    proc = _launch(compose)
+    try:
+        time.sleep(5.0)  # backoff 1 s, 2 s: at least three runs
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=15)
+    lines = out.splitlines()
+    assert sum(line.endswith("| flaky run") for line in lines) >= 3
+    assert out.count("exited with code 3") >= 3
+    assert sum(line.endswith("| ran once") for line in lines) == 1  # exit 0: not restarted
+
+
+def _all_subcommands(parser: Any, prefix: tuple[str, ...] = ()) -> list[tuple[str, ...]]:
+    import argparse
+
+    out = [prefix]
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                out += _all_subcommands(sub, (*prefix, name))
+    return out
+
+
+@pytest.mark.parametrize("cmd", _all_subcommands(build_parser()), ids=" ".join)
+def test_every_subcommand_has_help(cmd: tuple[str, ...], capsys: Any) -> None:
+    from services.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main([*cmd, "--help"])
+    assert exc.value.code == 0
+    assert "usage:" in capsys.readouterr().out
