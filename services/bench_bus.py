@@ -155,6 +155,7 @@ def _stats(res: dict[str, Any], sent: int) -> dict[str, float]:
     span = res["last"] - res["first"]
     return {
         "p50_ms": float(np.percentile(lat, 50)) if lat.size else float("nan"),
+        "p95_ms": float(np.percentile(lat, 95)) if lat.size else float("nan"),
         "p99_ms": float(np.percentile(lat, 99)) if lat.size else float("nan"),
         "max_ms": float(lat.max()) if lat.size else float("nan"),
         "received": float(lat.size),
@@ -183,6 +184,7 @@ def main(args: argparse.Namespace) -> int:
                 {
                     f"{payload}_bytes": size,
                     f"{payload}_latency_p50_ms": lat["p50_ms"],
+                    f"{payload}_latency_p95_ms": lat["p95_ms"],
                     f"{payload}_latency_p99_ms": lat["p99_ms"],
                     f"{payload}_latency_max_ms": lat["max_ms"],
                     f"{payload}_lost_at_rate": lat["lost"],
@@ -197,6 +199,7 @@ def main(args: argparse.Namespace) -> int:
                     size,
                     f"{n} @ {rate:g} Hz",
                     lat["p50_ms"],
+                    lat["p95_ms"],
                     lat["p99_ms"],
                     lat["max_ms"],
                     int(lat["lost"]),
@@ -212,6 +215,7 @@ def main(args: argparse.Namespace) -> int:
             "bytes",
             "latency run",
             "p50 ms",
+            "p95 ms",
             "p99 ms",
             "max ms",
             "lost",
