@@ -16,8 +16,10 @@ __all__ = ["SERVICES", "build_parser", "main"]
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_COMPOSE = REPO / "deploy" / "compose.yaml"
 
-#: fleet services: name → "module:main"; ``main(argv) -> int`` parses its own options
-SERVICES: dict[str, str] = {}
+#: fleet services: name → module; each has ``parser()`` for its options and ``main(argv) -> int``
+SERVICES: dict[str, str] = {
+    "sim_bridge": "services.sim_bridge",
+}
 
 
 def _cmd_up(args: argparse.Namespace) -> int:
@@ -149,8 +151,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         known = ", ".join(sorted(SERVICES)) or "none yet"
         print(f"limitrace run: unknown service {args.service!r}; known: {known}", file=sys.stderr)
         return 2
-    module, _, func = target.partition(":")
-    service_main: Callable[[Sequence[str]], int] = getattr(importlib.import_module(module), func)
+    service_main: Callable[[Sequence[str]], int] = importlib.import_module(target).main
     return service_main(args.service_args)
 
 

@@ -17,3 +17,8 @@ class Bus(Protocol):
     def query(self, key: str, payload: bytes, timeout: float) -> bytes | None:
         """The first reply's payload, or None if no queryable answered in time."""
         ...
+
+    def set_rate(self, rate: float) -> bool:
+        """Run the bus clock at ``rate`` × wall time (the simulator's clock only);
+        False where the bus has no such clock."""
+        ...

@@ -85,6 +85,10 @@ class LocalBus:
             node.log.warning("query on %s failed: %s", q.topic, exc)
             return None
 
+    def set_rate(self, rate: float) -> bool:
+        """LocalBus runs as fast as it can; a rate does not apply."""
+        return False
+
     # ---- hosting ----------------------------------------------------------------------
     def add(self, node: Node) -> Node:
         """Bind ``node`` and schedule its timers from the current time."""

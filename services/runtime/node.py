@@ -196,6 +196,10 @@ class Node:
             self._drops.warning(f"reply:{name}", f"bad reply on {name}: {exc}")
             return None
 
+    def set_clock_rate(self, rate: float) -> bool:
+        """Ask the bus to run its clock at ``rate`` (the simulator's); False if it cannot."""
+        return self._bus_required().set_rate(rate)
+
     def request_stop(self) -> None:
         """Ask the hosting bus to stop this node after the current handler."""
         self.stop_requested = True

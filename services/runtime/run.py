@@ -31,7 +31,9 @@ def add_fleet_args(parser: argparse.ArgumentParser) -> None:
         help="Zenoh endpoints, comma separated (env LIMITRACE_ZENOH_CONNECT; "
         "default tcp/127.0.0.1:7447)",
     )
-    g.add_argument("--mode", default=None, choices=["client", "peer"], help="Zenoh mode")
+    g.add_argument(
+        "--zenoh-mode", default=None, choices=["client", "peer"], help="Zenoh mode (default client)"
+    )
     g.add_argument(
         "--instance",
         default=os.environ.get("LIMITRACE_INSTANCE"),
@@ -49,7 +51,7 @@ def setup_logging(level: str) -> None:
 
 def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
     connect = tuple(e.strip() for e in (args.connect or "").split(",") if e.strip())
-    return ZenohSettings.from_env(connect=connect, mode=args.mode)
+    return ZenohSettings.from_env(connect=connect, mode=args.zenoh_mode)
 
 
 def run_node(

@@ -200,6 +200,14 @@ class ZenohBus:
             log.warning("query %s answered with an error: %s", key_expr, _err_text(reply))
         return None
 
+    def set_rate(self, rate: float) -> bool:
+        """Set the rate of a scaled wall clock (``clock="wall"``); False on a sim clock."""
+        if isinstance(self.clock, ScaledWallClock):
+            self.clock.set_rate(rate)
+            self._wake.set()
+            return True
+        return False
+
     # ---- hosting ------------------------------------------------------------------------
     def run(self, node: Node, stop: threading.Event) -> None:
         """Bind ``node``, serve it until ``stop`` is set, then undeclare everything."""

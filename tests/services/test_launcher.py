@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 import signal
 import subprocess
 import sys
@@ -40,6 +41,9 @@ def test_the_shipped_compose_file_is_runnable(repo_root: Path) -> None:
             args = parser.parse_args(list(cmd[1:]))
             if args.command == "run":
                 assert args.service in SERVICES, f"{spec.name}: no service {args.service!r}"
+                importlib.import_module(SERVICES[args.service]).parser().parse_args(
+                    args.service_args
+                )
         env = local_environment(spec, fleet, {})
         assert "router" not in env["LIMITRACE_ZENOH_CONNECT"]
 
