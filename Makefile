@@ -36,6 +36,7 @@ format: setup
 
 bench: setup
 	$(PY) benchmarks/bus_latency.py
+	$(PY) benchmarks/sim_speed.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache

@@ -33,3 +33,14 @@ services:
     x-limitrace:
       role: router   # `limitrace up` embeds this router instead of running the image
       port: 7447
+
+  sim_bridge:
+    <<: *service
+    command: ["limitrace", "run", "sim_bridge", "--rate", "${LIMITRACE_SIM_RATE:-1.0}",
+              "--track", "${LIMITRACE_TRACK:-yas_north}"]
+    healthcheck:
+      test: ["CMD", "limitrace", "health", "sim_bridge"]
+      interval: 5s
+      timeout: 4s
+      retries: 3
+      start_period: 10s

@@ -1,0 +1,229 @@
+"""sim_bridge: the simulator as a fleet service (S8.3; DESIGN §1).
+
+Steps the physics in step with its own bus clock (simulated time that runs at ``--rate`` ×
+wall time in the fleet, exact instants on LocalBus) and publishes what the car's sensors
+measure, ``sim/clock``, ``sim/ground_truth`` and ``sim/episode``. Consumes
+``control/command``; answers ``sim/track`` and ``sim/control``. In ``loop`` mode (the
+default) a new seeded scenario starts when an episode ends.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any, Literal
+
+import numpy as np
+
+from racing.sim.scenario import ScenarioSettings, generate_scenario, practice
+from racing.sim.sensors import SensorSettings
+from racing.sim.simulator import SimSettings, Simulator
+from racing.track import Track, load_track
+from schemas import (
+    Clock,
+    ControlCommand,
+    EpisodeStatus,
+    SimCommand,
+    SimControlReply,
+    SimControlRequest,
+    TrackGeometry,
+    TrackRequest,
+)
+
+from .runtime import Node, add_fleet_args, run_node, setup_logging
+from .settings import add_settings_args, settings_from_args
+
+__all__ = ["SimBridge", "SimBridgeSettings", "main", "parser", "track_geometry"]
+
+
+@dataclass(frozen=True)
+class SimBridgeSettings:
+    track: str = "yas_north"  # circuit name or track file
+    mode: Literal["loop", "practice", "idle"] = "loop"  # scenario loop, free practice, or wait
+    scenario_seed: int = 0  # seed of the first scenario; the loop counts up from it
+    rate: float = 1.0  # [-] simulated seconds per wall second
+    tick_hz: float = 200.0  # [Hz] stepping timer; each tick integrates up to the bus time
+    clock_hz: float = 100.0  # [Hz] sim/clock publication
+    truth_hz: float = 50.0  # [Hz] sim/ground_truth publication
+    episode_hz: float = 2.0  # [Hz] sim/episode publication (and at every change)
+    pause_s: float = 1.5  # [s] between two episodes of the loop
+    point_clouds: bool = True  # publish LiDAR and radar point clouds
+    n_opponents: int = -1  # [-] opponents per scenario; -1: the generator's 2–4
+
+    def __post_init__(self) -> None:
+        if not self.rate > 0:
+            raise ValueError(f"rate must be > 0, got {self.rate}")
+        for name in ("tick_hz", "clock_hz", "truth_hz", "episode_hz"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0")
+
+
+def track_geometry(track: Track) -> TrackGeometry:
+    return TrackGeometry(
+        name=track.name,
+        length=track.L,
+        s=np.asarray(track.s),
+        x=np.asarray(track.x),
+        y=np.asarray(track.y),
+        psi=np.asarray(track.psi),
+        kappa=np.asarray(track.kappa),
+        w_left=np.asarray(track.w_left),
+        w_right=np.asarray(track.w_right),
+    )
+
+
+class SimBridge(Node):
+    name = "sim_bridge"
+
+    def __init__(self, settings: SimBridgeSettings, **kw: Any) -> None:
+        super().__init__(**kw)
+        self.settings = st = settings
+        self.track = load_track(st.track)
+        self.sim = Simulator(
+            self.track, SimSettings(sensors=SensorSettings(point_clouds=st.point_clouds))
+        )
+        self.seed = st.scenario_seed
+        self.rate = st.rate  # current clock rate; 0 while paused
+        self.mode = st.mode
+        self._next_episode: float | None = 0.0 if st.mode != "idle" else None
+        self._last_status = self.sim.status
+        self.out = {
+            name: self.publisher(name) for name in ("sim/clock", "sim/ground_truth", "sim/episode")
+        }
+        self.subscribe("control/command", self.on_command)
+        self.queryable("sim/track", self.on_track)
+        self.queryable("sim/control", self.on_control)
+        self.timer(st.tick_hz, self.tick, main=True)
+        self.timer(st.clock_hz, self.publish_clock)
+        self.timer(st.truth_hz, self.publish_truth)
+        self.timer(st.episode_hz, self.publish_episode)
+
+    def on_start(self) -> None:
+        self.set_clock_rate(self.settings.rate)
+
+    # ---- inputs ------------------------------------------------------------------------------
+    def on_command(self, msg: ControlCommand) -> None:
+        try:
+            self.sim.set_command(msg.a_x, msg.delta)
+        except ValueError as exc:
+            self.log.warning("ignored command: %s", exc)
+
+    def on_track(self, req: TrackRequest) -> TrackGeometry:
+        if req.name and req.name != self.track.name:
+            return track_geometry(load_track(req.name))
+        return track_geometry(self.track)
+
+    def on_control(self, req: SimControlRequest) -> SimControlReply:
+        cmd, sim = req.command, self.sim
+        try:
+            if cmd in (SimCommand.reset, SimCommand.practice):
+                if req.track and req.track != self.track.name:
+                    self.track = load_track(req.track)
+                    self.sim = sim = Simulator(self.track, self.sim.settings)
+                self.mode = "practice" if cmd == SimCommand.practice else "loop"
+                if req.seed is not None:
+                    self.seed = req.seed
+                self._start_episode(req.n_opponents)
+                return SimControlReply(
+                    ok=True, message=f"{self.mode} seed {self.seed}", episode_id=sim.episode_id
+                )
+            if cmd == SimCommand.start:
+                self.mode = "loop" if self.mode == "idle" else self.mode
+                self._next_episode = self.now()
+                return SimControlReply(ok=True, message=f"{self.mode} starts")
+            if cmd == SimCommand.stop:
+                sim.stop("stopped by sim/control")
+                self.mode, self._next_episode = "idle", None
+                self.publish_episode()
+                return SimControlReply(ok=True, message="stopped", episode_id=sim.episode_id)
+            if cmd in (SimCommand.pause, SimCommand.resume, SimCommand.set_rate):
+                rate = 0.0 if cmd == SimCommand.pause else (req.rate or self.settings.rate)
+                if cmd == SimCommand.set_rate and not (req.rate and req.rate > 0):
+                    return SimControlReply(ok=False, message="set_rate needs rate > 0")
+                if not self.set_clock_rate(rate):
+                    return SimControlReply(ok=False, message="this bus has no adjustable clock")
+                self.rate = rate
+                self.publish_clock()
+                return SimControlReply(ok=True, message=f"rate {rate:g}")
+            if cmd == SimCommand.inject_fault:
+                if req.fault is None:
+                    return SimControlReply(ok=False, message="inject_fault needs a fault")
+                sim.inject(req.fault)
+                return SimControlReply(ok=True, message=f"{req.fault.kind} on {req.fault.sensor}")
+            if cmd == SimCommand.clear_faults:
+                sim.clear_faults()
+                return SimControlReply(ok=True, message="faults cleared")
+        except (ValueError, LookupError, RuntimeError) as exc:
+            return SimControlReply(ok=False, message=str(exc))
+        return SimControlReply(ok=False, message=f"unknown command {cmd}")
+
+    # ---- the loop ------------------------------------------------------------------------------
+    def _start_episode(self, n_opponents: int | None = None) -> None:
+        n = n_opponents if n_opponents is not None else self.settings.n_opponents
+        if self.mode == "practice":
+            scenario = practice(self.track, seed=self.seed)
+        else:
+            scenario = generate_scenario(
+                self.seed, self.track, ScenarioSettings(), n_opponents=None if n < 0 else n
+            )
+        self.sim.reset(scenario)
+        self.log.info(
+            "episode %d: %s seed %d on %s, %d opponents, mu %.2f",
+            self.sim.episode_id,
+            scenario.kind,
+            scenario.seed,
+            self.track.name,
+            len(scenario.opponents),
+            scenario.mu,
+        )
+        self._next_episode = None
+        self.publish_episode()
+
+    def tick(self) -> None:
+        sim, t_bus = self.sim, self.now()
+        if self._next_episode is not None and t_bus >= self._next_episode:
+            self._start_episode()
+        dt = sim.vehicle.dt
+        steps = 0
+        max_steps = math.ceil(0.1 / dt)  # catch up at most 0.1 s per tick
+        while sim.t + 0.5 * dt <= t_bus and steps < max_steps:
+            for name, msg in sim.step():
+                self.publisher(name).put(msg, stamp=sim.t)
+            steps += 1
+        if sim.status != self._last_status:
+            self._last_status = sim.status
+            self.publish_episode()
+            if sim.done:
+                self.log.info(
+                    "episode %d ended: %s (%s)", sim.episode_id, sim.status.value, sim.reason
+                )
+                if self.mode != "idle":
+                    self.seed += 1
+                    self._next_episode = sim.t + self.settings.pause_s
+
+    def publish_clock(self) -> None:
+        self.out["sim/clock"].put(Clock(rate=self.rate, running=self.rate > 0), stamp=self.sim.t)
+
+    def publish_truth(self) -> None:
+        self.out["sim/ground_truth"].put(self.sim.ground_truth(), stamp=self.sim.t)
+
+    def publish_episode(self) -> None:
+        if self.sim.status != EpisodeStatus.idle:
+            self.out["sim/episode"].put(self.sim.episode(), stamp=self.sim.t)
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="limitrace run sim_bridge", description=__doc__)
+    add_settings_args(p, SimBridgeSettings)
+    add_fleet_args(p)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    setup_logging(args.log_level)
+    settings = settings_from_args(SimBridgeSettings, args)
+    node = SimBridge(settings, car=args.car, instance=args.instance, seed=args.seed)
+    return run_node(node, args, clock="wall", rate=settings.rate)

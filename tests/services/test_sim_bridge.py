@@ -1,0 +1,143 @@
+"""sim_bridge over real Zenoh: its topics and their rates, sim/track, sim/control."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+from collections import defaultdict
+from typing import Any
+
+import pytest
+
+from schemas import (
+    Episode,
+    GroundTruth,
+    SimCommand,
+    SimControlReply,
+    SimControlRequest,
+    TrackGeometry,
+    TrackRequest,
+    decode,
+    encode,
+    key,
+    topic,
+)
+from services.runtime import LocalBus
+from services.sim_bridge import SimBridge, SimBridgeSettings
+
+from .runtime.test_zenoh_bus import alive, wait_for
+
+RATES = {  # [Hz] in simulated time
+    "sensors/imu": 200,
+    "sensors/gnss": 20,
+    "sensors/gnss_heading": 20,
+    "sensors/lidar_pose": 10,
+    "sensors/wheels": 100,
+    "sensors/optical_speed": 100,
+    "sensors/tires": 10,
+    "sensors/lidar": 10,
+    "sensors/radar": 20,
+    "sim/clock": 100,
+    "sim/ground_truth": 50,
+}
+
+
+def query(session: Any, name: str, req: Any, timeout: float = 5.0) -> Any:
+    for reply in session.get(key(name), payload=encode(req), timeout=timeout):
+        if reply.ok is not None:
+            return decode(bytes(reply.ok.payload.to_bytes()), topic(name).reply)
+    raise AssertionError(f"no reply on {name}")
+
+
+@pytest.mark.fleet
+def test_sim_bridge_topics_rates_and_control(router_endpoint: str, client_session: Any) -> None:
+    stamps: dict[str, list[float]] = defaultdict(list)
+    episodes: list[Episode] = []
+    lock = threading.Lock()
+
+    def on(name: str) -> Any:
+        cls = topic(name).message
+
+        def cb(sample: Any) -> None:
+            msg = decode(bytes(sample.payload.to_bytes()), cls)
+            with lock:
+                stamps[name].append(getattr(msg, "t_meas", msg.header.stamp))
+                if isinstance(msg, Episode):
+                    episodes.append(msg)
+
+        return cb
+
+    subs = [client_session.declare_subscriber(key(n), on(n)) for n in [*RATES, "sim/episode"]]
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "services",
+            "run",
+            "sim_bridge",
+            "--connect",
+            router_endpoint,
+            "--scenario-seed",
+            "5",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        wait_for(lambda: alive(client_session, "sim_bridge"), 30, "sim_bridge's token")
+        wait_for(lambda: len(stamps["sim/clock"]) > 300, 30, "3 s of sim/clock")
+        with lock:
+            t_hi = max(stamps["sim/clock"]) - 0.5
+            t_lo = t_hi - 2.0
+            for name, hz in RATES.items():
+                n = sum(t_lo <= t < t_hi for t in stamps[name])
+                assert abs(n / 2.0 - hz) <= 0.1 * hz + 1, f"{name}: {n / 2.0} Hz, expected {hz}"
+        geo = query(client_session, "sim/track", TrackRequest())
+        assert isinstance(geo, TrackGeometry) and geo.name == "yas_north"
+        assert geo.length == pytest.approx(3002, rel=0.005) and geo.x.shape == geo.w_left.shape
+        first = episodes[-1].episode_id
+        reply = query(
+            client_session, "sim/control", SimControlRequest(command=SimCommand.reset, seed=42)
+        )
+        assert isinstance(reply, SimControlReply) and reply.ok, reply
+        wait_for(lambda: episodes and episodes[-1].seed == 42, 10, "the episode of seed 42")
+        assert episodes[-1].episode_id == first + 1 and episodes[-1].status == "running"
+        bad = query(
+            client_session, "sim/control", SimControlRequest(command=SimCommand.inject_fault)
+        )
+        assert not bad.ok and "needs a fault" in bad.message
+    finally:
+        for s in subs:
+            s.undeclare()
+        proc.send_signal(signal.SIGTERM)
+        out, _ = proc.communicate(timeout=15)
+    assert proc.returncode == 0, out
+
+
+def test_sim_bridge_on_local_bus_loops_scenarios() -> None:
+    bus = LocalBus()
+    node = bus.add(SimBridge(SimBridgeSettings(point_clouds=False, pause_s=0.5)))
+    seen: list[Episode] = []
+    truth: list[GroundTruth] = []
+    from services.tools import Echo
+
+    sink = Echo([])
+    sink.subscribe("sim/episode", seen.append)
+    sink.subscribe("sim/ground_truth", truth.append)
+    bus.add(sink)
+    bus.run_until(22.0)  # no controller: the car brakes, the 20 s episode ends, the next starts
+    ids = sorted({e.episode_id for e in seen})
+    assert ids[:2] == [1, 2]
+    ended = [e for e in seen if e.episode_id == 1 and e.status != "running"]
+    assert ended and ended[-1].metrics["command_timeouts"] == 1  # it braked, then it ended
+    assert ended[-1].status in ("success", "collision")  # a braking car may be rear-ended
+    assert 2 <= len(truth[-1].opponents) <= 4
+    assert node.seed == node.sim.episode_id - 1  # one seed per episode, counting up
+
+
+def test_sim_bridge_settings_are_validated() -> None:
+    with pytest.raises(ValueError, match="rate must be > 0"):
+        SimBridgeSettings(rate=0.0)
