@@ -3,18 +3,20 @@
 from __future__ import annotations
 
 from enum import StrEnum
-from typing import Literal
+from typing import Literal, get_args
 
 from pydantic import Field
 
 from .base import Message, NDArray, Struct
 
 __all__ = [
+    "SENSOR_NAMES",
     "Clock",
     "Episode",
     "EpisodeStatus",
     "GroundTruth",
     "SensorFault",
+    "SensorName",
     "SimCommand",
     "SimControlReply",
     "SimControlRequest",
@@ -114,20 +116,26 @@ class TrackRequest(Message):
     name: str = ""  # empty for the track being driven
 
 
+SensorName = Literal[
+    "imu",
+    "gnss",
+    "gnss_heading",
+    "lidar_pose",
+    "lidar",
+    "radar",
+    "wheels",
+    "optical_speed",
+    "tires",
+]
+"""The sensors of the car; each publishes on ``sensors/{name}``."""
+
+SENSOR_NAMES: tuple[str, ...] = get_args(SensorName)
+
+
 class SensorFault(Struct):
     """A fault on one sensor, in a scenario or injected at run time (S9)."""
 
-    sensor: Literal[
-        "imu",
-        "gnss",
-        "gnss_heading",
-        "lidar_pose",
-        "lidar",
-        "radar",
-        "wheels",
-        "optical_speed",
-        "tires",
-    ]
+    sensor: SensorName
     kind: Literal["dropout", "bias", "delay", "outlier", "noise"]
     start: float = 0.0  # [s] episode time at which the fault starts
     duration: float = float("inf")  # [s]

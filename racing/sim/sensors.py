@@ -36,6 +36,7 @@ from schemas import (
     TireTemperatures,
     WheelSpeeds,
 )
+from schemas.sim import SENSOR_NAMES
 
 __all__ = [
     "SENSOR_NAMES",
@@ -50,18 +51,6 @@ __all__ = [
 ]
 
 G = 9.81  # [m/s²]
-
-SENSOR_NAMES = (
-    "imu",
-    "gnss",
-    "gnss_heading",
-    "lidar_pose",
-    "lidar",
-    "radar",
-    "wheels",
-    "optical_speed",
-    "tires",
-)
 
 
 class BoxTruth(NamedTuple):
