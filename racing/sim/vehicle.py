@@ -176,6 +176,11 @@ class VehicleParams:
     delta_rate_max: float = 0.7  # [rad/s] road-wheel angle rate limit
     tau_delta: float = 0.05  # [s] first-order lag of the steering actuator
     delay_steps: int = 8  # [steps] pure delay on both commands (20 ms at 400 Hz)
+    abs_slip: float = 0.12  # [-] brake slip above which a wheel's brake torque is released (ABS)
+    tc_slip: float = 0.15  # [-] drive slip above which the drive torque is cut (traction control)
+    slip_ctrl_release: float = 30.0  # [1/s] how fast ABS/TC cut torque while a wheel slips
+    slip_ctrl_recover: float = 8.0  # [1/s] how fast they give it back
+    slip_ctrl: bool = True  # brake-by-wire ABS and traction control on
     # --- integration ---
     dt: float = 0.0025  # [s] physics step (400 Hz)
 
@@ -481,6 +486,8 @@ class Vehicle:
         self._buf_a = [0.0] * self._n_delay
         self._buf_d = [float(delta)] * self._n_delay
         self._buf_i = 0
+        self._k_brake = [1.0, 1.0, 1.0, 1.0]  # ABS modulation per wheel
+        self._k_drive = 1.0  # traction-control modulation of the rear-axle torque
         self.t = float(t)
 
     # ------------------------------------------------------------------ dynamics
@@ -538,6 +545,7 @@ class Vehicle:
         w_rear = 0.5 * (w2 + w3)
         P_wheel = p.eta_drive * p.P_max
         Td_app = P_wheel / w_rear if w_rear > 0.0 and Td * w_rear > P_wheel else Td
+        Td_app *= self._k_drive
         T_lsd = p.k_lsd * (w3 - w2)
         T_wheel = (0.0, 0.0, 0.5 * Td_app + T_lsd, 0.5 * Td_app - T_lsd)
         # 5. quasi-static loads from the lagged accelerations
@@ -622,12 +630,24 @@ class Vehicle:
             q_in = q_slip * P_slip + q_roll_rr * F_z * avx
             T_new = T_i + k_th * (q_in - h_cool * (T_i - T_amb))
             o_sx.append(s_x)
+            if p.slip_ctrl:  # ABS: release a wheel's brake while it locks, give it back after
+                kb = self._k_brake[i]
+                if s_x < -p.abs_slip and vx > 3.0:
+                    kb = max(kb - p.slip_ctrl_release * dt, 0.05)
+                else:
+                    kb = min(kb + p.slip_ctrl_recover * dt, 1.0)
+                self._k_brake[i] = kb
             o_al.append(alpha)
             o_fz.append(F_z)
             o_fx.append(Fxw)
             o_fy.append(Fyw)
             o_T.append(T_new)
             o_mu.append(mu_i)
+        if p.slip_ctrl:  # traction control on the driven rear axle
+            if max(o_sx[2], o_sx[3]) > p.tc_slip and vx > 1.0:
+                self._k_drive = max(self._k_drive - p.slip_ctrl_release * dt, 0.05)
+            else:
+                self._k_drive = min(self._k_drive + p.slip_ctrl_recover * dt, 1.0)
         # 7. body: semi-implicit Euler (velocities first, then pose with the new velocities)
         m = p.m
         a_x = SFx / m
@@ -652,7 +672,7 @@ class Vehicle:
             c_k = dt * R * k_sec / den_x
             I_eff = Iw[i] + c_k * R
             w_new = w + (dt * (T_wheel[i] - R * Fxw) + c_k * (vxw_new - vxw)) / I_eff
-            dw_f = dt * (Tb * brake_share[i] + rr_R * F_z) / I_eff
+            dw_f = dt * (Tb * brake_share[i] * self._k_brake[i] + rr_R * F_z) / I_eff
             if w_new > dw_f:
                 w_new -= dw_f
             elif w_new < -dw_f:
