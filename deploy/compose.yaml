@@ -44,3 +44,21 @@ services:
       timeout: 4s
       retries: 3
       start_period: 10s
+
+  controller:
+    <<: *service
+    # Until the localizer and the planner are in the fleet, the controller follows the
+    # racing line from the simulator's ground truth.
+    command: ["limitrace", "run", "controller", "--controller", "${LIMITRACE_CONTROLLER:-cilqr}",
+              "--reference", "raceline", "--state-source", "ground_truth"]
+    depends_on:
+      router:
+        condition: service_started
+      sim_bridge:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "limitrace", "health", "controller"]
+      interval: 5s
+      timeout: 4s
+      retries: 3
+      start_period: 20s

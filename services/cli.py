@@ -19,6 +19,7 @@ DEFAULT_COMPOSE = REPO / "deploy" / "compose.yaml"
 #: fleet services: name → module; each has ``parser()`` for its options and ``main(argv) -> int``
 SERVICES: dict[str, str] = {
     "sim_bridge": "services.sim_bridge",
+    "controller": "services.controller",
 }
 
 
@@ -222,6 +223,12 @@ def _cmd_bench_bus(args: argparse.Namespace) -> int:
     return bench_main(args)
 
 
+def _cmd_bench_lap(args: argparse.Namespace) -> int:
+    from .bench_lap import main as bench_main
+
+    return bench_main(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .runtime import add_fleet_args
 
@@ -326,6 +333,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bus_args(bb)
     bb.set_defaults(func=_cmd_bench_bus)
+    from .bench_lap import add_arguments as lap_args
+
+    bl = bes.add_parser(
+        "lap",
+        help="flying laps with the controller in the loop (LocalBus)",
+        description="Flying laps of a circuit: sim_bridge in practice and the "
+        "controller tracking the racing line from ground-truth state.",
+    )
+    lap_args(bl)
+    bl.set_defaults(func=_cmd_bench_lap)
     return p
 
 

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -22,15 +23,38 @@ from racing.world_model.envelope import Envelope
 
 from .base import ControlProblem
 
-__all__ = ["Path", "Projection", "ReferenceSettings", "build_problem"]
+__all__ = ["LineLike", "Path", "Projection", "ReferenceSettings", "build_problem", "line_points"]
 
 FloatArray = npt.NDArray[np.float64]
+
+
+class LineLike(Protocol):
+    """A closed line with speeds (a :class:`racing.planning.raceline.RacingLine`), (N,) each."""
+
+    x: FloatArray
+    y: FloatArray
+    psi: FloatArray
+    v: FloatArray
+    a_x: FloatArray
+    kappa: FloatArray
+    s_center: FloatArray
+    l: FloatArray  # noqa: E741
+
+
+def line_points(line: LineLike) -> FloatArray:
+    """(N, 9) trajectory rows ``t, x, y, psi, v, a_x, kappa, s, l`` of a line, t from its speeds."""
+    seg = np.hypot(np.diff(line.x), np.diff(line.y))
+    v = np.maximum(np.asarray(line.v, dtype=np.float64), 0.1)
+    t = np.concatenate(([0.0], np.cumsum(seg / (0.5 * (v[1:] + v[:-1])))))
+    return np.column_stack(
+        (t, line.x, line.y, line.psi, line.v, line.a_x, line.kappa, line.s_center, line.l)
+    )
 
 
 @dataclass(frozen=True)
 class ReferenceSettings:
     half_width: float = 0.95  # [m] half the car's width
-    margin: float = 0.3  # [m] extra distance kept from each edge
+    margin: float = 0.0  # [m] extra distance kept from each edge (the line keeps its own)
     v_floor: float = 1.0  # [m/s] the reference advances at least this fast
     window: int = 60  # [-] path points searched around the last projection
 
