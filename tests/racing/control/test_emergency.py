@@ -4,35 +4,22 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 
 from racing.control.emergency import EmergencyStop
-from racing.world_model.envelope import Envelope, EnvelopeGrid
 
-
-def envelope() -> Envelope:
-    v = np.array([0.0, 80.0])
-    return Envelope(
-        EnvelopeGrid(
-            v,
-            np.array([10.0, 5.0]),
-            np.array([20.0, 30.0]),
-            np.array([15.0, 25.0]),
-            np.array([2.0, 2.0]),
-        )
-    )
+from .envelopes import linear_envelope
 
 
 def test_brakes_at_the_limit_straight_ahead() -> None:
     e = EmergencyStop()
-    a_x, delta = e.command(psi=0.3, vx=40.0, r=0.0, a_y=0.0, envelope=envelope())
+    a_x, delta = e.command(psi=0.3, vx=40.0, r=0.0, a_y=0.0, envelope=linear_envelope())
     assert a_x == pytest.approx(-0.9 * 25.0)  # margin × a_x,dec(40) with no lateral use
     assert delta == pytest.approx(0.0)
 
 
 def test_less_braking_while_turning_and_heading_is_held() -> None:
-    env = envelope()
+    env = linear_envelope()
     e = EmergencyStop()
     e.command(psi=0.0, vx=40.0, r=0.0, a_y=0.0, envelope=env)  # the stop begins at ψ = 0
     a_x, delta = e.command(psi=0.1, vx=40.0, r=0.0, a_y=15.0, envelope=env)
@@ -45,10 +32,13 @@ def test_less_braking_while_turning_and_heading_is_held() -> None:
 def test_follows_a_path_heading_when_given() -> None:
     e = EmergencyStop()
     _, delta = e.command(
-        psi=0.0, vx=30.0, r=0.3, a_y=9.0, envelope=envelope(), psi_path=0.0, kappa_path=0.01
+        psi=0.0, vx=30.0, r=0.3, a_y=9.0, envelope=linear_envelope(), psi_path=0.0, kappa_path=0.01
     )
     assert delta == pytest.approx(math.atan(0.03) - 0.12 * (0.3 - 0.3), abs=1e-9)
 
 
 def test_standstill_holds_the_brake() -> None:
-    assert EmergencyStop().command(psi=0, vx=0.1, r=0, a_y=0, envelope=envelope()) == (-3.0, 0.0)
+    assert EmergencyStop().command(psi=0, vx=0.1, r=0, a_y=0, envelope=linear_envelope()) == (
+        -3.0,
+        0.0,
+    )

@@ -9,7 +9,8 @@ import pytest
 
 from racing.control.reference import Path, ReferenceSettings, build_problem
 from racing.track import Track
-from racing.world_model.envelope import Envelope, EnvelopeGrid
+
+from .envelopes import linear_envelope
 
 MARGIN = ReferenceSettings(margin=0.3)  # known answers below: 0.95 + 0.3 = 1.25 m
 
@@ -22,19 +23,6 @@ def ring(radius: float = 100.0, width: float = 12.0) -> Track:
         np.full(400, width / 2),
         np.full(400, width / 2),
         name="ring",
-    )
-
-
-def envelope() -> Envelope:
-    v = np.array([0.0, 80.0])
-    return Envelope(
-        EnvelopeGrid(
-            v,
-            np.array([10.0, 5.0]),
-            np.array([20.0, 30.0]),
-            np.array([15.0, 25.0]),
-            np.array([2.0, 2.0]),
-        )
     )
 
 
@@ -75,7 +63,7 @@ def test_problem_reference_advances_with_the_path_speed() -> None:
     path = Path.from_points(centerline_points(tr, 20.0), track_length=tr.L, closed=True)
     x0 = np.array([100.0, 0.0, math.pi / 2, 20.0, 0.0, 0.2])
     prob, proj = build_problem(
-        path, tr, x0, np.zeros(2), envelope(), H=10, dt=0.1, wheelbase=3.0, settings=MARGIN
+        path, tr, x0, np.zeros(2), linear_envelope(), H=10, dt=0.1, wheelbase=3.0, settings=MARGIN
     )
     step = np.hypot(np.diff(prob.x_ref[:, 0]), np.diff(prob.x_ref[:, 1]))
     assert np.allclose(step, 2.0, atol=0.01)  # 20 m/s × 0.1 s
@@ -96,7 +84,7 @@ def test_an_offset_path_shrinks_the_bounds_on_its_side_and_open_paths_end() -> N
     path = Path.from_points(pts, track_length=tr.L)
     x0 = np.array([pts[0, 1], pts[0, 2], pts[0, 3], 10.0, 0.0, 0.0])
     prob, proj = build_problem(
-        path, tr, x0, np.zeros(2), envelope(), H=30, dt=0.2, wheelbase=3.0, settings=MARGIN
+        path, tr, x0, np.zeros(2), linear_envelope(), H=30, dt=0.2, wheelbase=3.0, settings=MARGIN
     )
     assert prob.road[0, 2] == pytest.approx(6.0 - 2.0 - 1.25, abs=1e-2)
     assert prob.road[0, 3] == pytest.approx(-(6.0 + 2.0 - 1.25), abs=1e-2)
