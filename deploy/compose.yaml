@@ -45,16 +45,31 @@ services:
       retries: 3
       start_period: 10s
 
-  controller:
+  localizer:
     <<: *service
-    # Until the localizer and the planner are in the fleet, the controller follows the
-    # racing line from the simulator's ground truth.
-    command: ["limitrace", "run", "controller", "--controller", "${LIMITRACE_CONTROLLER:-cilqr}",
-              "--reference", "raceline", "--state-source", "ground_truth"]
+    command: ["limitrace", "run", "localizer"]
     depends_on:
       router:
         condition: service_started
       sim_bridge:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "limitrace", "health", "localizer"]
+      interval: 5s
+      timeout: 4s
+      retries: 3
+      start_period: 10s
+
+  controller:
+    <<: *service
+    # Until the planner is in the fleet, the controller follows the racing line, on the
+    # localizer's estimate.
+    command: ["limitrace", "run", "controller", "--controller", "${LIMITRACE_CONTROLLER:-cilqr}",
+              "--reference", "raceline", "--state-source", "estimate"]
+    depends_on:
+      router:
+        condition: service_started
+      localizer:
         condition: service_healthy
     healthcheck:
       test: ["CMD", "limitrace", "health", "controller"]

@@ -19,6 +19,7 @@ DEFAULT_COMPOSE = REPO / "deploy" / "compose.yaml"
 #: fleet services: name → module; each has ``parser()`` for its options and ``main(argv) -> int``
 SERVICES: dict[str, str] = {
     "sim_bridge": "services.sim_bridge",
+    "localizer": "services.localizer",
     "controller": "services.controller",
 }
 
@@ -229,6 +230,12 @@ def _cmd_bench_lap(args: argparse.Namespace) -> int:
     return bench_main(args)
 
 
+def _cmd_bench_localization(args: argparse.Namespace) -> int:
+    from .bench_localization import main as bench_main
+
+    return bench_main(args)
+
+
 def build_parser() -> argparse.ArgumentParser:
     from .runtime import add_fleet_args
 
@@ -343,6 +350,16 @@ def build_parser() -> argparse.ArgumentParser:
     )
     lap_args(bl)
     bl.set_defaults(func=_cmd_bench_lap)
+    from .bench_localization import add_arguments as loc_args
+
+    bz = bes.add_parser(
+        "localization",
+        help="localizer accuracy and update time on laps at the limit (LocalBus)",
+        description="The localizer against ground truth on laps at the limit, with the "
+        "simulator's sensor noise and delays; delay sensitivity and robustness runs.",
+    )
+    loc_args(bz)
+    bz.set_defaults(func=_cmd_bench_localization)
     return p
 
 

@@ -1,0 +1,109 @@
+"""localizer: ego-state estimation from the car's sensors (S2.1–S2.4; DESIGN §1).
+
+Reads ``sensors/imu``, ``gnss``, ``gnss_heading``, ``lidar_pose``, ``wheels`` and
+``optical_speed``; publishes ``state/ego`` at the IMU rate (stamped with the IMU sample's
+time) and ``state/residuals`` at ``--residuals-hz`` for the safety monitor. Frenet s, l come
+from the ``sim/track`` queryable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import time
+from collections import deque
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from racing.estimation.eskf import EskfSettings
+from racing.estimation.localizer import Localizer, LocalizerSettings
+from schemas import Imu, TrackRequest
+
+from .controller import track_from_geometry
+from .runtime import Node, add_fleet_args, run_node, setup_logging
+from .settings import add_settings_args, settings_from_args
+
+__all__ = ["LocalizerNode", "LocalizerServiceSettings", "main", "parser"]
+
+
+@dataclass(frozen=True)
+class LocalizerServiceSettings:
+    residuals_hz: float = 50.0  # [Hz] state/residuals rate (the safety monitor's rate)
+    track_timeout_s: float = 0.5  # [s] wait per sim/track query (Frenet s, l)
+    keep_timings: int = 20000  # [-] update times kept for benchmarks
+
+    def __post_init__(self) -> None:
+        if not 1.0 <= self.residuals_hz <= 500.0:
+            raise ValueError(f"residuals_hz must be in [1, 500], got {self.residuals_hz}")
+
+
+class LocalizerNode(Node):
+    name = "localizer"
+
+    def __init__(
+        self, settings: LocalizerServiceSettings, loc: LocalizerSettings, **kw: Any
+    ) -> None:
+        super().__init__(**kw)
+        self.settings = settings
+        self.localizer = Localizer(loc)
+        self.update_ms: deque[float] = deque(maxlen=settings.keep_timings)
+        self._track_asked = False
+        self.ego_out = self.publisher("state/ego")
+        self.res_out = self.publisher("state/residuals")
+        self.subscribe("sensors/imu", self.on_imu)
+        # measurements are queued and fused as one ensemble at the next IMU sample (S2.3)
+        loc = self.localizer
+        self.subscribe("sensors/gnss", loc.on_gnss)
+        self.subscribe("sensors/gnss_heading", loc.on_gnss_heading)
+        self.subscribe("sensors/lidar_pose", loc.on_lidar_pose)
+        self.subscribe("sensors/wheels", loc.on_wheels)
+        self.subscribe("sensors/optical_speed", loc.on_optical)
+        self.timer(settings.residuals_hz, self.publish_residuals)
+
+    def _ensure_track(self) -> None:
+        if self.localizer.track is not None or self._track_asked:
+            return
+        self._track_asked = True  # one try per start; without it s, l stay 0
+        geo = self.query("sim/track", TrackRequest(), timeout=self.settings.track_timeout_s)
+        if geo is None:
+            self.log.warning("no answer on sim/track: publishing s = l = 0")
+            return
+        self.localizer.track = track_from_geometry(geo)
+
+    def on_imu(self, msg: Imu) -> None:
+        self._ensure_track()
+        t0 = time.perf_counter()
+        ready = self.localizer.on_imu(msg)
+        if not ready:
+            return
+        self.update_ms.append((time.perf_counter() - t0) * 1e3)
+        self.ego_out.put(self.localizer.ego_state(), stamp=msg.t_meas)
+
+    def publish_residuals(self) -> None:
+        self.res_out.put(self.localizer.residuals(self.now()))
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="limitrace run localizer", description=__doc__)
+    add_settings_args(p, LocalizerServiceSettings, title="service")
+    add_settings_args(p, LocalizerSettings, title="sensor models")
+    add_settings_args(p, EskfSettings, title="filter")
+    add_fleet_args(p)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    setup_logging(args.log_level)
+    loc = dataclasses.replace(
+        settings_from_args(LocalizerSettings, args), eskf=settings_from_args(EskfSettings, args)
+    )
+    node = LocalizerNode(
+        settings_from_args(LocalizerServiceSettings, args),
+        loc,
+        instance=args.instance,
+        car=args.car,
+        seed=args.seed,
+    )
+    return run_node(node, args)

@@ -1,0 +1,107 @@
+"""The localizer node: on LocalBus in closed loop, and over real Zenoh beside the sim."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+from typing import Any
+
+import numpy as np
+import pytest
+
+from schemas import EgoState, GroundTruth, Residuals, SensorFault, decode, key
+from services.bench_localization import errors, run, summarize
+from services.localizer import parser
+
+from .runtime.test_zenoh_bus import alive, wait_for
+
+
+def test_closed_loop_on_local_bus_stays_within_the_papers_bounds() -> None:
+    """The controller drives on the estimate; errors far inside the paper's bounds."""
+    r = run("test", duration_s=6.0)
+    m = summarize(r, flying=False)
+    assert m["crashed"] == 0.0 and m["samples"] > 900
+    assert m["e_lat_max_m"] < 0.3 and m["e_lon_max_m"] < 2.0
+    assert m["e_v_max_mps"] < 1.8 and m["e_yaw_max_rad"] < 0.06
+    assert m["e_v_median_mps"] < 0.1
+    names = {x[0] for x in r.residuals}
+    assert {"gnss_pos", "gnss_psi", "lidar_pos", "lidar_psi", "optical_v", "wheels_vx"} <= names
+
+
+def test_a_gnss_outage_and_multipath_stay_bounded() -> None:
+    faults = (
+        SensorFault(sensor="gnss", kind="dropout", start=2.0, duration=2.0),
+        SensorFault(sensor="gnss_heading", kind="dropout", start=2.0, duration=2.0),
+        SensorFault(
+            sensor="gnss", kind="outlier", start=4.5, duration=2.0, magnitude=15.0, probability=0.5
+        ),
+    )
+    r = run("faults", duration_s=7.0, faults=faults, state_source="ground_truth")
+    e = errors(r)
+    k = e["t"] > 1.0
+    assert np.abs(e["e_lat"][k]).max() < 0.3 and np.abs(e["e_lon"][k]).max() < 0.5
+    rejected = [x for x in r.residuals if x[0] == "gnss_pos" and not x[4]]
+    assert rejected, "the 15 m jumps were not gated"
+
+
+def test_cli_options() -> None:
+    args = parser().parse_args(["--residuals-hz", "20", "--huber-delta", "2.5", "--form", "full"])
+    assert args.residuals_hz == 20 and args.huber_delta == 2.5 and args.form == "full"
+
+
+@pytest.mark.fleet
+def test_localizer_over_zenoh_follows_the_car(router_endpoint: str, client_session: Any) -> None:
+    egos: list[EgoState] = []
+    truths: dict[float, GroundTruth] = {}
+    residuals: list[Residuals] = []
+    lock = threading.Lock()
+
+    def cb(cls: type, sink: Any) -> Any:
+        def f(sample: Any) -> None:
+            with lock:
+                sink(decode(bytes(sample.payload.to_bytes()), cls))
+
+        return f
+
+    subs = [
+        client_session.declare_subscriber(key("state/ego"), cb(EgoState, egos.append)),
+        client_session.declare_subscriber(
+            key("sim/ground_truth"),
+            cb(GroundTruth, lambda m: truths.__setitem__(round(m.header.stamp, 6), m)),
+        ),
+        client_session.declare_subscriber(key("state/residuals"), cb(Residuals, residuals.append)),
+    ]
+    common = ["--connect", router_endpoint]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, "-m", "services", "run", name, *common, *extra],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
+        for name, extra in (
+            ("sim_bridge", ["--scenario-seed", "3", "--truth-hz", "200"]),
+            ("localizer", []),
+        )
+    ]
+    try:
+        wait_for(lambda: alive(client_session, "localizer"), 30, "the localizer's token")
+        wait_for(lambda: sum(e.valid for e in egos) > 400, 40, "2 s of valid estimates")
+        with lock:
+            pairs = [(e, truths.get(round(e.header.stamp, 6))) for e in egos if e.valid]
+            pairs = [(e, g) for e, g in pairs if g is not None][-200:]
+            last_res = residuals[-1]
+        assert len(pairs) > 100
+        err = max(np.hypot(e.x - g.ego.x, e.y - g.ego.y) for e, g in pairs)
+        assert err < 0.3, f"position error {err:.2f} m"
+        assert last_res.availability.imu and last_res.availability.gnss
+        assert any(e.s > 0 for e, _ in pairs)  # Frenet from the sim/track queryable
+    finally:
+        for s in subs:
+            s.undeclare()
+        for p in procs:
+            p.send_signal(signal.SIGTERM)
+        outs = [p.communicate(timeout=15)[0] for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
