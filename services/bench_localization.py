@@ -237,7 +237,8 @@ def summarize(r: Run, *, flying: bool = True) -> dict[str, float]:
         "rejected": float(len(rej)),
         "discarded_late": float(r.discarded_late),
         "samples": float(k.sum()),
-        "lap_time_s": float(r.lap_times[1] - r.lap_times[0]) if len(r.lap_times) > 1 else math.nan,
+        "out_lap_s": float(r.lap_times[0]) if r.lap_times else math.nan,
+        "lap_time_s": float(np.mean(r.lap_times[1:])) if len(r.lap_times) > 1 else math.nan,
         "crashed": float(r.status not in ("running", "")),
     }
 

@@ -73,6 +73,7 @@ class EskfSettings:
     N_max: int = 100  # [-] history capacity (≥ T_hist × IMU rate)
     tau_max: float = 0.003  # [s] largest node–measurement time offset accepted
     budget: int = 8  # [-] node propagations + updates per IMU sample; the rest waits
+    catch_up_samples: int = 4  # [-] ... unless a delayed update would take longer to reach now
     huber_delta: float = 3.0  # [-] Huber threshold δ on the Mahalanobis norm
     gate: float = 30.0  # [-] Mahalanobis norm above which a measurement is rejected
     gate_release_s: float = 1.0  # [s] a channel rejected this long is accepted again
@@ -90,8 +91,11 @@ class EskfSettings:
             raise ValueError(f"EskfSettings: must be positive: {positive}")
         if self.N_max < 2:
             raise ValueError(f"EskfSettings: N_max must be ≥ 2, got {self.N_max}")
-        if self.budget < 2:
-            raise ValueError(f"EskfSettings: budget must be ≥ 2, got {self.budget}")
+        if self.budget < 2 or self.catch_up_samples < 1:
+            raise ValueError(
+                f"EskfSettings: budget must be ≥ 2 and catch_up_samples ≥ 1, got "
+                f"{self.budget}, {self.catch_up_samples}"
+            )
         if self.form not in ("sqrt", "full"):
             raise ValueError(f"EskfSettings: form must be 'sqrt' or 'full', got {self.form!r}")
         if self.gate <= self.huber_delta:
@@ -371,7 +375,10 @@ class Eskf:
         if self._next is not None and self._next >= len(self.history):
             self._next, self._reprop = len(self.history) - 1, False
         self._associate_pending()  # measurements stamped at the new node that came first
-        return self._catch_up(st.budget)
+        budget = st.budget
+        if self._next is not None:  # about 1.5 units per node (propagation + replays)
+            budget = max(budget, math.ceil(1.5 * (self._next + 1) / st.catch_up_samples))
+        return self._catch_up(budget)
 
     # ---- measurements --------------------------------------------------------------------
     def add(self, meas: Measurement) -> None:
