@@ -18,7 +18,7 @@ from typing import Any
 
 from racing.estimation.eskf import EskfSettings
 from racing.estimation.localizer import Localizer, LocalizerSettings
-from schemas import Imu, TrackRequest
+from schemas import Episode, Imu, TrackRequest
 
 from .controller import track_from_geometry
 from .runtime import Node, add_fleet_args, run_node, setup_logging
@@ -60,6 +60,8 @@ class LocalizerNode(Node):
         self.subscribe("sensors/wheels", loc.on_wheels)
         self.subscribe("sensors/optical_speed", loc.on_optical)
         self.timer(settings.residuals_hz, self.publish_residuals)
+        self.subscribe("sim/episode", self.on_episode)
+        self._episode: int | None = None
 
     def _ensure_track(self) -> None:
         if self.localizer.track is not None or self._track_asked:
@@ -70,6 +72,13 @@ class LocalizerNode(Node):
             self.log.warning("no answer on sim/track: publishing s = l = 0")
             return
         self.localizer.track = track_from_geometry(geo)
+
+    def on_episode(self, msg: Episode) -> None:
+        """A new simulated episode places the car anew: start the estimate again."""
+        if self._episode is not None and msg.episode_id != self._episode:
+            self.log.info("episode %d: restarting the estimate", msg.episode_id)
+            self.localizer.reset()
+        self._episode = msg.episode_id
 
     def on_imu(self, msg: Imu) -> None:
         self._ensure_track()

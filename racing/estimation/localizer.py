@@ -61,6 +61,7 @@ class LocalizerSettings:
     wheel_sigma: float = 0.15  # [m/s] front-wheel speed as vx, at standstill
     wheel_sigma_rel: float = 0.02  # [-] plus this fraction of the speed (tire slip)
     use_wheels: bool = True  # fuse wheel speed (False: only checked by the safety monitor)
+    reinit_after_s: float = 0.5  # [s] every position fix rejected this long: start again
     timeout_imu: float = 0.05  # [s] no IMU for this long → s_IMU = 0 (S9.1)
     timeout_gnss: float = 0.3  # [s]
     timeout_lidar: float = 0.5  # [s]
@@ -94,6 +95,17 @@ class Localizer:
         self._v_body0: FloatArray | None = None
         self._imu: tuple[float, FloatArray, FloatArray] | None = None
         self._s_hint: float | None = None
+        self._gated_since: float | None = None  # [s] first of a streak of gated positions
+        self.restarts = 0
+
+    def reset(self) -> None:
+        """Forget the estimate (a new episode, a divergence); the next position and heading
+        fixes start the filter again. Sensor arrival times are kept."""
+        self.eskf = Eskf(self.settings.eskf)
+        self._last_pos = self._last_psi = self._v_body0 = None
+        self._imu = None
+        self._s_hint = None
+        self._gated_since = None
 
     # ---- inputs --------------------------------------------------------------------------
     def on_imu(self, msg: Imu) -> bool:
@@ -105,7 +117,18 @@ class Localizer:
         self._imu = (t, gyro, acc)
         if not self.eskf.initialized:
             return self._try_initialize(t, gyro, acc)
-        self.reports.extend(self.eskf.on_imu(t, gyro, acc))
+        reports = self.eskf.on_imu(t, gyro, acc)
+        self.reports.extend(reports)
+        for r in reports:  # a streak of gated position fixes: the estimate is the suspect
+            if r.name.endswith("_pos") and r.accepted:
+                self._gated_since = None
+            elif r.name.endswith("_pos") and r.reason.startswith("gated"):
+                if self._gated_since is None:
+                    self._gated_since = r.t_meas
+                elif r.t_meas - self._gated_since > self.settings.reinit_after_s:
+                    self.restarts += 1
+                    self.reset()
+                    return False
         return True
 
     def on_gnss(self, msg: Gnss) -> None:

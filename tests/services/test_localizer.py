@@ -11,7 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from schemas import EgoState, GroundTruth, Residuals, SensorFault, decode, key
+from schemas import EgoState, Episode, GroundTruth, Residuals, SensorFault, decode, key
 from services.bench_localization import errors, run, summarize
 from services.localizer import parser
 
@@ -54,8 +54,9 @@ def test_cli_options() -> None:
 @pytest.mark.fleet
 def test_localizer_over_zenoh_follows_the_car(router_endpoint: str, client_session: Any) -> None:
     egos: list[EgoState] = []
-    truths: dict[float, GroundTruth] = {}
+    truths: list[GroundTruth] = []
     residuals: list[Residuals] = []
+    episodes: list[Episode] = []
     lock = threading.Lock()
 
     def cb(cls: type, sink: Any) -> Any:
@@ -69,10 +70,19 @@ def test_localizer_over_zenoh_follows_the_car(router_endpoint: str, client_sessi
         client_session.declare_subscriber(key("state/ego"), cb(EgoState, egos.append)),
         client_session.declare_subscriber(
             key("sim/ground_truth"),
-            cb(GroundTruth, lambda m: truths.__setitem__(round(m.header.stamp, 6), m)),
+            cb(GroundTruth, truths.append),
         ),
         client_session.declare_subscriber(key("state/residuals"), cb(Residuals, residuals.append)),
+        client_session.declare_subscriber(key("sim/episode"), cb(Episode, episodes.append)),
     ]
+
+    def settled() -> list[EgoState]:
+        """Valid estimates from 1 s after the current episode began (a new episode places
+        the car elsewhere and the localizer starts again)."""
+        with lock:
+            start = episodes[-1].header.stamp - episodes[-1].t if episodes else 0.0
+            return [e for e in egos if e.valid and e.header.stamp > start + 1.0]
+
     common = ["--connect", router_endpoint]
     procs = [
         subprocess.Popen(
@@ -88,16 +98,23 @@ def test_localizer_over_zenoh_follows_the_car(router_endpoint: str, client_sessi
     ]
     try:
         wait_for(lambda: alive(client_session, "localizer"), 30, "the localizer's token")
-        wait_for(lambda: sum(e.valid for e in egos) > 400, 40, "2 s of valid estimates")
+        wait_for(lambda: len(settled()) > 300, 40, "1.5 s of settled estimates")
+        est = settled()[-200:]
         with lock:
-            pairs = [(e, truths.get(round(e.header.stamp, 6))) for e in egos if e.valid]
-            pairs = [(e, g) for e, g in pairs if g is not None][-200:]
+            tru = sorted(truths, key=lambda m: m.header.stamp)
             last_res = residuals[-1]
-        assert len(pairs) > 100
-        err = max(np.hypot(e.x - g.ego.x, e.y - g.ego.y) for e, g in pairs)
+        # the truth's stamps come from the sim's clock, the estimate's from the IMU samples:
+        # compare at the estimate's stamps, interpolating the truth (200 Hz)
+        t_true = np.array([m.header.stamp for m in tru])
+        t_est = np.array([e.header.stamp for e in est])
+        inside = (t_est >= t_true[0]) & (t_est <= t_true[-1])
+        assert inside.sum() > 100
+        x = np.interp(t_est, t_true, [m.ego.x for m in tru])
+        y = np.interp(t_est, t_true, [m.ego.y for m in tru])
+        err = np.hypot(x - [e.x for e in est], y - [e.y for e in est])[inside].max()
         assert err < 0.3, f"position error {err:.2f} m"
         assert last_res.availability.imu and last_res.availability.gnss
-        assert any(e.s > 0 for e, _ in pairs)  # Frenet from the sim/track queryable
+        assert any(e.s > 0 for e in est)  # Frenet from the sim/track queryable
     finally:
         for s in subs:
             s.undeclare()

@@ -19,14 +19,21 @@ def _imu(t: float) -> Imu:
     return Imu(t_meas=t, acc=np.array([0.0, 0.0, G]), gyro=np.zeros(3))
 
 
-def _drive(loc: Localizer, t_end: float, *, gnss: bool = True, lidar: bool = True) -> None:
+def _drive(
+    loc: Localizer,
+    t_end: float,
+    *,
+    gnss: bool = True,
+    lidar: bool = True,
+    jump: tuple[float, float] = (np.inf, 0.0),
+) -> None:
     """Feed 200 Hz IMU, 20 Hz GNSS + heading (60 ms late), 10 Hz LiDAR pose (100 ms
     late), 100 Hz wheels and optical speed, of a car on the x axis at V."""
     queue: list[tuple[float, object]] = []
     n = round(t_end / 0.005)
     for k in range(n + 1):
         t = k * 0.005
-        x = V * t
+        x = V * t + (jump[1] if t >= jump[0] else 0.0)  # the car "teleports" at jump[0]
         if gnss and k % 10 == 0:
             queue.append(
                 (
@@ -106,6 +113,16 @@ def test_runs_on_lidar_alone_and_gnss_alone() -> None:
         _drive(loc, 2.0, gnss=gnss, lidar=lidar)
         ego = loc.ego_state()
         assert ego.valid and ego.x == pytest.approx(V * 2.0, abs=0.1), (gnss, lidar)
+
+
+def test_a_teleport_restarts_the_estimate() -> None:
+    """Every position fix 60 m away (a new episode, or a divergence): after
+    ``reinit_after_s`` of gated fixes the filter starts again from the fixes."""
+    loc = Localizer()
+    _drive(loc, 3.0, jump=(1.0, 60.0))
+    assert loc.restarts == 1
+    ego = loc.ego_state()
+    assert ego.valid and ego.x == pytest.approx(V * 3.0 + 60.0, abs=0.1)
 
 
 def test_frenet_coordinates_from_the_track() -> None:
