@@ -461,7 +461,7 @@ class SensorSuite:
         t, hit = raycast_scene(origin, self._lidar_dirs, boxes, lid.range_max, az=self._lidar_az)
         keep = np.isfinite(t) & (t > lid.range_min)
         rng_m = t[keep] + self.rng.normal(0.0, lid.sigma_range * k, int(keep.sum()))
-        pts = origin + self._lidar_dirs[keep] * rng_m[:, None]
+        pts = self._lidar_dirs[keep] * rng_m[:, None]  # sensor frame (LidarScan), not ground
         intensity = np.where(hit[keep] >= 0, 0.6, 0.1) + self.rng.normal(0.0, 0.02, rng_m.size)
         cloud = np.column_stack((pts, intensity)).astype(np.float32)
         return LidarScan(t_meas=tr.t, sensor="lidar_top", points=cloud, mount=np.asarray(lid.mount))
