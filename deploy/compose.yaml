@@ -60,6 +60,21 @@ services:
       retries: 3
       start_period: 10s
 
+  perception:
+    <<: *service
+    command: ["limitrace", "run", "perception"]
+    depends_on:
+      router:
+        condition: service_started
+      localizer:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "limitrace", "health", "perception"]
+      interval: 5s
+      timeout: 4s
+      retries: 3
+      start_period: 10s
+
   controller:
     <<: *service
     # Until the planner is in the fleet, the controller follows the racing line, on the

@@ -10,6 +10,7 @@ import secrets
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 __all__ = ["SERVICES", "build_parser", "main"]
 
@@ -20,8 +21,46 @@ DEFAULT_COMPOSE = REPO / "deploy" / "compose.yaml"
 SERVICES: dict[str, str] = {
     "sim_bridge": "services.sim_bridge",
     "localizer": "services.localizer",
+    "perception": "services.perception",
     "controller": "services.controller",
 }
+
+
+#: benchmarks: name → (module in services/, help, description); each module has
+#: ``add_arguments(parser)`` and ``main(args) -> int`` and imports its stack only in main
+BENCHES: dict[str, tuple[str, str, str]] = {
+    "bus": (
+        "bench_bus",
+        "Zenoh latency and throughput between two processes",
+        "One-way latency p50/p99 and messages/s through the router for an ego-state "
+        "message and a LiDAR scan.",
+    ),
+    "lap": (
+        "bench_lap",
+        "flying laps with the controller in the loop (LocalBus)",
+        "Flying laps of a circuit: sim_bridge in practice and the controller tracking the "
+        "racing line from ground-truth state.",
+    ),
+    "localization": (
+        "bench_localization",
+        "localizer accuracy and update time on laps at the limit (LocalBus)",
+        "The localizer against ground truth on laps at the limit, with the simulator's "
+        "sensor noise and delays; delay sensitivity and robustness runs.",
+    ),
+    "perception": (
+        "bench_perception",
+        "opponent detection and tracking scores on seeded scenarios",
+        "Seeded scenarios with 2-4 opponents through the LiDAR/radar pipeline and tracker: "
+        "recall, precision, RMSE, ID switches, frame times.",
+    ),
+}
+
+
+def _bench_runner(module: str) -> Any:
+    def run(args: argparse.Namespace) -> int:
+        return int(importlib.import_module(f"services.{module}").main(args) or 0)
+
+    return run
 
 
 def _cmd_up(args: argparse.Namespace) -> int:
@@ -218,24 +257,6 @@ def _cmd_schemas_export(args: argparse.Namespace) -> int:
     return 0
 
 
-def _cmd_bench_bus(args: argparse.Namespace) -> int:
-    from .bench_bus import main as bench_main
-
-    return bench_main(args)
-
-
-def _cmd_bench_lap(args: argparse.Namespace) -> int:
-    from .bench_lap import main as bench_main
-
-    return bench_main(args)
-
-
-def _cmd_bench_localization(args: argparse.Namespace) -> int:
-    from .bench_localization import main as bench_main
-
-    return bench_main(args)
-
-
 def build_parser() -> argparse.ArgumentParser:
     from .runtime import add_fleet_args
 
@@ -330,36 +351,11 @@ def build_parser() -> argparse.ArgumentParser:
         "writes a flat JSON object of metric → number (units in the keys).",
     )
     bes = be.add_subparsers(dest="bench_command", required=True, metavar="BENCH")
-    from .bench_bus import add_arguments as bus_args
-
-    bb = bes.add_parser(
-        "bus",
-        help="Zenoh latency and throughput between two processes",
-        description="One-way latency p50/p99 and messages/s through the router "
-        "for an ego-state message and a LiDAR scan.",
-    )
-    bus_args(bb)
-    bb.set_defaults(func=_cmd_bench_bus)
-    from .bench_lap import add_arguments as lap_args
-
-    bl = bes.add_parser(
-        "lap",
-        help="flying laps with the controller in the loop (LocalBus)",
-        description="Flying laps of a circuit: sim_bridge in practice and the "
-        "controller tracking the racing line from ground-truth state.",
-    )
-    lap_args(bl)
-    bl.set_defaults(func=_cmd_bench_lap)
-    from .bench_localization import add_arguments as loc_args
-
-    bz = bes.add_parser(
-        "localization",
-        help="localizer accuracy and update time on laps at the limit (LocalBus)",
-        description="The localizer against ground truth on laps at the limit, with the "
-        "simulator's sensor noise and delays; delay sensitivity and robustness runs.",
-    )
-    loc_args(bz)
-    bz.set_defaults(func=_cmd_bench_localization)
+    for name, (module, help_text, description) in BENCHES.items():
+        bench = importlib.import_module(f"services.{module}")
+        bp = bes.add_parser(name, help=help_text, description=description)
+        bench.add_arguments(bp)
+        bp.set_defaults(func=_bench_runner(module))
     return p
 
 

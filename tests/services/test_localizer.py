@@ -11,7 +11,16 @@ from typing import Any
 import numpy as np
 import pytest
 
-from schemas import EgoState, Episode, GroundTruth, Residuals, SensorFault, decode, key
+from schemas import (
+    EgoState,
+    Episode,
+    GroundTruth,
+    Residuals,
+    SensorFault,
+    TrackedObjects,
+    decode,
+    key,
+)
 from services.bench_localization import errors, run, summarize
 from services.localizer import parser
 
@@ -52,11 +61,12 @@ def test_cli_options() -> None:
 
 
 @pytest.mark.fleet
-def test_localizer_over_zenoh_follows_the_car(router_endpoint: str, client_session: Any) -> None:
+def test_localizer_and_perception_over_zenoh(router_endpoint: str, client_session: Any) -> None:
     egos: list[EgoState] = []
     truths: list[GroundTruth] = []
     residuals: list[Residuals] = []
     episodes: list[Episode] = []
+    objects: list[TrackedObjects] = []
     lock = threading.Lock()
 
     def cb(cls: type, sink: Any) -> Any:
@@ -74,6 +84,7 @@ def test_localizer_over_zenoh_follows_the_car(router_endpoint: str, client_sessi
         ),
         client_session.declare_subscriber(key("state/residuals"), cb(Residuals, residuals.append)),
         client_session.declare_subscriber(key("sim/episode"), cb(Episode, episodes.append)),
+        client_session.declare_subscriber(key("state/objects"), cb(TrackedObjects, objects.append)),
     ]
 
     def settled() -> list[EgoState]:
@@ -94,6 +105,7 @@ def test_localizer_over_zenoh_follows_the_car(router_endpoint: str, client_sessi
         for name, extra in (
             ("sim_bridge", ["--scenario-seed", "3", "--truth-hz", "200"]),
             ("localizer", []),
+            ("perception", []),  # on the localizer's estimate
         )
     ]
     try:
@@ -115,6 +127,7 @@ def test_localizer_over_zenoh_follows_the_car(router_endpoint: str, client_sessi
         assert err < 0.3, f"position error {err:.2f} m"
         assert last_res.availability.imu and last_res.availability.gnss
         assert any(e.s > 0 for e in est)  # Frenet from the sim/track queryable
+        wait_for(lambda: len(objects) > 5, 20, "state/objects from the perception service")
     finally:
         for s in subs:
             s.undeclare()
