@@ -11,7 +11,9 @@ Inputs arrive as messages (``state``, ``trajectory``, ``envelope``, ``safety mod
 - Emergency stop: brake at the envelope's limit holding heading (:mod:`.emergency`),
   whatever the plan says.
 - Stale inputs: a state older than ``state_timeout_s`` or a trajectory older than
-  ``trajectory_timeout_s`` → brake along the last known path, and flag it.
+  ``trajectory_timeout_s`` → brake along the last known path, and flag it. In
+  Degradation the last trajectory is followed (at the degraded speed limit) until all
+  but ``trajectory_timeout_s`` of it has passed, then the car brakes along it.
 """
 
 from __future__ import annotations
@@ -150,7 +152,12 @@ class ControlLoop:
         """The path to follow and whether it is fresh."""
         st = self.settings
         if self.trajectory is not None:
-            fresh = t - self.trajectory_t <= st.trajectory_timeout_s
+            age = t - self.trajectory_t
+            fresh = age <= st.trajectory_timeout_s
+            if not fresh and self.mode == Mode.degradation and self.trajectory_msg is not None:
+                # Degradation (the planner may be gone): keep to the last plan, slowly, until
+                # it runs out; then the stale branch brakes
+                fresh = age <= float(self.trajectory_msg.points[-1, 0]) - st.trajectory_timeout_s
             if fresh or self.raceline is None:
                 return self.trajectory, fresh
         return self.raceline, self.raceline is not None

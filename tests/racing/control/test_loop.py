@@ -113,3 +113,21 @@ def test_stale_trajectory_brakes_along_it(track) -> None:  # type: ignore[no-unt
 def test_no_input_at_all_is_stale_not_a_crash(track) -> None:  # type: ignore[no-untyped-def]
     cmd, diag = ControlLoop(track, car_envelope()).step(0.0)
     assert cmd.status == ControlStatus.stale_inputs and set(diag.stale) == {"state", "trajectory"}
+
+
+def test_degradation_keeps_to_the_last_trajectory_until_it_runs_out(track) -> None:  # type: ignore[no-untyped-def]
+    """A missing planner means Degradation: the last plan is followed, slowly, while it
+    lasts (3 s here); then the car brakes along it."""
+    loop = ControlLoop(track, car_envelope())
+    points = centerline_path(track, 30.0)[100:220].copy()
+    points[:, 0] = np.linspace(0.0, 3.0, len(points))  # a 3 s plan
+    traj = Trajectory(points=points)
+    traj.header.stamp = 1.0
+    loop.on_trajectory(traj, 1.0)
+    loop.on_mode(Mode.degradation)
+    loop.on_state(ego_at(track, 125.0, 25.0, t=1.7))
+    kept, diag = loop.step(1.7)  # 0.7 s old: stale in Normal, kept in Degradation
+    assert kept.status == ControlStatus.degraded and diag.stale == []
+    loop.on_state(ego_at(track, 160.0, 20.0, t=3.8))
+    out, diag = loop.step(3.8)  # 2.8 s old: all but the last 0.5 s has passed
+    assert out.status == ControlStatus.stale_inputs and out.a_x < 0 and "trajectory" in diag.stale
