@@ -51,6 +51,7 @@ class SimBridgeSettings:
     pause_s: float = 1.5  # [s] between two episodes of the loop
     point_clouds: bool = True  # publish LiDAR and radar point clouds
     n_opponents: int = -1  # [-] opponents per scenario; -1: the generator's 2–4
+    wait_for_driver: bool = False  # start the first episode at the first control/command
 
     def __post_init__(self) -> None:
         if not self.rate > 0:
@@ -87,7 +88,10 @@ class SimBridge(Node):
         self.seed = st.scenario_seed
         self.rate = st.rate  # current clock rate; 0 while paused
         self.mode = st.mode
-        self._next_episode: float | None = 0.0 if st.mode != "idle" else None
+        # a fleet starts its processes in any order: with wait_for_driver the car stays on
+        # the grid until a controller speaks, instead of rolling off at the first corner
+        self._waiting = st.wait_for_driver and st.mode != "idle"
+        self._next_episode: float | None = 0.0 if st.mode != "idle" and not self._waiting else None
         self._last_status = self.sim.status
         self.out = {
             name: self.publisher(name) for name in ("sim/clock", "sim/ground_truth", "sim/episode")
@@ -105,6 +109,10 @@ class SimBridge(Node):
 
     # ---- inputs ------------------------------------------------------------------------------
     def on_command(self, msg: ControlCommand) -> None:
+        if self._waiting:
+            self._waiting = False
+            self._next_episode = self.now()
+            self.log.info("a controller is on the bus: starting")
         try:
             self.sim.set_command(msg.a_x, msg.delta)
         except ValueError as exc:
@@ -125,6 +133,7 @@ class SimBridge(Node):
                 self.mode = "practice" if cmd == SimCommand.practice else "loop"
                 if req.seed is not None:
                     self.seed = req.seed
+                self._waiting = False  # an explicit start does not wait for a driver
                 self._start_episode(req.n_opponents)
                 return SimControlReply(
                     ok=True, message=f"{self.mode} seed {self.seed}", episode_id=sim.episode_id

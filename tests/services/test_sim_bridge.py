@@ -141,3 +141,18 @@ def test_sim_bridge_on_local_bus_loops_scenarios() -> None:
 def test_sim_bridge_settings_are_validated() -> None:
     with pytest.raises(ValueError, match="rate must be > 0"):
         SimBridgeSettings(rate=0.0)
+
+
+def test_with_wait_for_driver_the_first_episode_starts_at_the_first_command() -> None:
+    from schemas import ControlCommand
+    from services.tools import Echo
+
+    bus = LocalBus()
+    sim = bus.add(SimBridge(SimBridgeSettings(mode="practice", wait_for_driver=True)))
+    driver = Echo([])
+    bus.add(driver)
+    bus.run_until(2.0)
+    assert sim.sim.episode_id == 0  # still on the grid: no episode without a driver
+    driver.publisher("control/command").put(ControlCommand(a_x=0.0, delta=0.0))
+    bus.run_until(3.0)
+    assert sim.sim.episode_id == 1 and 0.9 < sim.sim.episode_t <= 1.0
