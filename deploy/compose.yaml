@@ -11,6 +11,8 @@ x-fleet-env: &fleet-env
   LIMITRACE_ZENOH_CONNECT: tcp/router:7447
   LIMITRACE_CAR: ${LIMITRACE_CAR:-ego}
   LIMITRACE_LOG_LEVEL: ${LIMITRACE_LOG_LEVEL:-INFO}
+  # the operator token that signs safety requests (`make up` generates one if unset)
+  LIMITRACE_TOKEN: ${LIMITRACE_TOKEN:-}
 
 x-service: &service
   image: limitrace:${LIMITRACE_TAG:-latest}
@@ -37,7 +39,7 @@ services:
   sim_bridge:
     <<: *service
     command: ["limitrace", "run", "sim_bridge", "--rate", "${LIMITRACE_SIM_RATE:-1.0}",
-              "--track", "${LIMITRACE_TRACK:-yas_north}"]
+              "--track", "${LIMITRACE_TRACK:-yas_north}", "--wait-for-driver"]
     healthcheck:
       test: ["CMD", "limitrace", "health", "sim_bridge"]
       interval: 5s
@@ -92,3 +94,18 @@ services:
       timeout: 4s
       retries: 3
       start_period: 20s
+
+  safety_monitor:
+    <<: *service
+    command: ["limitrace", "run", "safety_monitor"]
+    depends_on:
+      router:
+        condition: service_started
+      sim_bridge:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "limitrace", "health", "safety_monitor"]
+      interval: 5s
+      timeout: 4s
+      retries: 3
+      start_period: 10s

@@ -23,6 +23,7 @@ SERVICES: dict[str, str] = {
     "localizer": "services.localizer",
     "perception": "services.perception",
     "controller": "services.controller",
+    "safety_monitor": "services.safety_monitor",
 }
 
 
@@ -52,6 +53,12 @@ BENCHES: dict[str, tuple[str, str, str]] = {
         "opponent detection and tracking scores on seeded scenarios",
         "Seeded scenarios with 2-4 opponents through the LiDAR/radar pipeline and tracker: "
         "recall, precision, RMSE, ID switches, frame times.",
+    ),
+    "faults": (
+        "bench_faults",
+        "fault injection on the real fleet over Zenoh: the safety reaction",
+        "Sensor faults through sim/control, killed services and garbage floods on the real "
+        "fleet; expected and observed safety mode, detection time, standstill.",
     ),
 }
 

@@ -1,0 +1,123 @@
+"""safety_monitor: the S9 safety logic as a service (DESIGN §1, §6).
+
+Watches the localization sensors (``sensors/imu``, ``gnss``, ``gnss_heading``,
+``lidar_pose``, ``wheels``, ``optical_speed``), the localizer's ``state/residuals``, the
+outputs and health of the localizer, controller and planner, and the operator's signed
+``safety/request``; publishes ``safety/mode`` (mode, reasons, source, since) at
+``--rate-hz``. The logic is :class:`racing.safety.SafetyMonitor`; this module only feeds
+it. Operator requests are accepted only when signed with ``LIMITRACE_TOKEN``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from racing.safety import RequestVerifier, SafetyMonitor, SafetySettings
+from schemas import Health, Message, Residuals, SafetyRequest
+
+from .runtime import Node, add_fleet_args, run_node, setup_logging
+from .settings import add_settings_args, settings_from_args
+
+__all__ = ["SafetyMonitorNode", "SafetyServiceSettings", "main", "parser"]
+
+SENSORS = ("imu", "gnss", "gnss_heading", "lidar_pose", "wheels", "optical_speed")
+#: a service is seen alive when it publishes its output (fast) or its health (1 Hz)
+OUTPUTS = {"localizer": "state/ego", "controller": "control/command", "planner": "plan/trajectory"}
+
+
+@dataclass(frozen=True)
+class SafetyServiceSettings:
+    rate_hz: float = 50.0  # [Hz] safety/mode rate (S9: the monitor's cycle)
+    expect_planner: bool = False  # the fleet runs a planner: its absence → Degradation
+
+    def __post_init__(self) -> None:
+        if not 1.0 <= self.rate_hz <= 500.0:
+            raise ValueError(f"rate_hz must be in [1, 500], got {self.rate_hz}")
+
+
+class SafetyMonitorNode(Node):
+    name = "safety_monitor"
+
+    def __init__(
+        self,
+        settings: SafetyServiceSettings,
+        safety: SafetySettings,
+        *,
+        token: str | None = None,
+        **kw: Any,
+    ) -> None:
+        super().__init__(**kw)
+        if not settings.expect_planner:
+            safety = dataclasses.replace(safety, fleet_degrading=())
+        self.settings = settings
+        self.monitor = SafetyMonitor(safety)
+        token = token if token is not None else os.environ.get("LIMITRACE_TOKEN", "")
+        self.verifier = RequestVerifier(token, max_age_s=safety.request_max_age_s)
+        if not token:
+            self.log.warning("no LIMITRACE_TOKEN: operator requests will be refused")
+        self.out = self.publisher("safety/mode")
+        for name in SENSORS:
+            self.subscribe(f"sensors/{name}", self._sensor(name))
+        self.subscribe("state/residuals", self.on_residuals)
+        watched = (*safety.fleet_critical, *safety.fleet_degrading)
+        for service in watched:
+            if service in OUTPUTS:
+                self.subscribe(OUTPUTS[service], self._output(service))
+            self.subscribe(f"fleet/health/{service}", self.on_health)
+        self.subscribe("safety/request", self.on_request)
+        self.timer(settings.rate_hz, self.tick, main=True)
+
+    def _sensor(self, name: str) -> Any:
+        def handler(msg: Message) -> None:
+            self.monitor.on_sensor(name, self.now(), msg)
+
+        return handler
+
+    def _output(self, service: str) -> Any:
+        def handler(_msg: Message) -> None:
+            self.monitor.on_service(service, self.now(), True)
+
+        return handler
+
+    def on_residuals(self, msg: Residuals) -> None:
+        self.monitor.on_residuals(self.now(), msg)
+
+    def on_health(self, msg: Health) -> None:
+        healthy = msg.ready and msg.status != "error"
+        self.monitor.on_service(msg.service, self.now(), healthy)
+
+    def on_request(self, req: SafetyRequest) -> None:
+        check = self.verifier.verify(req, self.now())
+        if not check.ok:
+            self.log.warning("refused a safety request from %r: %s", req.operator, check.detail)
+        self.monitor.on_request(self.now(), req, check.ok)
+
+    def tick(self) -> None:
+        decision = self.monitor.evaluate(self.now())
+        self.out.put(decision.to_message())
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="limitrace run safety_monitor", description=__doc__)
+    add_settings_args(p, SafetyServiceSettings, title="service")
+    add_settings_args(p, SafetySettings, title="safety logic (S9)")
+    add_fleet_args(p)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    setup_logging(args.log_level)
+    node = SafetyMonitorNode(
+        settings_from_args(SafetyServiceSettings, args),
+        settings_from_args(SafetySettings, args),
+        car=args.car,
+        instance=args.instance,
+        seed=args.seed,
+    )
+    return run_node(node, args)
