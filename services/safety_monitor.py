@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from racing.safety import RequestVerifier, SafetyMonitor, SafetySettings
-from schemas import Health, Message, Residuals, SafetyRequest
+from schemas import Episode, Health, Message, Residuals, SafetyRequest
 
 from .runtime import Node, add_fleet_args, run_node, setup_logging
 from .settings import add_settings_args, settings_from_args
@@ -70,6 +70,8 @@ class SafetyMonitorNode(Node):
                 self.subscribe(OUTPUTS[service], self._output(service))
             self.subscribe(f"fleet/health/{service}", self.on_health)
         self.subscribe("safety/request", self.on_request)
+        self.subscribe("sim/episode", self.on_episode)
+        self._episode: int | None = None
         self.timer(settings.rate_hz, self.tick, main=True)
 
     def _sensor(self, name: str) -> Any:
@@ -83,6 +85,14 @@ class SafetyMonitorNode(Node):
             self.monitor.on_service(service, self.now(), True)
 
         return handler
+
+    def on_episode(self, msg: Episode) -> None:
+        """A new simulated episode places the car anew (a teleport no real car makes): the
+        monitor starts again, armed once the stack has caught up with the new world."""
+        if self._episode is not None and msg.episode_id != self._episode:
+            self.log.info("episode %d: the monitor starts again", msg.episode_id)
+            self.monitor = SafetyMonitor(self.monitor.settings)
+        self._episode = msg.episode_id
 
     def on_residuals(self, msg: Residuals) -> None:
         self.monitor.on_residuals(self.now(), msg)

@@ -138,6 +138,8 @@ class ControlLoop:
     def on_mode(self, mode: Mode) -> None:
         if mode != Mode.emergency_stop:
             self.estop.reset()
+            if self.mode == Mode.emergency_stop:  # the braking left the warm start behind
+                self.controller.reset()
         self.mode = mode
 
     def reset(self) -> None:
