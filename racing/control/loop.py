@@ -11,7 +11,9 @@ Inputs arrive as messages (``state``, ``trajectory``, ``envelope``, ``safety mod
 - Emergency stop: brake at the envelope's limit holding heading (:mod:`.emergency`),
   whatever the plan says.
 - Stale inputs: a state older than ``state_timeout_s`` or a trajectory older than
-  ``trajectory_timeout_s`` → brake along the last known path, and flag it. In
+  ``trajectory_timeout_s`` → brake along the last known path, and flag it; without a
+  state, on the last one carried forward under the commands sent (dead reckoning, for
+  ``dead_reckon_s``). In
   Degradation the last trajectory is followed (at the degraded speed limit) until all
   but ``trajectory_timeout_s`` of it has passed, then the car brakes along it.
 """
@@ -52,6 +54,8 @@ class ControlLoopSettings:
     degraded_v_max: float = 30.0  # [m/s] speed limit in Degradation
     degraded_envelope: float = 0.7  # [-] envelope contraction in Degradation
     stale_decel: float = 8.0  # [m/s²] braking when the state itself is stale
+    dead_reckon_s: float = 4.0  # [s] without a state, brake along the path on a state
+    # predicted from the last one under the commands sent (after that: hold the steering)
     latency_s: float = 0.04  # [s] actuation delay + lag the state is predicted over (0: off)
     r_des_K: float = 0.0008  # [s²/m²] yaw-rate gain coefficient K of eq. supp_desired_yaw_rate
     e_y_th: float = 0.5  # [m] e_y^th of eq. supp_controller_limit_utilization
@@ -118,6 +122,7 @@ class ControlLoop:
         self._hint: int | None = None
         self._path_id = 0
         self.last_solution: ControlSolution | None = None
+        self._dr: tuple[EgoSample, float, FloatArray] | None = None  # dead reckoning
 
     # ---- inputs -------------------------------------------------------------------------------
     def on_state(self, ego: EgoSample) -> None:
@@ -182,7 +187,10 @@ class ControlLoop:
             v_max = st.degraded_v_max
         proj: Projection | None = None
         sol: ControlSolution | None = None
-        if ego is None or "state" in stale:
+        dead_reckoned = False
+        if ego is not None and "state" in stale and t - ego.t <= st.dead_reckon_s:
+            ego, dead_reckoned = self._dead_reckon(ego, t), True
+        if ego is None or ("state" in stale and not dead_reckoned):
             a_x, delta = -st.stale_decel, float(self.u_prev[1])
             status, name = ControlStatus.stale_inputs, "stale"
         else:
@@ -191,7 +199,7 @@ class ControlLoop:
                     ego.x, ego.y, ego.psi, self._hint, self.reference_settings.window
                 )
                 self._hint = proj.index
-            if self.mode == Mode.emergency_stop or "trajectory" in stale:
+            if self.mode == Mode.emergency_stop or "trajectory" in stale or dead_reckoned:
                 kw = {}
                 if proj is not None:
                     ref = path.sample(proj.sigma) if path is not None else None
@@ -238,6 +246,19 @@ class ControlLoop:
         cmd = ControlCommand(a_x=a_x, delta=delta, status=status)
         diag = self._diagnostics(ego, proj, sol, name, status, stale, envelope, t0, delta)
         return cmd, diag
+
+    def _dead_reckon(self, ego: EgoSample, t: float) -> EgoSample:
+        """The last state carried to ``t`` under the commands sent since (the single-track
+        model, open loop): enough to brake along the path for a few seconds without one."""
+        if self._dr is None or self._dr[0] is not ego:
+            self._dr = (ego, ego.t, ego.vector)
+        src, t_dr, x = self._dr
+        dt = t - t_dr
+        if dt > 0.0 and x[3] > 2.0:
+            x = step(x, self.u_prev, self.params, dt, substeps=max(1, math.ceil(dt / 0.01)))
+        self._dr = (src, t, x)
+        px, py, psi, vx, vy, r = (float(v) for v in x)
+        return EgoSample(t, px, py, psi, vx, vy, r, ego.a_x, ego.a_y)
 
     def _predicted(self, ego: EgoSample) -> FloatArray:
         """The state ``latency_s`` ahead under the last command (delay compensation): the

@@ -131,3 +131,26 @@ def test_degradation_keeps_to_the_last_trajectory_until_it_runs_out(track) -> No
     loop.on_state(ego_at(track, 160.0, 20.0, t=3.8))
     out, diag = loop.step(3.8)  # 2.8 s old: all but the last 0.5 s has passed
     assert out.status == ControlStatus.stale_inputs and out.a_x < 0 and "trajectory" in diag.stale
+
+
+def test_without_a_state_it_brakes_along_the_path_by_dead_reckoning(track) -> None:  # type: ignore[no-untyped-def]
+    """The state stops at 2 s (a dead IMU or localizer): the loop carries the last one
+    forward under its own commands and brakes along the path, to a stop on the track."""
+    loop = ControlLoop(track, car_envelope(), racing_line=centerline_path(track, 35.0))
+    sim = Simulator(track, SimSettings(sensors_enabled=False))
+    sim.reset(practice(track, v0=35.0))
+    cmds, n = [], 0
+    while sim.episode_t < 10.0 and not sim.done:
+        if n % 8 == 0:
+            r = sim.last
+            if r is not None and sim.episode_t < 2.0:
+                loop.on_state(EgoSample(r.t, r.X, r.Y, r.psi, r.vx, r.vy, r.r, r.a_x, r.a_y))
+            cmd, _ = loop.step(sim.t)
+            sim.set_command(cmd.a_x, cmd.delta)
+            cmds.append((sim.episode_t, cmd))
+        sim.step()
+        n += 1
+    assert not sim.done, sim.reason  # stopped on the track
+    assert sim.last is not None and sim.last.vx < 0.5
+    late = [c for te, c in cmds if te > 2.2]
+    assert late and all(c.status == ControlStatus.stale_inputs and c.a_x < 0 for c in late)
