@@ -63,6 +63,12 @@ BENCHES: dict[str, tuple[str, str, str]] = {
 }
 
 
+def _cmd_record(args: argparse.Namespace) -> int:
+    from .record import main as record_main
+
+    return record_main(args)
+
+
 def _bench_runner(module: str) -> Any:
     def run(args: argparse.Namespace) -> int:
         return int(importlib.import_module(f"services.{module}").main(args) or 0)
@@ -350,6 +356,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ex.add_argument("dir", help="output folder")
     ex.set_defaults(func=_cmd_schemas_export)
+
+    from .record import add_arguments as record_args
+
+    rec = sub.add_parser(
+        "record",
+        help="record world-model training data (seeded scenarios, LocalBus)",
+        description="Seeded scenarios with the controller on randomised racing lines; "
+        "writes one .npz per episode and a manifest.json with counts and hashes.",
+    )
+    record_args(rec)
+    rec.set_defaults(func=_cmd_record)
 
     be = sub.add_parser(
         "bench",
