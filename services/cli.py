@@ -79,8 +79,11 @@ def _bench_runner(module: str) -> Any:
 def _cmd_up(args: argparse.Namespace) -> int:
     from .launcher import ComposeError, Launcher, load_compose
 
+    # the token first: the compose file passes ${LIMITRACE_TOKEN} to the services
+    env = dict(os.environ)
+    env.setdefault("LIMITRACE_TOKEN", secrets.token_urlsafe(18))
     try:
-        fleet = load_compose(args.compose)
+        fleet = load_compose(args.compose, env=env)
     except ComposeError as exc:
         print(f"limitrace up: {exc}", file=sys.stderr)
         return 2
@@ -98,8 +101,6 @@ def _cmd_up(args: argparse.Namespace) -> int:
             fleet.router_endpoint,
             fleet.router_service,
         )
-    env = dict(os.environ)
-    env.setdefault("LIMITRACE_TOKEN", secrets.token_urlsafe(18))
 
     def ready() -> None:
         names = ", ".join(fleet.names()) or "no services"

@@ -196,3 +196,13 @@ def test_every_subcommand_has_help(cmd: tuple[str, ...], capsys: Any) -> None:
         main([*cmd, "--help"])
     assert exc.value.code == 0
     assert "usage:" in capsys.readouterr().out
+
+
+def test_the_operator_token_reaches_the_safety_monitor(repo_root: Path) -> None:
+    """`limitrace up` generates the token before reading the compose file, whose
+    ``${LIMITRACE_TOKEN}`` then carries it to the services (an empty one refuses every
+    operator request)."""
+    env = {"LIMITRACE_TOKEN": "tok-123"}
+    fleet = load_compose(repo_root / "deploy" / "compose.yaml", env=env)
+    spec = next(s for s in fleet.services if s.name == "safety_monitor")
+    assert local_environment(spec, fleet, env)["LIMITRACE_TOKEN"] == "tok-123"
