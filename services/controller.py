@@ -18,16 +18,16 @@ from typing import Any, Literal
 from racing.control.loop import ControlLoop, ControlLoopSettings, EgoSample
 from racing.control.reference import line_points
 from racing.planning.raceline import RacelineSettings, racing_line
-from racing.track import Track
 from racing.world_model.envelope import Envelope
 from racing.world_model.nominal import car_envelope
-from schemas import EgoState, GroundTruth, SafetyMode, TrackGeometry, TrackRequest, Trajectory
+from schemas import EgoState, GroundTruth, SafetyMode, Trajectory
 from schemas import Envelope as EnvelopeMsg
 
 from .runtime import Node, add_fleet_args, run_node, setup_logging
 from .settings import add_settings_args, settings_from_args
+from .tracks import query_track
 
-__all__ = ["ControllerNode", "ControllerSettings", "main", "parser", "track_from_geometry"]
+__all__ = ["ControllerNode", "ControllerSettings", "main", "parser"]
 
 
 @dataclass(frozen=True)
@@ -48,10 +48,6 @@ class ControllerSettings:
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 500.0:
             raise ValueError(f"rate_hz must be in [1, 500], got {self.rate_hz}")
-
-
-def track_from_geometry(geo: TrackGeometry) -> Track:
-    return Track(geo.x, geo.y, geo.w_left, geo.w_right, name=geo.name)
 
 
 class ControllerNode(Node):
@@ -79,11 +75,10 @@ class ControllerNode(Node):
     def _ensure_loop(self) -> ControlLoop | None:
         if self.loop is not None:
             return self.loop
-        geo = self.query("sim/track", TrackRequest(), timeout=self.settings.track_timeout_s)
-        if geo is None:
+        track = query_track(self, timeout=self.settings.track_timeout_s)
+        if track is None:
             self.log.warning("no answer on sim/track yet; braking until the track is known")
             return None
-        track = track_from_geometry(geo)
         st = self.settings
         E_t = car_envelope()
         line = None

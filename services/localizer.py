@@ -18,11 +18,11 @@ from typing import Any
 
 from racing.estimation.eskf import EskfSettings
 from racing.estimation.localizer import Localizer, LocalizerSettings
-from schemas import Episode, Imu, TrackRequest
+from schemas import Episode, Imu
 
-from .controller import track_from_geometry
 from .runtime import Node, add_fleet_args, run_node, setup_logging
 from .settings import add_settings_args, settings_from_args
+from .tracks import query_track
 
 __all__ = ["LocalizerNode", "LocalizerServiceSettings", "main", "parser"]
 
@@ -67,11 +67,9 @@ class LocalizerNode(Node):
         if self.localizer.track is not None or self._track_asked:
             return
         self._track_asked = True  # one try per start; without it s, l stay 0
-        geo = self.query("sim/track", TrackRequest(), timeout=self.settings.track_timeout_s)
-        if geo is None:
+        self.localizer.track = query_track(self, timeout=self.settings.track_timeout_s)
+        if self.localizer.track is None:
             self.log.warning("no answer on sim/track: publishing s = l = 0")
-            return
-        self.localizer.track = track_from_geometry(geo)
 
     def on_episode(self, msg: Episode) -> None:
         """A new simulated episode places the car anew: start the estimate again."""

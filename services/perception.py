@@ -18,11 +18,11 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 from racing.perception import EgoPose, Perception, PerceptionSettings
-from schemas import EgoState, GroundTruth, LidarScan, RadarScan, TrackedObjects, TrackRequest
+from schemas import EgoState, GroundTruth, LidarScan, RadarScan, TrackedObjects
 
-from .controller import track_from_geometry
 from .runtime import Node, add_fleet_args, run_node, setup_logging
 from .settings import add_settings_args, settings_from_args
+from .tracks import query_track
 
 __all__ = ["PerceptionNode", "PerceptionServiceSettings", "main", "parser"]
 
@@ -90,11 +90,9 @@ class PerceptionNode(Node):
         if self.perception.track is not None or self._track_asked:
             return
         self._track_asked = True
-        geo = self.query("sim/track", TrackRequest(), timeout=self.settings.track_timeout_s)
-        if geo is None:
+        self.perception.track = query_track(self, timeout=self.settings.track_timeout_s)
+        if self.perception.track is None:
             self.log.warning("no answer on sim/track: publishing without Frenet coordinates")
-            return
-        self.perception.track = track_from_geometry(geo)
 
     # ---- scans -------------------------------------------------------------------------------
     def on_lidar(self, scan: LidarScan) -> None:
