@@ -33,7 +33,7 @@ from schemas import (
     SimControlRequest,
 )
 
-from .report import format_table, update_doc_section, write_json
+from .report import format_table, progress_bar, update_doc_section, write_json
 from .runtime import LocalBus, Node
 
 if TYPE_CHECKING:
@@ -358,9 +358,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _progress(done: int, total: int, name: str) -> None:
-    width = 30
-    n = int(width * done / total)
-    print(f"\r[{'#' * n}{'.' * (width - n)}] {done}/{total} {name:<24}", end="", flush=True)
+    progress_bar(done, total, f"{done}/{total} {name:<24}")
     if done == total:
         print()
 

@@ -13,7 +13,7 @@ import argparse
 import time
 from pathlib import Path
 
-from .report import format_table, update_doc_section, write_json
+from .report import format_table, progress_bar, update_doc_section, write_json
 
 __all__ = ["add_arguments", "main"]
 
@@ -31,10 +31,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _bar(done: float, total: float) -> None:
-    n = int(30 * min(done / total, 1.0)) if total > 0 else 30
-    print(
-        f"\r[{'#' * n}{'.' * (30 - n)}] {done:6.1f} / {total:.0f} s simulated", end="", flush=True
-    )
+    progress_bar(done, total, f"{done:6.1f} / {total:.0f} s simulated")
 
 
 def main(args: argparse.Namespace) -> int:

@@ -63,13 +63,7 @@ BENCHES: dict[str, tuple[str, str, str]] = {
 }
 
 
-def _cmd_record(args: argparse.Namespace) -> int:
-    from .record import main as record_main
-
-    return record_main(args)
-
-
-def _bench_runner(module: str) -> Any:
+def _module_main(module: str) -> Any:
     def run(args: argparse.Namespace) -> int:
         return int(importlib.import_module(f"services.{module}").main(args) or 0)
 
@@ -367,7 +361,7 @@ def build_parser() -> argparse.ArgumentParser:
         "writes one .npz per episode and a manifest.json with counts and hashes.",
     )
     record_args(rec)
-    rec.set_defaults(func=_cmd_record)
+    rec.set_defaults(func=_module_main("record"))
 
     be = sub.add_parser(
         "bench",
@@ -380,7 +374,7 @@ def build_parser() -> argparse.ArgumentParser:
         bench = importlib.import_module(f"services.{module}")
         bp = bes.add_parser(name, help=help_text, description=description)
         bench.add_arguments(bp)
-        bp.set_defaults(func=_bench_runner(module))
+        bp.set_defaults(func=_module_main(module))
     return p
 
 

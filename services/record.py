@@ -39,6 +39,7 @@ import numpy as np
 
 from schemas import ControlCommand, Episode, GroundTruth, SimCommand, SimControlRequest
 
+from .report import progress_bar
 from .runtime import LocalBus, Node
 
 __all__ = ["EGO_COLUMNS", "RecordSettings", "add_arguments", "main", "record_episode"]
@@ -224,12 +225,8 @@ def main(args: argparse.Namespace) -> int:
     with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
         for i, row in enumerate(pool.map(_job, [(s, st, out) for s in seeds]), start=1):
             rows.append(row)
-            n = int(30 * i / len(seeds))
-            print(
-                f"\r[{'#' * n}{'.' * (30 - n)}] {i}/{len(seeds)} episodes "
-                f"({time.perf_counter() - t0:.0f} s)",
-                end="",
-                flush=True,
+            progress_bar(
+                i, len(seeds), f"{i}/{len(seeds)} episodes ({time.perf_counter() - t0:.0f} s)"
             )
     print()
     total = hashlib.sha256("".join(r["sha256"] for r in rows).encode()).hexdigest()

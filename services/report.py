@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import math
 import re
+import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -64,3 +65,11 @@ def update_doc_section(path: str | Path, name: str, markdown: str) -> None:
     )
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(text)
+
+
+def progress_bar(done: float, total: float, label: str = "", *, width: int = 30) -> None:
+    """Redraw one progress line on stdout, ``[####......] label``; the caller ends the line."""
+    frac = min(done / total, 1.0) if total > 0 else 1.0
+    n = int(width * frac)
+    sys.stdout.write(f"\r[{'#' * n}{'.' * (width - n)}] {label}")
+    sys.stdout.flush()

@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import pytest
 
-from services.report import format_table, update_doc_section, write_json
+from services.report import format_table, progress_bar, update_doc_section, write_json
 
 
 def test_json_is_flat_and_numeric(tmp_path: Path) -> None:
@@ -35,3 +36,10 @@ def test_table() -> None:
     t = format_table(["a", "bb"], [[1.23456, "x"], [2, "yy"]])
     assert t.splitlines()[0] == "| a     | bb |"
     assert "1.235" in t
+
+
+def test_progress_bar_redraws_one_line(capsys: Any) -> None:
+    progress_bar(3, 6, "3/6 runs", width=10)
+    progress_bar(9, 6, "done", width=10)  # beyond the total: full, not more
+    out = capsys.readouterr().out
+    assert out == "\r[#####.....] 3/6 runs\r[##########] done"
