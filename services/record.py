@@ -37,32 +37,13 @@ from typing import Any
 
 import numpy as np
 
+from racing.world_model.dataset import EGO_COLUMNS, MAX_OPPONENTS, WORLD_COLUMNS, WORLD_HZ
 from schemas import ControlCommand, Episode, GroundTruth, SimCommand, SimControlRequest
 
 from .report import progress_bar
 from .runtime import LocalBus, Node
 
 __all__ = ["EGO_COLUMNS", "RecordSettings", "add_arguments", "main", "record_episode"]
-
-EGO_COLUMNS = (
-    "t",
-    "x",
-    "y",
-    "psi",
-    "vx",
-    "vy",
-    "r",
-    "a_x",
-    "a_y",
-    "delta",
-    "s",
-    "l",
-    "a_x_cmd",
-    "delta_cmd",
-)
-WORLD_COLUMNS = ("s", "l", "v_s", "v_l", "present")
-MAX_OPPONENTS = 4
-WORLD_HZ = 10.0  # [Hz] S8.2
 
 
 @dataclass(frozen=True)
