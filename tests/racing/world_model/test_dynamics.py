@@ -12,6 +12,7 @@ import torch
 
 from racing.control import dynamics as cd
 from racing.world_model.dynamics import (
+    BackboneParams,
     DynamicsSettings,
     EgoDynamicsModel,
     SingleTrackTorch,
@@ -75,7 +76,7 @@ def _trajectories(
 
 def test_backbone_equals_numpy_f_c_and_step() -> None:
     rng = np.random.default_rng(1)
-    bb = SingleTrackTorch(P0, DynamicsSettings(substeps=SUBSTEPS))
+    bb = SingleTrackTorch(P0, DynamicsSettings(substeps=SUBSTEPS, tire="linear"))
     x, u = _random_xu(rng, 400)  # f_c over the whole speed range, v̄_x floor included
     with torch.no_grad():
         xdot = bb.f_c(torch.from_numpy(x), torch.from_numpy(u)).numpy()
@@ -86,21 +87,40 @@ def test_backbone_equals_numpy_f_c_and_step() -> None:
         got = bb(torch.from_numpy(x), torch.from_numpy(u), DT).numpy()
     np.testing.assert_allclose(got, cd.step(x, u, P0, DT, substeps=SUBSTEPS), rtol=1e-9, atol=1e-9)
     p = bb.params()
-    assert (p.C_f, p.C_r, p.I_z, p.k_ax, p.c_x) == pytest.approx(
-        (P0.C_f, P0.C_r, P0.I_z, 1.0, 0.0), rel=1e-12, abs=1e-15
+    assert (p.C_f, p.C_r, p.I_z, p.k_ax, p.c_x, p.k_f, p.k_r) == pytest.approx(
+        (P0.C_f, P0.C_r, P0.I_z, 1.0, 0.0, 0.0, 0.0), rel=1e-12, abs=1e-15
     )
 
 
 def test_untrained_residual_model_is_backbone() -> None:
     rng = np.random.default_rng(2)
     model = _model()
-    xh = torch.from_numpy(np.stack([_random_xu(rng, 4)[0] for _ in range(8)]))  # (8, 4, 6)
-    uh = torch.from_numpy(np.stack([_random_xu(rng, 4)[1] for _ in range(8)]))
-    un = torch.from_numpy(_random_xu(rng, 8)[1])
+    xh = torch.from_numpy(np.stack([_random_xu(rng, 4, vx=(20, 60))[0] for _ in range(8)]))
+    uh = torch.from_numpy(np.stack([_random_xu(rng, 4)[1] for _ in range(8)]))  # (8, 4, 2)
+    uF = torch.from_numpy(np.stack([_random_xu(rng, 6)[1] for _ in range(8)]))  # (8, 6, 2)
     with torch.no_grad():
-        full = model(xh, uh, un, DT)
-        bare = model.backbone(xh[:, -1], un, DT)
+        full = model.rollout(xh, uh, uF, DT)
+        model.use_residual = False
+        bare = model.rollout(xh, uh, uF, DT)
     assert torch.equal(full, bare)
+
+
+def _ranges(s: DynamicsSettings) -> dict[str, tuple[float, float]]:
+    """Physical bounds of every learnable θ_dyn entry."""
+    out = {
+        name: (getattr(s, f"{name}_range")[0] * nom, getattr(s, f"{name}_range")[1] * nom)
+        for name, nom in (("C_f", P0.C_f), ("C_r", P0.C_r), ("I_z", P0.I_z))
+    }
+    for name in ("mu", "k_ax", "c_x", "tau_delta", "delta_rate", "tau_ax", "delay"):
+        out[name] = getattr(s, f"{name}_range")
+    out["k_f"] = out["k_r"] = s.aero_range
+    return out
+
+
+def _assert_in_bounds(s: DynamicsSettings, p: BackboneParams) -> None:
+    for name, (lo, hi) in _ranges(s).items():
+        value = getattr(p, name)
+        assert math.isfinite(value) and lo <= value <= hi, name
 
 
 @pytest.mark.parametrize("raw", [-1e6, 1e6])
@@ -110,37 +130,26 @@ def test_parameters_bounded_for_extreme_raw(raw: float) -> None:
     with torch.no_grad():
         for q in bb.parameters():
             q.fill_(raw)
-    p = bb.params()
-    for name, nom in (("C_f", P0.C_f), ("C_r", P0.C_r), ("I_z", P0.I_z)):
-        lo, hi = getattr(s, f"{name}_range")
-        assert lo * nom <= getattr(p, name) <= hi * nom
-    for name in ("mu", "k_ax", "c_x"):
-        lo, hi = getattr(s, f"{name}_range")
-        assert lo <= getattr(p, name) <= hi
-        assert math.isfinite(getattr(p, name))
+    _assert_in_bounds(s, bb.params())
 
 
 def test_parameters_bounded_after_huge_steps() -> None:
-    s = DynamicsSettings(substeps=SUBSTEPS)
-    bb = SingleTrackTorch(P0, s)
-    opt = torch.optim.SGD(bb.parameters(), lr=1e8)
-    rng = np.random.default_rng(3)
-    x, u = (torch.from_numpy(a) for a in _random_xu(rng, 32))
+    s = DynamicsSettings(substeps=SUBSTEPS, dt=DT)
+    model = EgoDynamicsModel(s, P0)
+    opt = torch.optim.SGD(model.backbone.parameters(), lr=1e8)
+    X, U = _trajectories(P0, 4, 12, seed=3)
+    xh, uh, uF = torch.from_numpy(X[:, :4]), torch.from_numpy(U[:, :4]), torch.from_numpy(U[:, 4:])
     for sign in (1.0, -1.0, 1.0):
         opt.zero_grad()
-        (sign * bb(x, u, DT)[:, 3:].sum()).backward()
+        (sign * model.rollout(xh, uh, uF, DT)[..., 3:].sum()).backward()
         opt.step()
-        p = bb.params()
-        assert s.C_f_range[0] * P0.C_f <= p.C_f <= s.C_f_range[1] * P0.C_f
-        assert s.C_r_range[0] * P0.C_r <= p.C_r <= s.C_r_range[1] * P0.C_r
-        assert s.I_z_range[0] * P0.I_z <= p.I_z <= s.I_z_range[1] * P0.I_z
-        assert s.k_ax_range[0] <= p.k_ax <= s.k_ax_range[1]
-        assert s.c_x_range[0] <= p.c_x <= s.c_x_range[1]
+        _assert_in_bounds(s, model.params())
 
 
 def test_gradients_reach_backbone_and_residual() -> None:
     model = _model(tire="saturating")
     X, U = _trajectories(P0, 2, 12, seed=4)
+    U[:, 3:, 1] += 0.08  # a steering step beyond the rate limit inside the history
     xh = torch.from_numpy(X[:, 1:5])
     uh = torch.from_numpy(U[:, :4])
     uF = torch.from_numpy(U[:, 4:8])
@@ -177,8 +186,16 @@ def test_rollout_shape_and_causality() -> None:
 def test_identifies_perturbed_rear_stiffness() -> None:
     true = dataclasses.replace(P0, C_r=0.8 * P0.C_r)
     X, U = _trajectories(true, 6, 80, seed=6)
-    model = _model(use_residual=False, epochs=15, batch_size=64, eval_horizon=10)
-    report = train_dynamics(model, X, U)
+    model = _model(
+        use_residual=False,
+        tire="linear",
+        actuator="none",
+        aero_range=(-1e-12, 1e-12),  # no load growth: C(v) would trade off against C
+        epochs=15,
+        batch_size=64,
+        eval_horizon=10,
+    )
+    report = train_dynamics(model, list(zip(X, U, strict=True)))
     assert report.params.C_r == pytest.approx(true.C_r, rel=0.1)
     assert report.params.C_f == pytest.approx(true.C_f, rel=0.1)
     assert report.params.I_z == pytest.approx(true.I_z, rel=0.1)
@@ -190,7 +207,8 @@ def test_identifies_perturbed_rear_stiffness() -> None:
 def test_training_with_residual_is_deterministic_and_improves() -> None:
     true = dataclasses.replace(P0, C_r=0.8 * P0.C_r)
     X, U = _trajectories(true, 3, 40, seed=7)
-    reports = [train_dynamics(_model(epochs=4, batch_size=32), X, U) for _ in range(2)]
+    episodes = list(zip(X, U, strict=True))
+    reports = [train_dynamics(_model(epochs=4, batch_size=32), episodes) for _ in range(2)]
     assert reports[0].epoch_losses == reports[1].epoch_losses
     assert reports[0].params == reports[1].params
     assert reports[0].rmse_after.vy < reports[0].rmse_before.vy
@@ -210,6 +228,63 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
     assert loaded.metadata == {"track": "test", "laps": 3}
     assert loaded.model.settings == model.settings
     assert loaded.model.params() == model.params()
-    assert evaluate_rmse(loaded.model, X, U) == evaluate_rmse(model, X, U)
+    episodes = list(zip(X, U, strict=True))
+    assert evaluate_rmse(loaded.model, episodes) == evaluate_rmse(model, episodes)
+    assert loaded.model.aero == model.aero
     with pytest.raises(TypeError):
         save(model, tmp_path / "bad.pt", {"x": object()})
+
+
+def test_kernel_reproduces_rollout() -> None:
+    rng = np.random.default_rng(9)
+    for settings in (
+        DynamicsSettings(),  # plant nominal, saturating tire, lag actuator, residual
+        DynamicsSettings(tire="linear", actuator="none", h=3),
+        DynamicsSettings(use_residual=False),
+    ):
+        model = EgoDynamicsModel(settings)
+        with torch.no_grad():
+            for q in model.parameters():
+                q.add_(0.1 * torch.randn_like(q))  # non-zero residual, off-nominal θ_dyn
+        B, h = 5, settings.h
+        xh = np.stack([_random_xu(rng, h, vx=(20.0, 60.0))[0] for _ in range(B)])
+        uh = np.stack([_random_xu(rng, h)[1] for _ in range(B)])
+        uF = np.stack([_random_xu(rng, 30)[1] for _ in range(B)])
+        with torch.no_grad():
+            want = model.rollout(*(torch.from_numpy(a) for a in (xh, uh, uF)), settings.dt)
+        kernel = model.kernel()
+        assert (kernel.dt, kernel.h) == (settings.dt, h)
+        assert kernel.params() == model.params()
+        carry = kernel.start(xh, uh)
+        got = []
+        for k in range(30):
+            carry, x = kernel.step(carry, uF[:, k])
+            got.append(x)
+        np.testing.assert_allclose(np.stack(got, axis=1), want.numpy(), rtol=0, atol=1e-9)
+
+
+def test_actuator_lag_delays_but_keeps_the_steady_state() -> None:
+    x0 = np.array([0.0, 0.0, 0.0, 30.0, 0.0, 0.0])
+    xh = torch.from_numpy(np.tile(x0, (1, 4, 1)))
+    uh = torch.zeros((1, 4, 2), dtype=torch.float64)
+    uF = torch.zeros((1, 20, 2), dtype=torch.float64)
+    uF[..., 1] = 0.05  # a steering step [rad]
+    out = {}
+    for actuator in ("lag", "none"):
+        model = _model(actuator=actuator, use_residual=False)
+        with torch.no_grad():
+            out[actuator] = model.rollout(xh, uh, uF, DT)[0].numpy()
+    r_lag, r_none = out["lag"][:, 5], out["none"][:, 5]
+    assert abs(r_lag[0]) < 0.5 * abs(r_none[0])  # steering lags (and is rate limited)
+    np.testing.assert_allclose(r_lag[-5:], r_none[-5:], rtol=0.02)  # same steady state
+
+
+def test_training_takes_episodes_of_different_lengths() -> None:
+    X, U = _trajectories(P0, 3, 40, seed=10)
+    episodes = [(X[0], U[0]), (X[1, :25], U[1, :25]), (X[2, :6], U[2, :6])]  # last: too short
+    model = _model(epochs=1, batch_size=16, multistep_horizon=3, eval_horizon=5)
+    report = train_dynamics(model, episodes)
+    assert report.n_windows == (40 - 4 - 3) + (25 - 4 - 3)
+    assert report.rmse_after.n_windows == (40 - 4 - 5) + (25 - 4 - 5)
+    with pytest.raises(ValueError, match="long enough"):
+        evaluate_rmse(model, [(X[2, :6], U[2, :6])])
