@@ -1,0 +1,268 @@
+"""The world model's view of the present: w_t from the fleet's messages, the recent
+ego-prediction error ε_ego^wm and the online envelope E_t (S4, eq. supp_adaptive_factor).
+
+:class:`OnlineWorldState` is fed the estimated ego state, the control commands, the tracked
+opponents, the tire temperatures and the road friction, and gives
+
+* :meth:`~OnlineWorldState.world_state`: the :class:`~racing.world_model.rollout.WorldState`
+  the rollout starts from (ego history resampled to the dynamics model's step);
+* :meth:`~OnlineWorldState.eps_wm`: ε_ego^wm, the RMS over the last ``eps_window_s`` of the
+  one-step prediction error of (vx, vy, r), each divided by its scale (the paper's
+  Fig. 2b RMSE figures), so ε = 1 is an error the size of the paper's and ε = 0 a perfect
+  model — dimensionless, as λ_wm expects;
+* :meth:`~OnlineWorldState.envelope`: E_t = ρ_a(w_t) ρ_e ⊙ E0 with ρ_a from μ_t, the mean
+  tire temperature and ε (eq. supp_adaptive_factor).
+
+No transport here: the world-model service feeds it from Zenoh, tests and benchmarks feed
+it directly. Times are simulated seconds.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from racing.track import Track
+from racing.world_model.envelope import Envelope, EnvelopeGrid
+from racing.world_model.nominal import adaptive_factor, online_envelope
+from racing.world_model.rollout import DynamicsStepper, WorldState, frenet_velocity
+from schemas import EgoState, TrackedObject, TrackedObjects
+
+__all__ = [
+    "OnlineSettings",
+    "OnlineWorldState",
+    "objects_from_opponents",
+    "opponents_from_objects",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class OnlineSettings:
+    """Settings of the online world state and envelope."""
+
+    eps_window_s: float = 1.0  # [s] window of ε_ego^wm
+    eps_scale: tuple[float, float, float] = (0.197, 0.099, 0.042)  # [m/s, m/s, rad/s] units
+    eps_max: float = 5.0  # [-] ε is clipped here (a wild model must not zero the envelope)
+    lambda_wm: float = 0.05  # [-] λ_wm of eq. supp_adaptive_factor: ε = 1 costs 5 % grip
+    stale_s: float = 0.5  # [s] an ego state older than this is not a world state
+    mu_ref: float = 1.0  # [-] friction E0 was made for
+
+    def __post_init__(self) -> None:
+        if not (self.eps_window_s > 0 and self.eps_max > 0 and self.lambda_wm >= 0):
+            raise ValueError("eps_window_s and eps_max must be > 0, lambda_wm >= 0")
+        if len(self.eps_scale) != 3 or not all(v > 0 for v in self.eps_scale):
+            raise ValueError(f"eps_scale must be three positive values, got {self.eps_scale}")
+        if not (self.stale_s > 0 and self.mu_ref > 0):
+            raise ValueError("stale_s and mu_ref must be > 0")
+
+
+def opponents_from_objects(
+    objects: TrackedObjects, ego_psi: float, track: Track
+) -> tuple[FloatArray, npt.NDArray[np.int64]]:
+    """(J, 4) s, l, v_s, v_l and ids (J,) of the confirmed tracked opponents.
+
+    The tracked velocity (vehicle frame of the ego, relative to the ground) is turned into
+    the world frame by the ego heading ``ego_psi`` [rad] and then onto the track tangent at
+    the opponent's s.
+    """
+    objs = [o for o in objects.objects if o.confirmed]
+    if not objs:
+        return np.zeros((0, 4)), np.zeros(0, dtype=np.int64)
+    s = np.array([o.s for o in objs])
+    psi_track = track.interp(s).psi
+    vx = np.array([o.vx for o in objs])
+    vy = np.array([o.vy for o in objs])
+    v_s, v_l = frenet_velocity(vx, vy, ego_psi - psi_track)
+    out = np.column_stack((s, [o.l for o in objs], v_s, v_l))
+    return out, np.array([o.id for o in objs], dtype=np.int64)
+
+
+def objects_from_opponents(
+    opponents: npt.ArrayLike,
+    ids: npt.ArrayLike,
+    ego: EgoState,
+    track: Track,
+    *,
+    size: tuple[float, float] = (5.0, 1.9),
+) -> TrackedObjects:
+    """The inverse of :func:`opponents_from_objects`: tracked objects (vehicle frame of the
+    ego, Frenet s, l, Δs, Δl, Δv) for opponents (J, 4) s, l, v_s, v_l with ``ids`` (J,);
+    ``size`` is the (length, width) [m] given to every box, the covariance is zero."""
+    o = np.asarray(opponents, dtype=np.float64).reshape(-1, 4)
+    idx = np.asarray(ids, dtype=np.int64).reshape(-1)
+    L = track.L
+    pose = track.to_cartesian(o[:, 0], o[:, 1])
+    c, s = math.cos(ego.psi), math.sin(ego.psi)
+    dx, dy = pose.x - ego.x, pose.y - ego.y
+    v_x, v_y = frenet_velocity(o[:, 2], o[:, 3], pose.psi - ego.psi)
+    ego_v_s = frenet_velocity(ego.vx, ego.vy, ego.psi - float(track.interp(ego.s).psi))[0]
+    objs = [
+        TrackedObject(
+            id=int(idx[j]),
+            x=float(c * dx[j] + s * dy[j]),
+            y=float(-s * dx[j] + c * dy[j]),
+            psi=float(math.remainder(float(pose.psi[j]) - ego.psi, math.tau)),
+            vx=float(v_x[j]),
+            vy=float(v_y[j]),
+            length=size[0],
+            width=size[1],
+            s=float(track.wrap_s(o[j, 0])),
+            l=float(o[j, 1]),
+            ds=float(math.remainder(o[j, 0] - ego.s, L)),
+            dl=float(o[j, 1] - ego.l),
+            dv=float(o[j, 2] - ego_v_s),
+            cov=np.zeros((5, 5)),
+        )
+        for j in range(o.shape[0])
+    ]
+    return TrackedObjects(objects=objs, ego_s=ego.s)
+
+
+class OnlineWorldState:
+    """w_t, ε_ego^wm and E_t, updated from the fleet's messages (see the module docstring).
+
+    Args:
+        dynamics: the ego-dynamics kernel (its ``dt`` and ``h`` set the history).
+        track: the circuit.
+        E0: the nominal envelope grid.
+        settings: :class:`OnlineSettings`.
+    """
+
+    def __init__(
+        self,
+        dynamics: DynamicsStepper,
+        track: Track,
+        E0: EnvelopeGrid,
+        settings: OnlineSettings | None = None,
+    ) -> None:
+        self.dynamics = dynamics
+        self.track = track
+        self.E0 = E0
+        self.settings = settings or OnlineSettings()
+        self.mu = self.settings.mu_ref
+        self.tire_temps_c = np.full(4, 80.0)
+        self.objects: TrackedObjects | None = None
+        self._u = (0.0, 0.0)  # latest command a_x, δ
+        self._x: deque[FloatArray] = deque(maxlen=dynamics.h)
+        self._uh: deque[tuple[float, float]] = deque(maxlen=dynamics.h)
+        self._t_next = -math.inf  # next history sample time
+        self._t_ego = -math.inf
+        self._ego: EgoState | None = None
+        self._pred: FloatArray | None = None  # one-step prediction of the next sample
+        n_eps = max(1, round(self.settings.eps_window_s / dynamics.dt))
+        self._err2: deque[float] = deque(maxlen=n_eps)
+
+    # ---- inputs -----------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the history (a new episode placed the car anew)."""
+        self._x.clear()
+        self._uh.clear()
+        self._err2.clear()
+        self._t_next = -math.inf
+        self._t_ego = -math.inf
+        self._ego = None
+        self._pred = None
+        self.objects = None
+
+    def on_command(self, a_x: float, delta: float) -> None:
+        """The latest control command u = [a_x, δ] [m/s², rad]."""
+        if math.isfinite(a_x) and math.isfinite(delta):
+            self._u = (float(a_x), float(delta))
+
+    def on_tires(self, temps_c: npt.ArrayLike) -> None:
+        """Tire temperatures (4,) fl, fr, rl, rr [°C]."""
+        T = np.asarray(temps_c, dtype=np.float64).reshape(-1)
+        if T.shape == (4,) and np.all(np.isfinite(T)):
+            self.tire_temps_c = T
+
+    def on_mu(self, mu: float) -> None:
+        """The road friction μ_t [-] (for now the simulator's road condition)."""
+        if math.isfinite(mu) and mu > 0:
+            self.mu = float(mu)
+
+    def on_objects(self, objects: TrackedObjects) -> None:
+        self.objects = objects
+
+    def on_ego(self, ego: EgoState, t: float) -> None:
+        """An ego state estimate at time t [s]; sampled into the history every model step."""
+        if not ego.valid:
+            return
+        self._ego, self._t_ego = ego, t
+        if t < self._t_next - 1e-9:
+            return
+        x = np.array([ego.x, ego.y, ego.psi, ego.vx, ego.vy, ego.r])
+        if self._x:  # keep ψ continuous along the history
+            x[2] = self._x[-1][2] + math.remainder(x[2] - self._x[-1][2], math.tau)
+        if self._pred is not None:
+            e = (self._pred[3:6] - x[3:6]) / np.asarray(self.settings.eps_scale)
+            self._err2.append(float(np.mean(e * e)))
+        dt = self.dynamics.dt
+        gap = t - self._t_next
+        if self._x and gap > 2 * dt:  # a hole in the stream: start the history again
+            self._x.clear()
+            self._uh.clear()
+        self._x.append(x)
+        self._uh.append(self._u)
+        self._t_next = (self._t_next if 0 <= gap <= dt else t) + dt
+        self._pred = None
+        if len(self._x) == self.dynamics.h:
+            xh, uh = self._histories()
+            carry = self.dynamics.start(xh[None], uh[None])
+            _, nxt = self.dynamics.step(carry, np.asarray([self._u]))
+            self._pred = nxt[0]
+
+    # ---- outputs ----------------------------------------------------------------------------
+    def ready(self, t: float) -> bool:
+        """A full, fresh history exists at time t [s]."""
+        return len(self._x) == self.dynamics.h and t - self._t_ego <= self.settings.stale_s
+
+    def _histories(self) -> tuple[FloatArray, FloatArray]:
+        # u_hist[j] is the command held before sample j (it led to x_hist[j])
+        return np.stack(self._x), np.asarray(self._uh, dtype=np.float64)
+
+    def world_state(self, t: float) -> WorldState:
+        """w_t for a rollout; ValueError if there is no fresh, full ego history yet."""
+        if not self.ready(t):
+            raise ValueError(
+                f"no world state yet: {len(self._x)}/{self.dynamics.h} ego samples, "
+                f"last {t - self._t_ego:.2f} s ago"
+            )
+        xh, uh = self._histories()
+        ego = self._ego
+        assert ego is not None
+        if self.objects is not None:
+            opp, ids = opponents_from_objects(self.objects, ego.psi, self.track)
+        else:
+            opp, ids = np.zeros((0, 4)), np.zeros(0, dtype=np.int64)
+        return WorldState(x_hist=xh, u_hist=uh, ego_frenet=(ego.s, ego.l), opponents=opp, ids=ids)
+
+    def eps_wm(self) -> float:
+        """ε_ego^wm over the last window (0 before the first comparison)."""
+        if not self._err2:
+            return 0.0
+        return min(math.sqrt(float(np.mean(self._err2))), self.settings.eps_max)
+
+    def envelope(
+        self,
+        *,
+        mu: float | None = None,
+        tire_temps_c: npt.ArrayLike | None = None,
+        eps_wm: float | None = None,
+        rho_e: tuple[float, float, float] = (1.0, 1.0, 1.0),
+    ) -> Envelope:
+        """E_t (eq. supp_online_envelope) from the current (or the given) μ, T and ε."""
+        st = self.settings
+        factor = adaptive_factor(
+            self.mu if mu is None else mu,
+            st.mu_ref,
+            self.tire_temps_c if tire_temps_c is None else tire_temps_c,
+            self.eps_wm() if eps_wm is None else eps_wm,
+            lambda_wm=st.lambda_wm,
+        )
+        return online_envelope(self.E0, factor, rho_e=rho_e)

@@ -1,0 +1,419 @@
+"""Parallel world-model futures F_t of K candidates (S5.4, eqs. supp_parallel_rollout and
+supp_parallel_futures), batched over candidates, in numpy.
+
+For every candidate τ^k (a behaviour: per step s, l, v_x) the world model predicts
+
+* the ego's response: the car *tracking* τ^k — a preview (pure-pursuit) steering law and a
+  speed law turn the candidate into inputs a_{t:t+H−1}^k = [a_x, δ] at every model step,
+  which drive the learned ego dynamics x̂_{t+1} = f_dyn + f_res (S4.1, eq. supp_wm_dyn), so a
+  candidate that asks for more than the car can give shows up as tracking error, slip and
+  yaw-rate mismatch rather than being followed by fiat;
+* the opponents' response, conditioned on that ego future: the interaction model rolled
+  out recursively, ŵ_{t:t+H} = W^H(w_t, a_{t:t+H−1}) (S4.2, eq. supp_wm_rollout), or constant
+  velocity in Frenet coordinates when no interaction model is loaded;
+* per-step feasibility under E_t: η_env of the predicted body accelerations
+  (eq. supp_eta_env_explicit) and the hybrid η_lim = max(η_tire, η_control, η_stability)
+  (S3.2) of the predicted state.
+
+Shapes: K candidates, H steps of ``dt`` (candidate index k ↔ time t + (k + 1) dt; outputs
+have H + 1 rows, row 0 = now), J ≤ 4 opponents. Units SI; frames per docs/conventions.md.
+
+The kernels are numpy snapshots of the torch models (``EgoDynamicsModel.kernel()``,
+``InteractionModel.kernel()``): torch's per-operation cost (~5 µs here) is five times
+numpy's, and a rollout is a few thousand tiny operations.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+import numpy.typing as npt
+
+from racing.track import Track
+from racing.world_model.envelope import Envelope
+from racing.world_model.limits import LimitSettings, eta_control, eta_stability, eta_tire
+
+__all__ = [
+    "DynamicsStepper",
+    "Futures",
+    "InteractionPredictor",
+    "RolloutSettings",
+    "WorldModel",
+    "WorldState",
+    "constant_velocity",
+    "frenet_velocity",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+
+class DynamicsStepper(Protocol):
+    """What the rollout needs of the ego-dynamics kernel (``EgoDynamicsModel.kernel()``)."""
+
+    dt: float  # [s] model step
+    h: int  # [steps] history length
+
+    def start(self, x_hist: FloatArray, u_hist: FloatArray) -> Any:
+        """Carry from histories x (B, h, 6) and u (B, h, 2)."""
+        ...
+
+    def step(self, carry: Any, u: FloatArray) -> tuple[Any, FloatArray]:
+        """(carry, x_next (B, 6)) after holding u (B, 2) for ``dt``."""
+        ...
+
+
+class InteractionPredictor(Protocol):
+    """What the rollout needs of the interaction kernel (``InteractionModel.kernel()``)."""
+
+    dt: float  # [s] step
+
+    def rollout(
+        self,
+        ego_future: FloatArray,
+        opponents: FloatArray,
+        present: npt.NDArray[np.bool_],
+        track_length: float,
+    ) -> FloatArray:
+        """(B, J, H+1, 4) from ego_future (B, H+1, 4), opponents (B, J, 4), present (B, J)."""
+        ...
+
+
+def constant_velocity(opponents: FloatArray, H: int, dt: float) -> FloatArray:
+    """The constant-velocity baseline in Frenet coordinates: s += v_s dt, l += v_l dt.
+
+    Args:
+        opponents: (B, J, 4) s, l, v_s, v_l [m, m, m/s, m/s].
+        H: steps; dt: step [s].
+
+    Returns:
+        (B, J, H+1, 4), row 0 the input (s is not wrapped).
+    """
+    o = np.asarray(opponents, dtype=np.float64)
+    k = np.arange(H + 1, dtype=np.float64)[:, None] * dt  # (H+1, 1)
+    out = np.repeat(o[:, :, None, :], H + 1, axis=2)
+    out[..., 0] += k[:, 0] * o[:, :, None, 2]
+    out[..., 1] += k[:, 0] * o[:, :, None, 3]
+    return out
+
+
+def frenet_velocity(
+    vx: npt.ArrayLike, vy: npt.ArrayLike, dpsi: npt.ArrayLike
+) -> tuple[FloatArray, FloatArray]:
+    """(v_s, v_l): body velocity (vx, vy) [m/s] turned by the heading relative to the track
+    tangent ``dpsi`` = ψ − ψ_track [rad] (speed along and across the centerline)."""
+    c, s = np.cos(dpsi), np.sin(dpsi)
+    vx_a, vy_a = np.asarray(vx, dtype=np.float64), np.asarray(vy, dtype=np.float64)
+    return vx_a * c - vy_a * s, vx_a * s + vy_a * c
+
+
+@dataclass(frozen=True)
+class RolloutSettings:
+    """Limits of a request and the tracking law that turns a candidate into inputs."""
+
+    K_max: int = 64  # [-] most candidates in one request (the planner sends 36)
+    H_max: int = 60  # [steps] longest horizon in one request (the planner: 30 of 0.1 s)
+    J_max: int = 4  # [-] most opponents predicted (the nearest by |Δs| are kept)
+    dt_min: float = 0.05  # [s] shortest candidate step
+    dt_max: float = 0.5  # [s] longest candidate step
+    preview_s: float = 0.5  # [s] pure-pursuit preview time T_p (look-ahead v T_p)
+    preview_min_m: float = 8.0  # [m] shortest look-ahead distance
+    k_v: float = 2.0  # [1/s] speed feedback gain of the speed law
+    a_x_min: float = -40.0  # [m/s²] command bounds (the car's, not the envelope's)
+    a_x_max: float = 15.0  # [m/s²]
+    delta_max: float = 0.35  # [rad] road-wheel angle bound (the plant's)
+    wheelbase: float = 3.0  # [m] L of the pure-pursuit law
+    limits: LimitSettings = field(default_factory=LimitSettings)  # S3.2 thresholds
+
+    def __post_init__(self) -> None:
+        for name in ("K_max", "H_max", "J_max"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ValueError(f"RolloutSettings.{name} must be an int >= 1, got {v!r}")
+        if not (0.0 < self.dt_min <= self.dt_max):
+            raise ValueError("need 0 < dt_min <= dt_max")
+        for name in ("preview_s", "preview_min_m", "k_v", "delta_max", "wheelbase", "a_x_max"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"RolloutSettings.{name} must be > 0")
+        if not self.a_x_min < 0.0:
+            raise ValueError("RolloutSettings.a_x_min must be < 0")
+
+
+@dataclass(frozen=True)
+class WorldState:
+    """w_t as the rollout needs it.
+
+    ``x_hist`` / ``u_hist`` are the ego's last h states and inputs at the dynamics model's
+    step (oldest first; ``u_hist[j]`` led to ``x_hist[j]``), in the model's convention
+    ``[x, y, ψ, vx, vy, r]`` and ``[a_x, δ]``. ``ego_frenet`` is (s, l) now; ``opponents``
+    (J, 4) are s, l, v_s, v_l of the tracked opponents with their ``ids`` (J,).
+    """
+
+    x_hist: FloatArray  # (h, 6)
+    u_hist: FloatArray  # (h, 2)
+    ego_frenet: tuple[float, float]  # [m] s, l
+    opponents: FloatArray  # (J, 4)
+    ids: npt.NDArray[np.int64]  # (J,)
+
+    @property
+    def x(self) -> FloatArray:
+        """The current ego state (6,)."""
+        return self.x_hist[-1]
+
+
+@dataclass(frozen=True)
+class Futures:
+    """F_t: the predicted futures of K candidates (eq. supp_parallel_futures)."""
+
+    dt: float  # [s] step
+    ego: FloatArray  # (K, H+1, 6) x, y, ψ, vx, vy, r
+    ego_frenet: FloatArray  # (K, H+1, 2) s (unwrapped from now), l
+    opponent_ids: npt.NDArray[np.int64]  # (J,)
+    opponents: FloatArray  # (K, J, H+1, 4) s, l, v_s, v_l (s unwrapped)
+    u: FloatArray  # (K, H, 2) mean tracking-law input over each step: a_x, δ
+    a: FloatArray  # (K, H, 2) predicted body a_x, a_y over each step [m/s²]
+    eta_env: FloatArray  # (K, H) [-]
+    eta_lim: FloatArray  # (K, H) [-]
+    eta_tire: FloatArray  # (K, H) [-]
+    eta_control: FloatArray  # (K, H) [-]
+    eta_stability: FloatArray  # (K, H) [-]
+    compute_ms: float  # [ms] wall time of the rollout
+
+
+class WorldModel:
+    """W^H of eq. supp_parallel_rollout over a batch of candidates.
+
+    Args:
+        dynamics: the ego-dynamics kernel.
+        track: the circuit (Frenet ↔ Cartesian).
+        interaction: the interaction kernel; None: constant velocity.
+        settings: request limits and the tracking law.
+        lf_lr: CG-to-axle distances (l_f, l_r) [m] for the slip angles of η_tire.
+    """
+
+    def __init__(
+        self,
+        dynamics: DynamicsStepper,
+        track: Track,
+        interaction: InteractionPredictor | None = None,
+        settings: RolloutSettings | None = None,
+        *,
+        lf_lr: tuple[float, float] = (1.65, 1.35),
+    ) -> None:
+        self.dynamics = dynamics
+        self.track = track
+        self.interaction = interaction
+        self.settings = settings or RolloutSettings()
+        self.l_f, self.l_r = float(lf_lr[0]), float(lf_lr[1])
+
+    # ---- validation -------------------------------------------------------------------------
+    def check_request(self, candidates: npt.ArrayLike, dt: float) -> FloatArray:
+        """The candidates as a (K, H, 3) float array; ValueError saying what is wrong."""
+        st = self.settings
+        c = np.asarray(candidates, dtype=np.float64)
+        if c.ndim != 3 or c.shape[2] != 3:
+            raise ValueError(f"candidates must have shape (K, H, 3) [s, l, v_x], got {c.shape}")
+        K, H = c.shape[0], c.shape[1]
+        if K < 1 or H < 1:
+            raise ValueError(f"need at least one candidate of one step, got K={K}, H={H}")
+        if st.K_max < K or st.H_max < H:
+            raise OverflowError(f"K={K}, H={H} exceed the limits K ≤ {st.K_max}, H ≤ {st.H_max}")
+        if not np.all(np.isfinite(c)):
+            raise ValueError("candidates contain NaN or infinite values")
+        if not (math.isfinite(dt) and st.dt_min <= dt <= st.dt_max):
+            raise ValueError(f"dt must be in [{st.dt_min}, {st.dt_max}] s, got {dt}")
+        ratio = dt / self.dynamics.dt
+        if abs(ratio - round(ratio)) > 1e-6:
+            raise ValueError(f"dt={dt} s must be a multiple of the model step {self.dynamics.dt}")
+        if np.any(c[..., 2] < 0.0) or np.any(c[..., 2] > 120.0):
+            raise ValueError("candidate speeds must lie in [0, 120] m/s")
+        half = 0.5 * self.track.L
+        if np.any(np.abs(c[..., 1]) > 50.0):
+            raise ValueError("candidate lateral offsets must lie within ±50 m of the centerline")
+        if np.any(np.abs(np.diff(np.unwrap(c[..., 0], period=self.track.L), axis=1)) > half):
+            raise ValueError("candidate s jumps by more than half a lap between steps")
+        return c
+
+    # ---- the rollout ------------------------------------------------------------------------
+    def rollout(
+        self, w: WorldState, candidates: npt.ArrayLike, envelope: Envelope, dt: float = 0.1
+    ) -> Futures:
+        """F_t for candidates (K, H, 3) [s, l, v_x] of step ``dt`` [s] from w_t under E_t."""
+        t0 = time.perf_counter()
+        st = self.settings
+        c = self.check_request(candidates, dt)
+        K, H = c.shape[0], c.shape[1]
+        L = self.track.L
+        dyn = self.dynamics
+        n_sub = round(dt / dyn.dt)
+        dt_m = dyn.dt
+        x0 = np.asarray(w.x, dtype=np.float64)
+
+        # candidate with "now" prepended, s unwrapped around the ego's s
+        s_now, l_now = w.ego_frenet
+        cs = np.unwrap(c[..., 0], period=L, axis=1)
+        cs += np.round((s_now - cs[:, :1]) / L) * L
+        cs_full = np.concatenate((np.full((K, 1), s_now), cs), axis=1)  # (K, H+1)
+        cl_full = np.concatenate((np.full((K, 1), l_now), c[..., 1]), axis=1)
+        cv_full = np.concatenate((np.full((K, 1), math.hypot(x0[3], x0[4])), c[..., 2]), axis=1)
+
+        # references at every model step j (time (j) dt_m): speed now and next, preview point
+        n_steps = H * n_sub
+        t_steps = np.arange(n_steps + 1) * dt_m  # (n+1,)
+        grid = np.arange(H + 1) * dt
+        v_ref = _interp_rows(t_steps, grid, cv_full)  # (K, n+1)
+        t_prev = t_steps[:-1] + st.preview_s
+        s_prev = _interp_rows(t_prev, grid, cs_full, extrapolate=True)
+        l_prev = _interp_rows(t_prev, grid, cl_full)
+        target = self.track.to_cartesian(s_prev, l_prev)
+        tx, ty = target.x, target.y  # (K, n)
+
+        # closed-loop tracking through the learned dynamics
+        xh = np.broadcast_to(w.x_hist, (K, *w.x_hist.shape)).copy()
+        uh = np.broadcast_to(w.u_hist, (K, *w.u_hist.shape)).copy()
+        carry = dyn.start(xh, uh)
+        xs = np.empty((K, n_steps + 1, 6))
+        us = np.empty((K, n_steps, 2))
+        xs[:, 0] = x0
+        x = xs[:, 0]
+        Lw, K_us = st.wheelbase, st.limits.K
+        for j in range(n_steps):
+            psi, vx = x[:, 2], x[:, 3]
+            dx, dy = tx[:, j] - x[:, 0], ty[:, j] - x[:, 1]
+            c_psi, s_psi = np.cos(psi), np.sin(psi)
+            yb = -s_psi * dx + c_psi * dy
+            ld2 = np.maximum(dx * dx + dy * dy, st.preview_min_m**2)
+            # arc through the preview point, with the steady-state understeer K v² (S3.2)
+            tan_d = 2.0 * Lw * yb / ld2 * (1.0 + K_us * vx * vx)
+            delta = np.clip(np.arctan(tan_d), -st.delta_max, st.delta_max)
+            a_ff = (v_ref[:, j + 1] - v_ref[:, j]) / dt_m
+            a_x = np.clip(a_ff + st.k_v * (v_ref[:, j] - vx), st.a_x_min, st.a_x_max)
+            u = np.stack((a_x, delta), axis=-1)
+            carry, x = dyn.step(carry, u)
+            xs[:, j + 1] = x
+            us[:, j] = u
+
+        # down to the candidate steps
+        ego = xs[:, ::n_sub]  # (K, H+1, 6)
+        u_mean = us.reshape(K, H, n_sub, 2).mean(axis=2)
+        acc = _body_accelerations(xs, dt_m).reshape(K, H, n_sub, 2).mean(axis=2)
+
+        # ego in Frenet coordinates, linearised about the candidate's own point at that time
+        cand_pose = self.track.to_cartesian(cs_full, cl_full)
+        ex, ey = ego[..., 0] - cand_pose.x, ego[..., 1] - cand_pose.y
+        cp, sp = np.cos(cand_pose.psi), np.sin(cand_pose.psi)
+        e_lon = cp * ex + sp * ey
+        e_lat = -sp * ex + cp * ey
+        kappa = self.track.interp(cs_full).kappa
+        ego_s = cs_full + e_lon / np.maximum(1.0 - kappa * cl_full, 0.2)
+        ego_l = cl_full + e_lat
+        ego_frenet = np.stack((ego_s, ego_l), axis=-1)
+        psi_track = cand_pose.psi
+        v_s, v_l = frenet_velocity(ego[..., 3], ego[..., 4], ego[..., 2] - psi_track)
+
+        # opponents, conditioned on the ego's future
+        opp, ids, present = self._opponents(w, K)
+        if opp.shape[1] == 0:
+            opp_future = np.zeros((K, 0, H + 1, 4))
+        elif self.interaction is None or abs(self.interaction.dt - dt) > 1e-9:
+            opp_future = constant_velocity(opp, H, dt)
+        else:
+            ego_future = np.stack((ego_s, ego_l, v_s, v_l), axis=-1)
+            opp_future = self.interaction.rollout(ego_future, opp, present, L)
+
+        # feasibility per step (state at the end of each step, inputs over it)
+        end = ego[:, 1:]
+        vx_e = np.maximum(end[..., 3], 1.0)
+        eta_env = envelope.eta(acc[..., 0], acc[..., 1], vx_e)
+        alpha_f = u_mean[..., 1] - np.arctan2(end[..., 4] + self.l_f * end[..., 5], vx_e)
+        alpha_r = -np.arctan2(end[..., 4] - self.l_r * end[..., 5], vx_e)
+        lim = envelope.limits(vx_e)
+        ax_cap = np.where(acc[..., 0] >= 0.0, lim.a_x_acc, lim.a_x_dec)
+        s_x = st.limits.s_x_th * np.abs(acc[..., 0]) / np.maximum(ax_cap, 1e-3)
+        s_x4 = np.repeat(s_x[..., None], 4, axis=-1)
+        s_y4 = np.stack((alpha_f, alpha_f, alpha_r, alpha_r), axis=-1)
+        e_tire = eta_tire(s_x4, s_y4, st.limits)
+        e_ctrl = eta_control(ego_l[:, 1:] - cl_full[:, 1:], end[..., 3] - cv_full[:, 1:], st.limits)
+        e_stab = eta_stability(end[..., 5], vx_e, u_mean[..., 1], st.limits)
+        e_lim = np.maximum(np.maximum(e_tire, e_ctrl), e_stab)
+        return Futures(
+            dt=dt,
+            ego=ego,
+            ego_frenet=ego_frenet,
+            opponent_ids=ids,
+            opponents=opp_future,
+            u=u_mean,
+            a=acc,
+            eta_env=eta_env,
+            eta_lim=e_lim,
+            eta_tire=e_tire,
+            eta_control=e_ctrl,
+            eta_stability=e_stab,
+            compute_ms=(time.perf_counter() - t0) * 1e3,
+        )
+
+    @property
+    def controls_max(self) -> int:
+        """Most inputs :meth:`predict_ego` takes: the longest candidate horizon's worth."""
+        return round(self.settings.H_max * self.settings.dt_max / self.dynamics.dt)
+
+    def predict_ego(self, w: WorldState, u_future: npt.ArrayLike) -> FloatArray:
+        """Open-loop ego prediction under given inputs u (H, 2) at the model step: (H+1, 6)."""
+        u = np.asarray(u_future, dtype=np.float64)
+        if u.ndim != 2 or u.shape[1] != 2 or u.shape[0] < 1:
+            raise ValueError(f"controls must have shape (H, 2) [a_x, δ], got {u.shape}")
+        if u.shape[0] > self.controls_max:
+            raise OverflowError(f"H={u.shape[0]} exceeds the limit {self.controls_max}")
+        if not np.all(np.isfinite(u)):
+            raise ValueError("controls contain NaN or infinite values")
+        carry = self.dynamics.start(w.x_hist[None], w.u_hist[None])
+        out = [np.asarray(w.x, dtype=np.float64)]
+        for k in range(u.shape[0]):
+            carry, x = self.dynamics.step(carry, u[None, k])
+            out.append(x[0])
+        return np.stack(out)
+
+    def _opponents(
+        self, w: WorldState, K: int
+    ) -> tuple[FloatArray, npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
+        """The J ≤ J_max nearest opponents (by |Δs|), s unwrapped to the ego's lap."""
+        o = np.asarray(w.opponents, dtype=np.float64).reshape(-1, 4)
+        ids = np.asarray(w.ids, dtype=np.int64).reshape(-1)
+        if o.shape[0] != ids.shape[0]:
+            raise ValueError(f"{o.shape[0]} opponents but {ids.shape[0]} ids")
+        L = self.track.L
+        ds = np.mod(o[:, 0] - w.ego_frenet[0] + 0.5 * L, L) - 0.5 * L
+        keep = np.argsort(np.abs(ds), kind="stable")[: self.settings.J_max]
+        o = o[keep].copy()
+        o[:, 0] = w.ego_frenet[0] + ds[keep]
+        opp = np.broadcast_to(o, (K, *o.shape)).copy()
+        return opp, ids[keep], np.ones((K, o.shape[0]), dtype=bool)
+
+
+def _interp_rows(
+    t: FloatArray, grid: FloatArray, values: FloatArray, *, extrapolate: bool = False
+) -> FloatArray:
+    """Row-wise linear interpolation of values (K, G) on ``grid`` (G,) at times t (n,).
+
+    Clamped at the ends, or (``extrapolate``) continued along the last segment.
+    """
+    g = grid.size
+    idx = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, g - 2)
+    w = (t - grid[idx]) / (grid[idx + 1] - grid[idx])
+    if not extrapolate:
+        w = np.clip(w, 0.0, 1.0)
+    lo, hi = values[:, idx], values[:, idx + 1]
+    return np.asarray(lo + w * (hi - lo), dtype=np.float64)
+
+
+def _body_accelerations(xs: FloatArray, dt: float) -> FloatArray:
+    """(a_x, a_y) (K, n, 2) over the steps of xs (K, n+1, 6): v̇ − ω × v at the mid-point."""
+    v0, v1 = xs[:, :-1, 3:6], xs[:, 1:, 3:6]
+    vm = 0.5 * (v0 + v1)
+    dv = (v1[..., :2] - v0[..., :2]) / dt
+    a_x = dv[..., 0] - vm[..., 1] * vm[..., 2]
+    a_y = dv[..., 1] + vm[..., 0] * vm[..., 2]
+    return np.stack((a_x, a_y), axis=-1)

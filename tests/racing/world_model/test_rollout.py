@@ -1,0 +1,162 @@
+"""Parallel futures (S5.4): tracking a candidate through known single-track dynamics."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import pytest
+
+from racing.control.dynamics import SingleTrackParams, step
+from racing.sim.vehicle import single_track_fit
+from racing.track import load_track
+from racing.world_model.nominal import car_envelope
+from racing.world_model.rollout import (
+    RolloutSettings,
+    WorldModel,
+    WorldState,
+    constant_velocity,
+    frenet_velocity,
+)
+
+TRACK = load_track("yas_north")
+FIT = single_track_fit(vx=40.0)
+PARAMS = SingleTrackParams(m=FIT.m, I_z=FIT.I_z, l_f=FIT.l_f, l_r=FIT.l_r, C_f=FIT.C_f, C_r=FIT.C_r)
+
+
+class PhysicsStepper:
+    """The nominal single-track model (racing.control.dynamics) behind the kernel interface:
+    a known answer for the rollout's plumbing."""
+
+    dt = 0.05
+    h = 2
+
+    def start(self, x_hist: np.ndarray, u_hist: np.ndarray) -> Any:
+        return x_hist[:, -1].copy()
+
+    def step(self, carry: Any, u: np.ndarray) -> tuple[Any, np.ndarray]:
+        x = step(carry, u, PARAMS, self.dt, substeps=4)
+        return x, x
+
+
+def _state_on_line(s0: float, v: float, l0: float = 0.0) -> WorldState:
+    pose = TRACK.to_cartesian(s0, l0)
+    x = np.array([float(pose.x), float(pose.y), float(pose.psi), v, 0.0, 0.0])
+    prev = x.copy()
+    prev[:2] -= v * PhysicsStepper.dt * np.array([np.cos(x[2]), np.sin(x[2])])
+    return WorldState(
+        x_hist=np.stack((prev, x)),
+        u_hist=np.zeros((2, 2)),
+        ego_frenet=(s0, l0),
+        opponents=np.zeros((0, 4)),
+        ids=np.zeros(0, dtype=np.int64),
+    )
+
+
+def _candidate(s0: float, v: np.ndarray, l: np.ndarray, dt: float = 0.1) -> np.ndarray:  # noqa: E741
+    s = s0 + np.cumsum(v) * dt
+    return np.stack((s, l, v), axis=-1)
+
+
+S0 = 300.0  # [m] a straight-ish part of Yas North
+ENV = car_envelope()
+
+
+def test_tracks_a_feasible_candidate_along_the_centreline() -> None:
+    wm = WorldModel(PhysicsStepper(), TRACK)
+    w = _state_on_line(S0, 25.0)  # into a corner of κ ≈ 0.029 1/m: a_y ≈ 18 m/s²
+    cand = _candidate(S0, np.full(30, 25.0), np.zeros(30))[None]
+    f = wm.rollout(w, cand, ENV)
+    assert f.ego.shape == (1, 31, 6) and f.ego_frenet.shape == (1, 31, 2)
+    assert f.eta_env.shape == f.eta_lim.shape == (1, 30)
+    np.testing.assert_allclose(f.ego[0, 0], w.x)
+    assert np.max(np.abs(f.ego_frenet[0, :, 1])) < 0.5  # stays on the line
+    assert np.max(np.abs(f.ego[0, :, 3] - 25.0)) < 1.0
+    # progress along the track matches the candidate's
+    assert abs(f.ego_frenet[0, -1, 0] - cand[0, -1, 0]) < 2.0
+    assert np.all(f.eta_env < 1.0) and np.all(f.eta_control < 1.0)
+
+
+def test_an_impossible_speed_demand_exceeds_the_envelope() -> None:
+    wm = WorldModel(PhysicsStepper(), TRACK)
+    w = _state_on_line(S0, 30.0)
+    v = np.concatenate((np.linspace(45.0, 80.0, 10), np.full(20, 80.0)))
+    f = wm.rollout(w, _candidate(S0, v, np.zeros(30))[None], ENV)
+    assert float(np.max(f.eta_env)) > 1.0  # 50 m/s in a second is beyond a_x,max^acc
+    assert float(np.max(f.eta_control)) >= 1.0  # and the speed cannot be tracked
+
+
+def test_lateral_offset_is_followed_and_batch_rows_are_independent() -> None:
+    wm = WorldModel(PhysicsStepper(), TRACK)
+    w = _state_on_line(S0, 40.0)
+    hold = _candidate(S0, np.full(30, 40.0), np.zeros(30))
+    left = _candidate(S0, np.full(30, 40.0), np.minimum(np.arange(1, 31) * 0.2, 3.0))
+    both = wm.rollout(w, np.stack((hold, left)), ENV)
+    alone = wm.rollout(w, left[None], ENV)
+    np.testing.assert_allclose(both.ego[1], alone.ego[0], atol=1e-9)
+    assert abs(both.ego_frenet[1, -1, 1] - 3.0) < 0.6
+    assert abs(both.ego_frenet[0, -1, 1]) < 0.5
+
+
+def test_opponents_without_an_interaction_model_move_at_constant_velocity() -> None:
+    wm = WorldModel(PhysicsStepper(), TRACK)
+    w0 = _state_on_line(S0, 40.0)
+    opp = np.array([[S0 + 30.0, 1.0, 35.0, 0.0], [S0 - 400.0, -1.0, 30.0, 0.5]])
+    w = WorldState(w0.x_hist, w0.u_hist, w0.ego_frenet, opp, np.array([7, 9]))
+    f = wm.rollout(w, _candidate(S0, np.full(30, 40.0), np.zeros(30))[None], ENV)
+    assert list(f.opponent_ids) == [7, 9]
+    np.testing.assert_allclose(f.opponents[0, 0, -1, :2], [S0 + 30.0 + 3.0 * 35.0, 1.0])
+    np.testing.assert_allclose(f.opponents[0, 1, -1, 1], -1.0 + 3.0 * 0.5)
+
+
+def test_opponents_across_the_finish_line_are_unwrapped_and_the_nearest_kept() -> None:
+    wm = WorldModel(PhysicsStepper(), TRACK, settings=RolloutSettings(J_max=1))
+    L = TRACK.L
+    s_ego = L - 10.0
+    w0 = _state_on_line(s_ego, 40.0)
+    opp = np.array([[200.0, 0.0, 40.0, 0.0], [5.0, 0.0, 40.0, 0.0]])  # 15 m ahead, across
+    w = WorldState(w0.x_hist, w0.u_hist, w0.ego_frenet, opp, np.array([1, 2]))
+    f = wm.rollout(w, _candidate(s_ego, np.full(10, 40.0), np.zeros(10))[None], ENV)
+    assert list(f.opponent_ids) == [2]
+    assert f.opponents[0, 0, 0, 0] == pytest.approx(s_ego + 15.0)
+
+
+def test_constant_velocity_and_frenet_velocity() -> None:
+    o = np.array([[[10.0, 1.0, 20.0, -1.0]]])
+    cv = constant_velocity(o, 3, 0.5)
+    np.testing.assert_allclose(cv[0, 0, :, 0], [10.0, 20.0, 30.0, 40.0])
+    np.testing.assert_allclose(cv[0, 0, :, 1], [1.0, 0.5, 0.0, -0.5])
+    v_s, v_l = frenet_velocity(10.0, 0.0, np.pi / 2)
+    assert v_s == pytest.approx(0.0, abs=1e-12) and v_l == pytest.approx(10.0)
+
+
+def test_predict_ego_is_the_kernel_stepped_open_loop() -> None:
+    wm = WorldModel(PhysicsStepper(), TRACK)
+    w = _state_on_line(S0, 40.0)
+    u = np.tile([1.0, 0.02], (10, 1))
+    pred = wm.predict_ego(w, u)
+    x = w.x.copy()
+    for k in range(10):
+        x = step(x, u[k], PARAMS, 0.05, substeps=4)
+        np.testing.assert_allclose(pred[k + 1], x, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("candidates", "dt", "error", "match"),
+    [
+        (np.zeros((2, 30)), 0.1, ValueError, "shape"),
+        (np.zeros((0, 30, 3)), 0.1, ValueError, "at least one"),
+        (np.zeros((65, 30, 3)), 0.1, OverflowError, "exceed"),
+        (np.zeros((4, 61, 3)), 0.1, OverflowError, "exceed"),
+        (np.full((1, 5, 3), np.nan), 0.1, ValueError, "NaN"),
+        (np.zeros((1, 5, 3)), 0.07, ValueError, "multiple"),
+        (np.zeros((1, 5, 3)), 2.0, ValueError, "dt"),
+        (np.full((1, 5, 3), -3.0), 0.1, ValueError, "speeds"),
+    ],
+)
+def test_bad_requests_say_what_is_wrong(
+    candidates: np.ndarray, dt: float, error: type[Exception], match: str
+) -> None:
+    wm = WorldModel(PhysicsStepper(), TRACK)
+    with pytest.raises(error, match=match):
+        wm.rollout(_state_on_line(S0, 40.0), candidates, ENV, dt=dt)
