@@ -107,10 +107,10 @@ _U_SCALE = (10.0, 0.3)  # [m/s², rad] of the next command and of the actuator s
 class DynamicsSettings:
     """Settings of the ego-dynamics model and its training (S4.1, S7)."""
 
-    h: int = 4  # [steps] history length of f_res (states x_{t−h+1..t}, inputs u_{t−h..t−1})
+    h: int = 6  # [steps] history length of f_res (states x_{t−h+1..t}, inputs u_{t−h..t−1})
     hidden: tuple[int, ...] = (64, 64)  # [-] hidden widths of the residual MLP
     dt: float = 0.1  # [s] prediction step Δt
-    substeps: int = 4  # [-] Euler substeps of the backbone per Δt (stability, see control)
+    substeps: int = 3  # [-] Euler substeps of the backbone per Δt (stability, see control)
     tire: str = "saturating"  # tire model of the backbone, one of TIRE_MODELS
     actuator: str = "lag"  # actuator model of the backbone, one of ACTUATOR_MODELS
     use_residual: bool = True  # False: the ablation "without the residual" (f_dyn only)
@@ -136,10 +136,10 @@ class DynamicsSettings:
     delay: float = 0.02  # [s] nominal d
     fit_vx: float = 50.0  # [m/s] speed of the plant fit that sets the nominal k_f, k_r
     lr_backbone: float = 3e-2  # [-] Adam step on the raw θ_dyn
-    lr_residual: float = 1e-3  # [-] Adam step on θ_res
-    epochs: int = 30  # [-] passes over the training windows
-    batch_size: int = 64  # [windows] per Adam step
-    multistep_horizon: int = 5  # [steps] H of the multi-step loss (1: next-state only)
+    lr_residual: float = 3e-3  # [-] Adam step on θ_res
+    epochs: int = 40  # [-] passes over the training windows
+    batch_size: int = 256  # [windows] per Adam step
+    multistep_horizon: int = 3  # [steps] H of the multi-step loss (1: next-state only)
     multistep_weight: float = 0.5  # [-] weight of the multi-step term beside the one-step term
     loss_scale: tuple[float, float, float] = (0.1, 0.1, 0.02)  # [m/s, m/s, rad/s] error units
     eval_horizon: int = 5  # [steps] horizon of the multi-step RMSE in the report
@@ -241,7 +241,11 @@ class _NumpyOps:
 
     @staticmethod
     def stack(cols: Sequence[Any]) -> Any:
-        return np.stack(cols, -1)
+        # column assignment into one float64 block: a third of np.stack's cost on (B,) columns
+        out = np.empty((*np.shape(cols[0]), len(cols)))
+        for i, c in enumerate(cols):
+            out[..., i] = c
+        return out
 
     @staticmethod
     def cat(parts: Sequence[Any], axis: int) -> Any:

@@ -37,6 +37,7 @@ __all__ = [
     "OnlineWorldState",
     "objects_from_opponents",
     "opponents_from_objects",
+    "steady_history",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -122,6 +123,21 @@ def objects_from_opponents(
         for j in range(o.shape[0])
     ]
     return TrackedObjects(objects=objs, ego_s=ego.s)
+
+
+def steady_history(ego: EgoState, h: int, dt: float) -> tuple[FloatArray, FloatArray]:
+    """An ego history (h, 6) / (h, 2) for a caller that gives only the present state: the car
+    on its current velocity and yaw rate, back-propagated, with zero inputs."""
+    x = np.array([ego.x, ego.y, ego.psi, ego.vx, ego.vy, ego.r], dtype=np.float64)
+    k = np.arange(h - 1, -1, -1, dtype=np.float64) * dt  # time before now, oldest first
+    psi = ego.psi - ego.r * k
+    c, s = np.cos(psi), np.sin(psi)
+    vx_w, vy_w = ego.vx * c - ego.vy * s, ego.vx * s + ego.vy * c
+    xh = np.tile(x, (h, 1))
+    xh[:, 0] = ego.x - vx_w * k
+    xh[:, 1] = ego.y - vy_w * k
+    xh[:, 2] = psi
+    return xh, np.zeros((h, 2))
 
 
 class OnlineWorldState:

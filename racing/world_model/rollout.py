@@ -44,7 +44,6 @@ __all__ = [
     "RolloutSettings",
     "WorldModel",
     "WorldState",
-    "constant_velocity",
     "frenet_velocity",
 ]
 
@@ -80,24 +79,6 @@ class InteractionPredictor(Protocol):
     ) -> FloatArray:
         """(B, J, H+1, 4) from ego_future (B, H+1, 4), opponents (B, J, 4), present (B, J)."""
         ...
-
-
-def constant_velocity(opponents: FloatArray, H: int, dt: float) -> FloatArray:
-    """The constant-velocity baseline in Frenet coordinates: s += v_s dt, l += v_l dt.
-
-    Args:
-        opponents: (B, J, 4) s, l, v_s, v_l [m, m, m/s, m/s].
-        H: steps; dt: step [s].
-
-    Returns:
-        (B, J, H+1, 4), row 0 the input (s is not wrapped).
-    """
-    o = np.asarray(opponents, dtype=np.float64)
-    k = np.arange(H + 1, dtype=np.float64)[:, None] * dt  # (H+1, 1)
-    out = np.repeat(o[:, :, None, :], H + 1, axis=2)
-    out[..., 0] += k[:, 0] * o[:, :, None, 2]
-    out[..., 1] += k[:, 0] * o[:, :, None, 3]
-    return out
 
 
 def frenet_velocity(
@@ -279,22 +260,20 @@ class WorldModel:
         us = np.empty((K, n_steps, 2))
         xs[:, 0] = x0
         x = xs[:, 0]
-        Lw, K_us = st.wheelbase, st.limits.K
+        Lw2, K_us, ld2_min = 2.0 * st.wheelbase, st.limits.K, st.preview_min_m**2
+        # speed law: feed-forward along the reference plus feedback, precomputed where it can be
+        a_ff = np.diff(v_ref, axis=1) / dt_m + st.k_v * v_ref[:, :-1]  # (K, n)
         for j in range(n_steps):
-            psi, vx = x[:, 2], x[:, 3]
+            vx = x[:, 3]
             dx, dy = tx[:, j] - x[:, 0], ty[:, j] - x[:, 1]
-            c_psi, s_psi = np.cos(psi), np.sin(psi)
-            yb = -s_psi * dx + c_psi * dy
-            ld2 = np.maximum(dx * dx + dy * dy, st.preview_min_m**2)
+            yb = np.cos(x[:, 2]) * dy - np.sin(x[:, 2]) * dx
             # arc through the preview point, with the steady-state understeer K v² (S3.2)
-            tan_d = 2.0 * Lw * yb / ld2 * (1.0 + K_us * vx * vx)
-            delta = np.clip(np.arctan(tan_d), -st.delta_max, st.delta_max)
-            a_ff = (v_ref[:, j + 1] - v_ref[:, j]) / dt_m
-            a_x = np.clip(a_ff + st.k_v * (v_ref[:, j] - vx), st.a_x_min, st.a_x_max)
-            u = np.stack((a_x, delta), axis=-1)
+            tan_d = Lw2 * yb / np.maximum(dx * dx + dy * dy, ld2_min) * (1.0 + K_us * vx * vx)
+            u = us[:, j]
+            u[:, 1] = np.minimum(np.maximum(np.arctan(tan_d), -st.delta_max), st.delta_max)
+            u[:, 0] = np.minimum(np.maximum(a_ff[:, j] - st.k_v * vx, st.a_x_min), st.a_x_max)
             carry, x = dyn.step(carry, u)
             xs[:, j + 1] = x
-            us[:, j] = u
 
         # down to the candidate steps
         ego = xs[:, ::n_sub]  # (K, H+1, 6)
@@ -319,6 +298,8 @@ class WorldModel:
         if opp.shape[1] == 0:
             opp_future = np.zeros((K, 0, H + 1, 4))
         elif self.interaction is None or abs(self.interaction.dt - dt) > 1e-9:
+            from racing.world_model.interaction import constant_velocity  # (imports torch)
+
             opp_future = constant_velocity(opp, H, dt)
         else:
             ego_future = np.stack((ego_s, ego_l, v_s, v_l), axis=-1)
@@ -369,6 +350,8 @@ class WorldModel:
             raise OverflowError(f"H={u.shape[0]} exceeds the limit {self.controls_max}")
         if not np.all(np.isfinite(u)):
             raise ValueError("controls contain NaN or infinite values")
+        if np.any(u[:, 0] < -60.0) or np.any(u[:, 0] > 30.0) or np.any(np.abs(u[:, 1]) > 0.6):
+            raise ValueError("controls must lie in a_x ∈ [−60, 30] m/s², δ ∈ [−0.6, 0.6] rad")
         carry = self.dynamics.start(w.x_hist[None], w.u_hist[None])
         out = [np.asarray(w.x, dtype=np.float64)]
         for k in range(u.shape[0]):

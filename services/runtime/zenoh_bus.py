@@ -296,11 +296,16 @@ class ZenohBus:
     def _answer(self, node: Node, q: Queryable, query: zenoh.Query) -> None:
         payload = bytes(query.payload.to_bytes()) if query.payload is not None else b""
         try:
-            reply = node.serve(q, payload)
-        except Exception as exc:
-            query.reply_err(str(exc).encode())
-            return
-        query.reply(query.key_expr, reply)
+            try:
+                reply = node.serve(q, payload)
+            except Exception as exc:
+                query.reply_err(str(exc).encode())
+                return
+            query.reply(query.key_expr, reply)
+        finally:
+            # finalise now: a querier that waits for the end of the replies would otherwise
+            # wait until this object is garbage (the executor's next queue item)
+            query.drop()
 
     def _tick_loop(self, node: Node, stop: threading.Event) -> None:
         wall = ScaledWallClock(1.0)

@@ -27,10 +27,11 @@ torch.set_num_threads(1)
 P0 = cd.SingleTrackParams.from_vehicle()
 DT = 0.05
 SUBSTEPS = 4
+H = 4  # [steps] history of the residual in these tests
 
 
 def _model(**changes: object) -> EgoDynamicsModel:
-    settings = dataclasses.replace(DynamicsSettings(dt=DT, substeps=SUBSTEPS), **changes)
+    settings = dataclasses.replace(DynamicsSettings(dt=DT, substeps=SUBSTEPS, h=H), **changes)
     return EgoDynamicsModel(settings, P0)
 
 
@@ -95,8 +96,9 @@ def test_backbone_equals_numpy_f_c_and_step() -> None:
 def test_untrained_residual_model_is_backbone() -> None:
     rng = np.random.default_rng(2)
     model = _model()
-    xh = torch.from_numpy(np.stack([_random_xu(rng, 4, vx=(20, 60))[0] for _ in range(8)]))
-    uh = torch.from_numpy(np.stack([_random_xu(rng, 4)[1] for _ in range(8)]))  # (8, 4, 2)
+    h = model.h
+    xh = torch.from_numpy(np.stack([_random_xu(rng, h, vx=(20, 60))[0] for _ in range(8)]))
+    uh = torch.from_numpy(np.stack([_random_xu(rng, h)[1] for _ in range(8)]))  # (8, h, 2)
     uF = torch.from_numpy(np.stack([_random_xu(rng, 6)[1] for _ in range(8)]))  # (8, 6, 2)
     with torch.no_grad():
         full = model.rollout(xh, uh, uF, DT)
@@ -134,7 +136,7 @@ def test_parameters_bounded_for_extreme_raw(raw: float) -> None:
 
 
 def test_parameters_bounded_after_huge_steps() -> None:
-    s = DynamicsSettings(substeps=SUBSTEPS, dt=DT)
+    s = DynamicsSettings(substeps=SUBSTEPS, dt=DT, h=H)
     model = EgoDynamicsModel(s, P0)
     opt = torch.optim.SGD(model.backbone.parameters(), lr=1e8)
     X, U = _trajectories(P0, 4, 12, seed=3)

@@ -2,41 +2,21 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 import numpy as np
 import pytest
 
-from racing.control.dynamics import SingleTrackParams, step
-from racing.sim.vehicle import single_track_fit
+from racing.control.dynamics import step
 from racing.track import load_track
 from racing.world_model.nominal import car_envelope
 from racing.world_model.rollout import (
     RolloutSettings,
     WorldModel,
     WorldState,
-    constant_velocity,
     frenet_velocity,
 )
+from tests.racing.physics_stepper import PARAMS, PhysicsStepper
 
 TRACK = load_track("yas_north")
-FIT = single_track_fit(vx=40.0)
-PARAMS = SingleTrackParams(m=FIT.m, I_z=FIT.I_z, l_f=FIT.l_f, l_r=FIT.l_r, C_f=FIT.C_f, C_r=FIT.C_r)
-
-
-class PhysicsStepper:
-    """The nominal single-track model (racing.control.dynamics) behind the kernel interface:
-    a known answer for the rollout's plumbing."""
-
-    dt = 0.05
-    h = 2
-
-    def start(self, x_hist: np.ndarray, u_hist: np.ndarray) -> Any:
-        return x_hist[:, -1].copy()
-
-    def step(self, carry: Any, u: np.ndarray) -> tuple[Any, np.ndarray]:
-        x = step(carry, u, PARAMS, self.dt, substeps=4)
-        return x, x
 
 
 def _state_on_line(s0: float, v: float, l0: float = 0.0) -> WorldState:
@@ -121,11 +101,7 @@ def test_opponents_across_the_finish_line_are_unwrapped_and_the_nearest_kept() -
     assert f.opponents[0, 0, 0, 0] == pytest.approx(s_ego + 15.0)
 
 
-def test_constant_velocity_and_frenet_velocity() -> None:
-    o = np.array([[[10.0, 1.0, 20.0, -1.0]]])
-    cv = constant_velocity(o, 3, 0.5)
-    np.testing.assert_allclose(cv[0, 0, :, 0], [10.0, 20.0, 30.0, 40.0])
-    np.testing.assert_allclose(cv[0, 0, :, 1], [1.0, 0.5, 0.0, -0.5])
+def test_frenet_velocity() -> None:
     v_s, v_l = frenet_velocity(10.0, 0.0, np.pi / 2)
     assert v_s == pytest.approx(0.0, abs=1e-12) and v_l == pytest.approx(10.0)
 

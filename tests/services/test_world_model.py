@@ -1,0 +1,332 @@
+"""The world-model service: LocalBus with the simulator, the HTTP API (incl. schemathesis), and
+a process over real Zenoh. A small untrained bundle stands in for the shipped weights so the
+tests do not depend on a training run; one test loads the shipped bundle itself."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from racing.track import load_track
+from racing.world_model.bundle import DEFAULT_BUNDLE, load_bundle
+from schemas import (
+    ControlCommand,
+    EgoState,
+    Envelope,
+    Prediction,
+    RolloutReply,
+    RolloutRequest,
+    TrackedObjects,
+    decode,
+    encode,
+    key,
+)
+from services.bench_world_model import bench_candidates
+from services.runtime import LocalBus, Node
+from services.world_model import WorldModelCore, WorldModelNode, WorldModelServiceSettings
+
+from .runtime.test_zenoh_bus import alive, wait_for
+
+TRACK = load_track("yas_north")
+
+
+@pytest.fixture(scope="module")
+def core(tiny_bundle: Path) -> WorldModelCore:
+    return WorldModelCore(load_bundle(tiny_bundle), TRACK)
+
+
+def _ego(s: float = 300.0, v: float = 30.0) -> EgoState:
+    p = TRACK.to_cartesian(s, 0.0)
+    return EgoState(
+        x=float(p.x),
+        y=float(p.y),
+        psi=float(p.psi),
+        vx=v,
+        vy=0.0,
+        r=0.0,
+        s=s,
+        l=0.0,
+        cov=np.zeros((6, 6)),
+    )
+
+
+def _ego_json(e: EgoState) -> dict[str, float]:
+    return {k: getattr(e, k) for k in ("x", "y", "psi", "vx", "vy", "r", "s", "l")}
+
+
+# ---- LocalBus ------------------------------------------------------------------------------
+class _Client(Node):
+    name = "client"
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.envelopes: list[Envelope] = []
+        self.predictions: list[Prediction] = []
+        self.egos: list[EgoState] = []
+        self.objects: list[TrackedObjects] = []
+        self.subscribe("wm/envelope", self.envelopes.append)
+        self.subscribe("wm/prediction", self.predictions.append)
+
+
+def test_on_local_bus_with_the_simulator(tiny_bundle: Path) -> None:
+    """Fed by the simulator's truth (as state/ego) and the controller's commands, the node
+    publishes E_t at 10 Hz, predicts the opponents and answers wm/rollout."""
+    from racing.control.loop import ControlLoopSettings
+    from services.controller import ControllerNode, ControllerSettings
+    from services.sim_bridge import SimBridge, SimBridgeSettings
+
+    class Truth(Node):  # ground truth as the ego estimate and the tracked objects
+        name = "truth_relay"
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.ego = self.publisher("state/ego")
+            self.subscribe("sim/ground_truth", self.on_truth)
+
+        def on_truth(self, g: Any) -> None:
+            e = g.ego
+            self.ego.put(
+                EgoState(
+                    x=e.x,
+                    y=e.y,
+                    psi=e.psi,
+                    vx=e.vx,
+                    vy=e.vy,
+                    r=e.r,
+                    s=e.s,
+                    l=e.l,
+                    cov=np.zeros((6, 6)),
+                ),
+                stamp=g.header.stamp,
+            )
+
+    bus = LocalBus(seed=0)
+    client = _Client()
+    bus.add(client)
+    bus.add(SimBridge(SimBridgeSettings(point_clouds=False, truth_hz=100, scenario_seed=0)))
+    bus.add(
+        ControllerNode(
+            ControllerSettings(reference="raceline", state_source="ground_truth"),
+            ControlLoopSettings(),
+        )
+    )
+    bus.add(Truth())
+    wm = bus.add(
+        WorldModelNode(WorldModelServiceSettings(models=str(tiny_bundle), http_port=0), track=TRACK)
+    )
+    bus.run_for(3.0)
+    assert 25 <= len(client.envelopes) <= 35  # 10 Hz
+    assert client.envelopes[-1].rho_a > 0
+    assert wm.ready
+    ego = wm.core.online.world_state(wm.core.now)  # type: ignore[union-attr]
+    s0, l0 = ego.ego_frenet
+    cands = bench_candidates(s0, l0, float(ego.x[3]))
+    reply = client.query(
+        "wm/rollout",
+        RolloutRequest(ego=_ego(s0, float(ego.x[3])), objects=TrackedObjects(), candidates=cands),
+    )
+    assert isinstance(reply, RolloutReply)
+    assert reply.ego.shape == (36, 31, 6) and reply.eta_env.shape == (36, 30)
+    assert np.all(np.isfinite(reply.ego)) and reply.model == "world_model/test"
+
+
+# ---- HTTP ----------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def http(core: WorldModelCore) -> Any:
+    from fastapi.testclient import TestClient
+
+    from services.world_model_http import create_app
+
+    return TestClient(create_app(core))
+
+
+def _rollout_body(K: int = 4, H: int = 30, **extra: Any) -> dict[str, Any]:
+    e = _ego()
+    base = bench_candidates(e.s, e.l, e.vx, H=H)
+    cands = np.concatenate([base] * (K // len(base) + 1))[:K]
+    return {"candidates": cands.tolist(), "ego": _ego_json(e), **extra}
+
+
+def test_http_rollout_envelope_predict_and_model(http: Any, core: WorldModelCore) -> None:
+    body = _rollout_body(opponents=[{"id": 3, "s": 330.0, "l": 1.0, "v_s": 28.0, "v_l": 0.0}])
+    r = http.post("/v1/rollout", json=body)
+    assert r.status_code == 200, r.text
+    out = r.json()
+    assert np.asarray(out["ego"]).shape == (4, 31, 6)
+    assert np.asarray(out["opponents"]).shape == (4, 1, 31, 4) and out["opponent_ids"] == [3]
+    assert np.asarray(out["eta_lim"]).shape == (4, 30)
+
+    coarse = http.post("/v1/rollout", json=_rollout_body(H=15, dt=0.2))  # two model steps each
+    assert coarse.status_code == 200 and np.asarray(coarse.json()["ego"]).shape == (4, 16, 6)
+
+    e1 = http.get("/v1/envelope", params={"v": 50}).json()
+    e_half = http.get("/v1/envelope", params={"v": 50, "mu": 0.5}).json()
+    assert e_half["a_y_max"] == pytest.approx(0.5 * e1["a_y_max"], rel=1e-9)
+    cold = http.get("/v1/envelope", params={"v": 50, "tire_temp": 30}).json()
+    assert cold["a_y_max"] < e1["a_y_max"] and cold["psi_temp"] < 1.0
+
+    p = http.post("/v1/predict/ego", json={"ego": _ego_json(_ego()), "controls": [[0.0, 0.0]] * 5})
+    assert p.status_code == 200 and np.asarray(p.json()["states"]).shape == (6, 6)
+
+    m = http.get("/v1/model").json()
+    assert m["model"] == "world_model/test" and m["data"]["train"]["data_hash"] == "0" * 64
+    assert m["limits"]["K_max"] == core.settings.K_max
+
+
+@pytest.mark.parametrize(
+    ("path", "body", "status", "words"),
+    [
+        ("/v1/rollout", _rollout_body(K=65), 413, "limits"),
+        ("/v1/rollout", _rollout_body(H=61), 413, "limits"),
+        ("/v1/rollout", {"candidates": [[[1.0, 2.0]]], "ego": _ego_json(_ego())}, 422, "(K, H, 3)"),
+        ("/v1/rollout", {"candidates": [[[300.0, 0.0, 30.0]], []]}, 422, "(K, H, 3)"),
+        ("/v1/rollout", {"candidates": []}, 422, ""),
+        ("/v1/rollout", {"candidates": [[[300.0, 0.0, 30.0]]]}, 409, "no ego state"),
+        ("/v1/rollout", _rollout_body(dt=0.07), 422, "multiple"),
+        ("/v1/rollout", {**_rollout_body(), "surprise": 1}, 422, "surprise"),
+        (
+            "/v1/predict/ego",
+            {"ego": _ego_json(_ego()), "controls": [[0.0, 0.0]] * 10_000},
+            413,
+            "limit",
+        ),
+        ("/v1/predict/ego", {"ego": _ego_json(_ego()), "controls": [[0.0]]}, 422, ""),
+    ],
+)
+def test_http_rejects_bad_requests_with_4xx_and_says_why(
+    http: Any, path: str, body: dict[str, Any], status: int, words: str
+) -> None:
+    r = http.post(path, json=body)
+    assert r.status_code == status, r.text[:300]
+    assert words in r.text
+
+
+def test_http_rejects_non_finite_numbers_and_bad_queries(http: Any) -> None:
+    body = json.dumps(_rollout_body()).replace("30.0", "NaN", 1)
+    r = http.post("/v1/rollout", content=body, headers={"content-type": "application/json"})
+    assert r.status_code == 422
+    assert (
+        http.post(
+            "/v1/rollout", content=b"{not json", headers={"content-type": "application/json"}
+        ).status_code
+        == 422
+    )
+    for q in ({"v": -1}, {"v": "fast"}, {"v": 50, "mu": 0}, {}, {"v": "nan"}):
+        assert http.get("/v1/envelope", params=q).status_code == 422, q
+
+
+def test_schemathesis_finds_no_server_error(core: WorldModelCore) -> None:
+    """Property-based requests generated from the OpenAPI document: never a 5xx."""
+    import schemathesis
+    from hypothesis import HealthCheck, given, settings
+
+    from services.world_model_http import create_app
+
+    schema = schemathesis.openapi.from_asgi("/openapi.json", create_app(core))
+    ops = [r.ok() for r in schema.get_all_operations()]
+    assert {f"{o.method.upper()} {o.path}" for o in ops} >= {
+        "POST /v1/rollout",
+        "GET /v1/envelope",
+        "POST /v1/predict/ego",
+        "GET /v1/model",
+    }
+    for op in ops:
+
+        @given(case=op.as_strategy())
+        @settings(
+            max_examples=40,
+            deadline=None,
+            derandomize=True,
+            suppress_health_check=list(HealthCheck),
+        )
+        def check(case: Any) -> None:
+            response = case.call()
+            assert response.status_code < 500, (case.method, case.path, response.text[:300])
+
+        check()
+
+
+def test_the_shipped_bundle_loads_and_names_its_data() -> None:
+    b = load_bundle(DEFAULT_BUNDLE)
+    assert b.metadata["command"].startswith("limitrace train world-model")
+    assert len(b.metadata["data"]["train"]["data_hash"]) == 64
+    assert b.dynamics.kernel().dt == pytest.approx(0.1)
+
+
+def test_a_missing_bundle_names_the_command_that_builds_it(tmp_path: Path) -> None:
+    with pytest.raises(FileNotFoundError, match="limitrace train world-model"):
+        load_bundle(tmp_path)
+
+
+# ---- a process over real Zenoh ---------------------------------------------------------------
+@pytest.mark.fleet
+def test_world_model_process_over_zenoh(
+    router_endpoint: str, client_session: Any, tiny_bundle: Path
+) -> None:
+    from tests.conftest import free_port
+
+    port = free_port()
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "services",
+            "run",
+            "world_model",
+            "--connect",
+            router_endpoint,
+            "--models",
+            str(tiny_bundle),
+            "--http-port",
+            str(port),
+            "--http-host",
+            "127.0.0.1",
+            "--track-timeout-s",
+            "0.2",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        wait_for(lambda: alive(client_session, "world_model"), 40, "the world model's token")
+        e = _ego()
+        req = RolloutRequest(
+            ego=e, objects=TrackedObjects(), candidates=bench_candidates(e.s, e.l, e.vx)
+        )
+
+        def ask() -> RolloutReply | None:
+            for r in client_session.get(key("wm/rollout"), payload=encode(req), timeout=5.0):
+                if r.ok is not None:
+                    return decode(bytes(r.ok.payload.to_bytes()), RolloutReply)
+            return None
+
+        reply = wait_for(ask, 20, "a wm/rollout reply")
+        assert reply.ego.shape == (36, 31, 6)
+        bad = [r for r in client_session.get(key("wm/rollout"), payload=b"junk", timeout=5.0)]
+        assert bad and bad[0].err is not None  # an error reply, and the node lives on
+        t_end = time.monotonic() + 20
+        while True:
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/v1/model", timeout=2) as f:
+                    assert json.loads(f.read())["model"] == "world_model/test"
+                break
+            except OSError:
+                if time.monotonic() > t_end:
+                    raise
+                time.sleep(0.3)
+        # commands flow in without a complaint
+        client_session.put(key("control/command"), encode(ControlCommand(a_x=0.0, delta=0.0)))
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        out = proc.communicate(timeout=15)[0]
+    assert proc.returncode == 0, out
