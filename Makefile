@@ -37,6 +37,8 @@ format: setup
 bench: setup
 	$(PY) benchmarks/bus_latency.py
 	$(PY) benchmarks/sim_speed.py
+	$(PY) benchmarks/world_model.py --plots docs/img
+	$(PY) benchmarks/scenarios.py --plots docs/img
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache

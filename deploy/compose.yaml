@@ -79,10 +79,9 @@ services:
 
   controller:
     <<: *service
-    # Until the planner is in the fleet, the controller follows the racing line, on the
-    # localizer's estimate.
+    # tracks the planner's trajectory on the localizer's estimate
     command: ["limitrace", "run", "controller", "--controller", "${LIMITRACE_CONTROLLER:-cilqr}",
-              "--reference", "raceline", "--state-source", "estimate"]
+              "--reference", "trajectory", "--state-source", "estimate"]
     depends_on:
       router:
         condition: service_started
@@ -95,9 +94,44 @@ services:
       retries: 3
       start_period: 20s
 
+  world_model:
+    <<: *service
+    # learned ego dynamics + interaction (models/world_model), wm/envelope, wm/rollout,
+    # and the HTTP API (OpenAPI at http://localhost:8090/docs)
+    command: ["limitrace", "run", "world_model", "--http-port", "8090"]
+    ports: ["8090:8090"]
+    depends_on:
+      router:
+        condition: service_started
+      localizer:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "limitrace", "health", "world_model"]
+      interval: 5s
+      timeout: 4s
+      retries: 3
+      start_period: 20s
+
+  planner:
+    <<: *service
+    # 36 candidates, world-model futures, S5.5 scoring (LIMITRACE_PLANNER=world_model|
+    # no_world_model|rule)
+    command: ["limitrace", "run", "planner", "--planner", "${LIMITRACE_PLANNER:-world_model}"]
+    depends_on:
+      router:
+        condition: service_started
+      world_model:
+        condition: service_healthy
+    healthcheck:
+      test: ["CMD", "limitrace", "health", "planner"]
+      interval: 5s
+      timeout: 4s
+      retries: 3
+      start_period: 20s
+
   safety_monitor:
     <<: *service
-    command: ["limitrace", "run", "safety_monitor"]
+    command: ["limitrace", "run", "safety_monitor", "--expect-planner"]
     depends_on:
       router:
         condition: service_started

@@ -158,12 +158,13 @@ class _Fleet:
                 "estimate",
             ],
             "safety_monitor": ["--expect-planner"] if planner else [],
+            "world_model": ["--http-port", "0"],  # the planner's futures
             PLANNER: [],
         }
         log_dir.mkdir(parents=True, exist_ok=True)
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self.logs: list[Any] = []
-        for name in (*FLEET, PLANNER) if planner else FLEET:
+        for name in (*FLEET, "world_model", PLANNER) if planner else FLEET:
             log = open(log_dir / f"{name}.log", "wb")  # noqa: SIM115 - closed in stop()
             self.logs.append(log)
             self.procs[name] = subprocess.Popen(

@@ -23,6 +23,8 @@ SERVICES: dict[str, str] = {
     "localizer": "services.localizer",
     "perception": "services.perception",
     "controller": "services.controller",
+    "world_model": "services.world_model",
+    "planner": "services.planner",
     "safety_monitor": "services.safety_monitor",
 }
 
@@ -53,6 +55,20 @@ BENCHES: dict[str, tuple[str, str, str]] = {
         "opponent detection and tracking scores on seeded scenarios",
         "Seeded scenarios with 2-4 opponents through the LiDAR/radar pipeline and tracker: "
         "recall, precision, RMSE, ID switches, frame times.",
+    ),
+    "world-model": (
+        "bench_world_model",
+        "world-model accuracy on held-out episodes and rollout times (process, Zenoh, HTTP)",
+        "Held-out ego-dynamics RMSE with and without the residual, interaction ADE/FDE "
+        "against constant velocity, and the time of 36-candidate rollouts in-process, "
+        "through wm/rollout and through HTTP.",
+    ),
+    "scenarios": (
+        "bench_scenarios",
+        "the S8.3 interaction benchmark: seeded scenarios with the planner in the loop",
+        "Seeded 20 s scenarios on LocalBus with the planner, world model and controller in "
+        "the loop; per-trial CSV (resumable), success / collision / boundary / instability "
+        "rates with 95 % intervals, safe mileage, speed, overtakes.",
     ),
     "faults": (
         "bench_faults",
@@ -362,6 +378,25 @@ def build_parser() -> argparse.ArgumentParser:
     )
     record_args(rec)
     rec.set_defaults(func=_module_main("record"))
+
+    from .train_world_model import add_arguments as train_wm_args
+
+    tr = sub.add_parser(
+        "train",
+        help="train models (seeded, with progress bars; writes models/)",
+        description="Train the shipped models; each writes weights with metadata "
+        "(data hash, command, metrics) that the services load by default.",
+    )
+    trs = tr.add_subparsers(dest="train_command", required=True, metavar="MODEL")
+    twm = trs.add_parser(
+        "world-model",
+        help="ego dynamics, E0 and interaction from recorded episodes",
+        description="Record data if needed, train the ego-dynamics model (with and without "
+        "its residual), derive E0, train the interaction model, evaluate on held-out "
+        "episodes and write the bundle to --out.",
+    )
+    train_wm_args(twm)
+    twm.set_defaults(func=_module_main("train_world_model"))
 
     be = sub.add_parser(
         "bench",

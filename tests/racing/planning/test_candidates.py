@@ -1,0 +1,54 @@
+"""The geometric delta manifold (S5.2): 36 candidates, all inside the track."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from racing.planning.candidates import CandidateSettings, build_candidates, make_delta_planner
+from racing.planning.decision import Decision, transition
+from tests.racing.planning.test_planner import ENV, LINE, REF, TRACK, on_line
+
+
+def test_36_candidates_inside_the_track_less_half_a_car_and_the_margin() -> None:
+    delta = make_delta_planner("geometric")
+    assert CandidateSettings().K == 36
+    for i in np.linspace(0, LINE.N, 12, endpoint=False).astype(int):
+        w = on_line(int(i))
+        for d in (Decision(v_d=90.0, l_d=0.0, on_line=True), Decision(v_d=40.0, l_d=6.5)):
+            ref = transition(w, d, TRACK, REF)
+            c = build_candidates(ref, delta, TRACK, ENV, float(w.x[3]))
+            assert c.points.shape == (36, 30, 9)
+            q = TRACK.interp(c.s_nodes)
+            half = 0.95 + 0.5
+            assert np.all(c.l_nodes[:, 1:] <= q.w_left[1:] - half + 1e-9)
+            assert np.all(c.l_nodes[:, 1:] >= -q.w_right[1:] + half - 1e-9)
+            # between nodes (linear in arc length) within a few cm of it
+            qp = TRACK.interp(c.points[..., 7])
+            assert np.all(c.points[..., 8] <= qp.w_left - half + 0.05)
+            assert np.all(c.points[..., 8] >= -qp.w_right + half - 0.05)
+            # x, y are the Frenet points
+            pose = TRACK.to_cartesian(c.points[..., 7], c.points[..., 8])
+            np.testing.assert_allclose(c.points[..., 1], pose.x, atol=1e-9)
+
+
+def test_modes_spread_to_both_sides_and_the_braking_candidate_exists() -> None:
+    w = on_line(1500)
+    ref = transition(w, Decision(v_d=90.0, l_d=0.0, on_line=True), TRACK, REF)
+    c = build_candidates(ref, make_delta_planner("geometric"), TRACK, ENV, float(w.x[3]))
+    m = c.modes
+    assert m.names[m.hold_index] == "holdx1.00" and m.names[m.brake_index] == "hold-brake"
+    l_end = c.points[:, -1, 8]
+    assert l_end.max() - l_end.min() > 8.0  # the manifold spans most of the track
+    hold = c.points[m.hold_index]
+    np.testing.assert_allclose(hold[:, 8], ref.l_at(c.s_unwrapped[m.hold_index]), atol=0.05)
+    brake = c.points[m.brake_index, :, 4]
+    assert brake[-1] < 0.5 * brake[0] and np.all(np.diff(brake) <= 1e-9)
+    # speed factors order the hold rows' progress
+    prog = c.s_unwrapped[m.hold_index - 1 : m.hold_index + 2, -1]
+    assert prog[0] >= prog[1] - 1e-3 and prog[1] >= prog[2] - 1e-3
+
+
+def test_unknown_delta_planner() -> None:
+    with pytest.raises(ValueError, match="known: geometric"):
+        make_delta_planner("transformer")

@@ -1,0 +1,106 @@
+"""S5.5 on constructed futures: rejection, selection and the braking fallback."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from racing.planning.scoring import (
+    PredictedFutures,
+    ScoreSettings,
+    score_current,
+    score_futures,
+    select,
+)
+from tests.racing.planning.test_planner import TRACK
+
+S0, H, DT = 300.0, 30, 0.1
+
+
+def _futures(speeds: list[float], lanes: list[float], opp: list[list[float]] | None = None):
+    """Straight-line futures: candidate k at constant speed speeds[k] on lane lanes[k]."""
+    K = len(speeds)
+    t = np.arange(H + 1) * DT
+    ego = np.zeros((K, H + 1, 6))
+    fr = np.zeros((K, H + 1, 2))
+    for k, (v, l) in enumerate(zip(speeds, lanes, strict=True)):  # noqa: E741
+        fr[k, :, 0] = S0 + v * t
+        fr[k, :, 1] = l
+        ego[k, :, 3] = v
+    o = np.zeros((0, 4)) if opp is None else np.asarray(opp, dtype=float)
+    J = o.shape[0]
+    opps = np.zeros((K, J, H + 1, 4))
+    for j in range(J):
+        opps[:, j, :, 0] = o[j, 0] + o[j, 2] * t
+        opps[:, j, :, 1] = o[j, 1]
+        opps[:, j, :, 2] = o[j, 2]
+    return PredictedFutures(
+        dt=DT,
+        ego=ego,
+        ego_frenet=fr,
+        opponent_ids=np.arange(J, dtype=np.int64) + 7,
+        opponents=opps,
+        a=np.zeros((K, H, 2)),
+        eta_env=np.full((K, H), 0.5),
+        eta_lim=np.full((K, H), 0.5),
+    )
+
+
+def test_a_certain_collision_is_rejected_and_the_safe_candidate_wins() -> None:
+    # an opponent at 30 m/s 20 m ahead on lane 0: candidate 0 (40 m/s, lane 0) hits it
+    f = _futures([40.0, 38.0], [0.0, 4.0], opp=[[S0 + 20.0, 0.0, 30.0, 0.0]])
+    sc = select(score_futures(f, TRACK, np.full(2, 60.0)), braking=[])
+    assert sc.rejected[0] and sc.reasons[0].startswith("collision: opponent 7")
+    assert not sc.rejected[1] and sc.selected == 1 and not sc.fallback
+    assert sc.rho_opponent[0] > 0.0
+
+
+def test_a_boundary_crossing_is_rejected() -> None:
+    f = _futures([40.0, 40.0], [0.0, 6.9], opp=None)  # 6.9 m: the body over the 7.5 m edge
+    sc = score_futures(f, TRACK, np.full(2, 60.0))
+    assert sc.rejected[1] and sc.reasons[1].startswith("boundary")
+    w_left = TRACK.interp(f.ego_frenet[1, 1:, 0]).w_left
+    assert sc.rho_track[1] == pytest.approx(float(np.max(6.9 - (w_left - 0.95))), abs=1e-9)
+    assert sc.rho_track[0] == 0.0
+
+
+def test_the_faster_of_two_safe_candidates_wins_and_the_parts_add_up() -> None:
+    f = _futures([45.0, 40.0], [0.0, 1.0])
+    sc = select(score_futures(f, TRACK, np.full(2, 50.0)), braking=[])
+    assert sc.selected == 0
+    np.testing.assert_allclose(sc.s_speed, [0.9, 0.8])
+    np.testing.assert_allclose(sc.score, sc.s_safety + sc.s_speed - sc.s_violation)
+    np.testing.assert_allclose(sc.s_safety, 1.0)  # no risk, no yaw rate
+
+
+def test_limit_violation_is_penalised_and_loss_of_control_rejected() -> None:
+    f = _futures([45.0, 44.0, 43.0], [0.0, 0.0, 0.0])
+    eta = f.eta_lim.copy()
+    eta[0, 10] = 1.4  # over η_th: penalised
+    eta[1, 12] = 1.95  # beyond the rejection threshold
+    f = PredictedFutures(**{**f.__dict__, "eta_lim": eta})
+    st = ScoreSettings()
+    sc = score_futures(f, TRACK, np.full(3, 50.0), settings=st)
+    assert sc.s_violation[0] == pytest.approx(st.lambda_eta * 0.4**2)
+    assert sc.rejected[1] and "loss of control" in sc.reasons[1]
+    assert select(sc, braking=[]).selected == 2  # 0.9 - 0.8 penalty < 0.86
+
+
+def test_all_rejected_falls_back_to_the_braking_candidate() -> None:
+    # every candidate hits the car stopped just ahead; index 2 is the braking candidate
+    f = _futures([40.0, 35.0, 20.0], [0.0, 0.5, 0.0], opp=[[S0 + 6.0, 0.0, 0.0, 0.0]])
+    sc = select(score_futures(f, TRACK, np.full(3, 60.0)), braking=[2], hold_brake=2)
+    assert sc.rejected.all() and sc.fallback and sc.selected == 2
+    assert "all 3 candidates rejected" in sc.fallback_reason
+
+
+def test_from_futures_matches_the_arrays_and_the_field_prefers_the_free_lane() -> None:
+    f = _futures([40.0], [0.0])
+    assert f.K == 1 and f.H == H
+    pts = np.zeros((2, H, 9))
+    t = np.arange(1, H + 1) * DT
+    pts[..., 7] = S0 + 40.0 * t
+    pts[0, :, 8], pts[1, :, 8] = 0.0, 4.0
+    pts[..., 4] = 40.0
+    sc = score_current(pts, np.array([[S0 + 60.0, 0.0, 30.0, 0.0]]), TRACK, np.full(2, 50.0), s0=S0)
+    assert sc.s_safety[1] > sc.s_safety[0] and select(sc, braking=[]).selected == 1

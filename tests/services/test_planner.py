@@ -1,0 +1,78 @@
+"""The planner service in closed loop on LocalBus, and the scenario benchmark's bookkeeping."""
+
+from __future__ import annotations
+
+import argparse
+import csv
+from pathlib import Path
+
+import pytest
+
+from services.bench_scenarios import (
+    FIELDS,
+    TrialSettings,
+    add_arguments,
+    main,
+    run_trial,
+    summarize,
+    wilson,
+)
+from services.planner import PlannerServiceSettings, parser
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("planner", ["world_model", "no_world_model", "rule"])
+def test_a_short_trial_with_the_stack_in_the_loop(planner: str, tiny_bundle: Path) -> None:
+    row = run_trial(3, TrialSettings(planner=planner, models=str(tiny_bundle), max_sim_s=4.0))
+    assert set(row) == set(FIELDS)
+    assert row["planner"] == planner and row["t_s"] > 2.0
+    assert row["distance_m"] > 40.0  # the controller drove the planner's trajectories
+    assert row["cycle_p95_ms"] > 0.0
+
+
+def test_wilson_interval_known_values() -> None:
+    lo, hi = wilson(80, 100)
+    assert lo == pytest.approx(0.7112, abs=1e-3) and hi == pytest.approx(0.8666, abs=1e-3)
+    assert wilson(0, 10)[0] == 0.0 and wilson(10, 10)[1] == 1.0
+
+
+def test_summary_rates_and_mileage() -> None:
+    rows = [
+        {"status": "success", "distance_m": 1000.0, "t_s": 20.0, "v_avg_mps": 50.0,
+         "overtakes": 2, "cycle_p95_ms": 20.0, "wall_s": 8.0},
+        {"status": "collision", "distance_m": 500.0, "t_s": 10.0, "v_avg_mps": 50.0,
+         "overtakes": 1, "cycle_p95_ms": 30.0, "wall_s": 4.0},
+    ]  # fmt: skip
+    s = summarize(rows)
+    assert s["success_rate"] == 0.5 and s["collision_rate"] == 0.5 and s["boundary_rate"] == 0
+    assert s["safe_mileage_km"] == pytest.approx(1.5)  # 1.5 km per incident
+    assert s["overtakes_per_km"] == pytest.approx(2.0)
+    assert s["v_avg_mps"] == pytest.approx(50.0)
+
+
+def test_the_benchmark_resumes_from_its_csv(
+    tmp_path: Path, tiny_bundle: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    argv = ["--planner", "rule", "--trials", "1", "--seed", "5", "--out", str(tmp_path),
+            "--models", str(tiny_bundle), "--workers", "1"]  # fmt: skip
+    assert main(p.parse_args(argv)) == 0
+    path = tmp_path / "rule_yas_north_ground_truth.csv"
+    rows = _rows(path)
+    assert len(rows) == 1 and rows[0]["seed"] == "5"
+    assert main(p.parse_args(argv)) == 0
+    assert "1 trials on record, 0 to run" in capsys.readouterr().out
+    assert len(_rows(path)) == 1
+    assert main(p.parse_args(["--planner", "nonsense", "--out", str(tmp_path)])) == 2
+
+
+def test_cli_options() -> None:
+    args = parser().parse_args(["--planner", "rule", "--rate-hz", "5"])
+    assert args.planner == "rule" and args.rate_hz == 5
+    with pytest.raises(ValueError, match="unknown planner"):
+        PlannerServiceSettings(planner="fastest")
