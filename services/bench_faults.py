@@ -440,13 +440,12 @@ def main(args: argparse.Namespace) -> int:
     n_false, n_clean = clean["false_alarms"], clean["clean_runs"]
     print(f"false alarms: {n_false} in {n_clean} clean runs {clean['details']}")
     detects = [r["detect_ms"] for r in rows if math.isfinite(r["detect_ms"])]
+    stops = [r["standstill_s"] for r in rows if math.isfinite(r["standstill_s"])]
     summary = {
         "faults_total": float(len(rows)),
         "faults_passed": float(sum(bool(r["passed"]) and bool(r["inside_track"]) for r in rows)),
         "detect_max_ms": float(max(detects)) if detects else math.nan,
-        "standstill_max_s": float(np.nanmax([r["standstill_s"] for r in rows]))
-        if rows
-        else math.nan,
+        "standstill_max_s": float(max(stops)) if stops else math.nan,
         "false_alarms": float(clean["false_alarms"]),
         "clean_runs": float(clean["clean_runs"]),
         "wall_s": time.perf_counter() - wall0,
