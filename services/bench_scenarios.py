@@ -29,7 +29,15 @@ import numpy as np
 
 from .report import format_table, progress_bar, update_doc_section, write_json
 
-__all__ = ["TrialSettings", "add_arguments", "main", "run_trial", "summarize", "wilson"]
+__all__ = [
+    "TrialSettings",
+    "add_arguments",
+    "main",
+    "run_trial",
+    "summarize",
+    "truth_relay",
+    "wilson",
+]
 
 FIELDS = (
     "seed", "planner", "track", "perception", "status", "reason", "t_s", "distance_m",
@@ -48,7 +56,7 @@ class TrialSettings:
     max_sim_s: float = 25.0  # [s] a trial stops here even if the episode did not end
 
 
-def _truth_relay() -> Any:
+def truth_relay() -> Any:
     """A node that publishes the simulator's truth as state/ego and state/objects."""
     from racing.world_model.rollout import frenet_velocity
     from schemas import EgoState, GroundTruth, TrackedObject, TrackedObjects
@@ -150,7 +158,7 @@ def run_trial(seed: int, st: TrialSettings) -> dict[str, Any]:
         bus.add(LocalizerNode(LocalizerServiceSettings(), LocalizerSettings()))
         bus.add(PerceptionNode(PerceptionServiceSettings(), PerceptionSettings()))
     else:
-        bus.add(_truth_relay())
+        bus.add(truth_relay())
     bus.add(WorldModelNode(WorldModelServiceSettings(models=st.models, http_port=0), track=track))
     planner = bus.add(PlannerNode(PlannerServiceSettings(planner=st.planner), track=track))
     bus.add(

@@ -30,6 +30,7 @@ from schemas import (
     encode,
     key,
 )
+from services.bench_scenarios import truth_relay
 from services.bench_world_model import bench_candidates
 from services.runtime import LocalBus, Node
 from services.world_model import WorldModelCore, WorldModelNode, WorldModelServiceSettings
@@ -84,31 +85,6 @@ def test_on_local_bus_with_the_simulator(tiny_bundle: Path) -> None:
     from services.controller import ControllerNode, ControllerSettings
     from services.sim_bridge import SimBridge, SimBridgeSettings
 
-    class Truth(Node):  # ground truth as the ego estimate and the tracked objects
-        name = "truth_relay"
-
-        def __init__(self) -> None:
-            super().__init__()
-            self.ego = self.publisher("state/ego")
-            self.subscribe("sim/ground_truth", self.on_truth)
-
-        def on_truth(self, g: Any) -> None:
-            e = g.ego
-            self.ego.put(
-                EgoState(
-                    x=e.x,
-                    y=e.y,
-                    psi=e.psi,
-                    vx=e.vx,
-                    vy=e.vy,
-                    r=e.r,
-                    s=e.s,
-                    l=e.l,
-                    cov=np.zeros((6, 6)),
-                ),
-                stamp=g.header.stamp,
-            )
-
     bus = LocalBus(seed=0)
     client = _Client()
     bus.add(client)
@@ -119,7 +95,7 @@ def test_on_local_bus_with_the_simulator(tiny_bundle: Path) -> None:
             ControlLoopSettings(),
         )
     )
-    bus.add(Truth())
+    bus.add(truth_relay())  # the simulator's truth as state/ego and state/objects
     wm = bus.add(
         WorldModelNode(WorldModelServiceSettings(models=str(tiny_bundle), http_port=0), track=TRACK)
     )
