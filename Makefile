@@ -39,6 +39,8 @@ bench: setup
 	$(PY) benchmarks/sim_speed.py
 	$(PY) benchmarks/world_model.py --plots docs/img
 	$(PY) benchmarks/scenarios.py --plots docs/img
+	$(PY) benchmarks/dashboard.py
+	$(PY) benchmarks/dashboard.py --lidar
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache

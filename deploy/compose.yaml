@@ -143,3 +143,19 @@ services:
       timeout: 4s
       retries: 3
       start_period: 10s
+
+  dashboard:
+    <<: *service
+    # the page and REST API (OpenAPI at /docs) and the viser scene; the mode changes only
+    # through POST /api/safety/mode with the operator token (docs/dashboard.md)
+    command: ["limitrace", "run", "dashboard", "--http-host", "0.0.0.0",
+              "--http-port", "${LIMITRACE_DASHBOARD_PORT:-8080}",
+              "--viser-host", "0.0.0.0", "--viser-port", "8081"]
+    ports: ["127.0.0.1:${LIMITRACE_DASHBOARD_PORT:-8080}:${LIMITRACE_DASHBOARD_PORT:-8080}",
+            "127.0.0.1:8081:8081"]
+    healthcheck:
+      test: ["CMD", "limitrace", "health", "dashboard"]
+      interval: 5s
+      timeout: 4s
+      retries: 3
+      start_period: 10s

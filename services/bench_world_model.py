@@ -19,7 +19,6 @@ import json
 import math
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -30,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from .fleet import free_port
 from .report import format_table, progress_bar, update_doc_section, write_json
 
 __all__ = ["add_arguments", "bench_candidates", "bench_states", "main"]
@@ -92,12 +92,6 @@ def bench_states(episodes: list[Any], h: int, dt: float, n: int, seed: int) -> l
     return out
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _percentiles(ms: list[float]) -> dict[str, float]:
     a = np.asarray(ms)
     return {
@@ -136,7 +130,7 @@ def _service_paths(
     from .runtime import ZenohSettings, zenoh_config
 
     endpoint = f"tcp/127.0.0.1:{args.port}"
-    http_port = _free_port()
+    http_port = free_port()
     router = zenoh.open(zenoh_config(ZenohSettings(mode="router", listen=(endpoint,))))
     session = zenoh.open(zenoh_config(ZenohSettings(connect=(endpoint,))))
     log = tempfile.NamedTemporaryFile(  # noqa: SIM115 - kept for the reader after the run

@@ -26,6 +26,7 @@ SERVICES: dict[str, str] = {
     "world_model": "services.world_model",
     "planner": "services.planner",
     "safety_monitor": "services.safety_monitor",
+    "dashboard": "services.dashboard",
 }
 
 
@@ -69,6 +70,12 @@ BENCHES: dict[str, tuple[str, str, str]] = {
         "Seeded 20 s scenarios on LocalBus with the planner, world model and controller in "
         "the loop; per-trial CSV (resumable), success / collision / boundary / instability "
         "rates with 95 % intervals, safe mileage, speed, overtakes.",
+    ),
+    "dashboard": (
+        "bench_dashboard",
+        "the dashboard: scene redraw cost and rate, store handler time, REST latency",
+        "The store, viser scene and REST API fed at race rates with a headless chromium on "
+        "the page; redraw time and rate, handler times, GET latency.",
     ),
     "faults": (
         "bench_faults",

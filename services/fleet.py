@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import socket
 import threading
 import time
 from dataclasses import dataclass
@@ -12,7 +13,14 @@ from schemas import DEFAULT_CAR, PREFIX, DecodeError, Health, decode
 
 from .runtime.zenoh_bus import ZenohSettings, zenoh_config
 
-__all__ = ["AliveService", "FleetView", "observe_fleet"]
+__all__ = ["AliveService", "FleetView", "free_port", "observe_fleet"]
+
+
+def free_port() -> int:
+    """A TCP port on loopback that was free a moment ago (for a process about to bind it)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,164 @@
+"""The REST API over a filled store: shapes, the bearer token, signed requests, schemathesis."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from racing.safety import RequestVerifier
+from schemas import Mode, SafetyRequest, decode, encode
+
+from .conftest import TOKEN, Sent
+
+BEARER = {"Authorization": f"Bearer {TOKEN}"}
+
+
+def test_state_has_the_ego_the_mode_and_the_versions(client: Any) -> None:
+    s = client.get("/api/state").json()
+    assert s["ego"]["speed"] == pytest.approx(40.0) and s["ego"]["valid"]
+    assert s["mode"]["mode"] == "normal" and s["mode"]["since"] == 1.5
+    assert s["control"]["eta_env"] == pytest.approx(0.7)
+    assert s["versions"] == {"controller": "1.2.3", "localizer": "1.2.3"}
+
+
+def test_services_list_health_and_dropped_counts(client: Any) -> None:
+    rows = {r["service"]: r for r in client.get("/api/services").json()}
+    assert set(rows) == {"controller", "localizer"}
+    loc = rows["localizer"]
+    assert loc["alive"] and loc["dropped"] == 2 and loc["dropped_by_topic"] == {"sensors/imu": 2}
+    assert loc["version"] == "1.2.3" and loc["loop_hz"] == 50.0
+
+
+def test_safety_shows_the_mode_and_what_changed_it(client: Any) -> None:
+    s = client.get("/api/safety").json()
+    assert s["mode"]["mode"] == "normal"
+    assert [(c["previous"], c["mode"]) for c in s["changes"]] == [
+        (None, "emergency_stop"),
+        ("emergency_stop", "normal"),
+    ]
+    assert s["changes"][0]["reasons"] == ["waiting for sensors"]
+
+
+def test_episode_envelope_traces_and_scene(client: Any) -> None:
+    e = client.get("/api/episode").json()["episode"]
+    assert e["episode_id"] == 3 and e["status"] == "running" and e["track"] == "yas_north"
+    env = client.get("/api/envelope").json()
+    assert env["v"] == pytest.approx(40.0) and env["a"] == [-5.0, 12.0]
+    assert env["rho_a"] == pytest.approx(0.9)
+    Et, E0 = env["E_t"], env["E0"]
+    assert Et["a_y"] == pytest.approx(0.9 * E0["a_y"]) and len(Et["boundary"]) == 97
+    assert 0.0 < env["eta_env"] < 1.0 and 2 <= len(env["trail"]) <= 60
+    tr = client.get("/api/traces").json()
+    assert len(tr["t"]) == len(tr["v"]) == len(tr["eta_env"]) >= 15
+    sc = client.get("/api/scene").json()
+    assert sc["viser_port"] == 8081
+    c = sc["candidates"]
+    assert (c["count"], c["rejected"], c["selected"], c["received"]) == (36, 6, 3, 1)
+
+
+def test_the_page_and_openapi_are_served(client: Any) -> None:
+    page = client.get("/")
+    assert page.status_code == 200 and 'id="btn-estop"' in page.text
+    doc = client.get("/openapi.json").json()
+    assert "/api/safety/mode" in doc["paths"] and client.get("/docs").status_code == 200
+
+
+@pytest.mark.parametrize(
+    "headers", [{}, {"Authorization": "Bearer wrong"}, {"Authorization": f"Basic {TOKEN}"}]
+)
+def test_no_or_wrong_token_is_refused_and_nothing_is_published(
+    client: Any, sent: Sent, headers: dict[str, str]
+) -> None:
+    r = client.post("/api/safety/mode", json={"mode": "emergency_stop"}, headers=headers)
+    assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer"
+    assert sent.requests == []
+
+
+def test_with_the_token_a_signed_request_is_published(client: Any, sent: Sent) -> None:
+    r = client.post(
+        "/api/safety/mode", json={"mode": "degradation", "reason": "rain"}, headers=BEARER
+    )
+    assert r.status_code == 202, r.text
+    body = r.json()
+    assert body["published"] and body["mode"] == "degradation" and body["stamp"] == 12.5
+    (req,) = sent.requests
+    wire = decode(encode(req), SafetyRequest)  # what the monitor receives
+    assert wire.mode == Mode.degradation and wire.operator == "alice" and wire.reason == "rain"
+    verifier = RequestVerifier(TOKEN, max_age_s=2.0)  # as services.safety_monitor verifies
+    assert verifier.verify(wire, now=13.0).ok
+    assert verifier.verify(wire, now=13.0).verdict == "replayed"
+    assert RequestVerifier("other", max_age_s=2.0).verify(wire, now=13.0).verdict == (
+        "bad_signature"
+    )
+
+
+def test_clear_sends_no_mode_and_every_request_has_a_new_nonce(client: Any, sent: Sent) -> None:
+    for m in ("emergency_stop", "clear"):
+        assert client.post("/api/safety/mode", json={"mode": m}, headers=BEARER).status_code == 202
+    a, b = sent.requests
+    assert a.mode == Mode.emergency_stop and b.mode is None and a.nonce != b.nonce
+    v = RequestVerifier(TOKEN, max_age_s=2.0)
+    assert v.verify(a, 12.5).ok and v.verify(b, 12.5).ok
+
+
+def test_bad_bodies_are_422(client: Any, sent: Sent) -> None:
+    for body in ({"mode": "fast"}, {}, {"mode": "normal", "reason": "x" * 201}, []):
+        assert client.post("/api/safety/mode", json=body, headers=BEARER).status_code == 422
+    assert sent.requests == []
+
+
+def test_an_empty_store_answers_with_nulls(desk: Any) -> None:
+    from fastapi.testclient import TestClient
+
+    from dashboard import Store, create_app
+
+    with TestClient(create_app(Store(), desk)) as c:
+        assert c.get("/api/state").json()["ego"] is None
+        assert c.get("/api/envelope").json()["E_t"] is None
+        assert c.get("/api/episode").json() == {"episode": None}
+        assert c.get("/api/scene").json()["viser_port"] is None
+        assert c.get("/api/services").json() == []
+
+
+def test_schemathesis_finds_no_server_error(desk: Any, sent: Sent) -> None:
+    """Property-based requests generated from the OpenAPI document: never a 5xx, and never a
+    request published without the token."""
+    import schemathesis
+    from hypothesis import HealthCheck, given, settings
+
+    from dashboard import SceneInfo, create_app
+
+    from .conftest import filled_store
+
+    schema = schemathesis.openapi.from_asgi(
+        "/openapi.json", create_app(filled_store(), desk, SceneInfo(port=1))
+    )
+    ops = [r.ok() for r in schema.get_all_operations()]
+    assert {f"{o.method.upper()} {o.path}" for o in ops} >= {
+        "GET /api/state",
+        "GET /api/services",
+        "GET /api/safety",
+        "POST /api/safety/mode",
+        "GET /api/episode",
+        "GET /api/envelope",
+    }
+    for op in ops:
+
+        @given(case=op.as_strategy())
+        @settings(
+            max_examples=30,
+            deadline=None,
+            derandomize=True,
+            suppress_health_check=list(HealthCheck),
+        )
+        def check(case: Any) -> None:
+            response = case.call()
+            assert response.status_code < 500, (case.method, case.path, response.text[:300])
+            if response.status_code == 401:
+                assert not any(
+                    r.nonce in response.text for r in sent.requests
+                )  # nothing went out for it
+
+        check()
+    assert all(r.operator == "alice" for r in sent.requests)
