@@ -82,17 +82,36 @@ services:
     # tracks the planner's trajectory on the localizer's estimate
     command: ["limitrace", "run", "controller", "--controller", "${LIMITRACE_CONTROLLER:-cilqr}",
               "--reference", "trajectory", "--state-source", "estimate"]
-    depends_on:
+    depends_on: &controller-deps
       router:
         condition: service_started
       localizer:
         condition: service_healthy
-    healthcheck:
+    healthcheck: &controller-health
       test: ["CMD", "limitrace", "health", "controller"]
       interval: 5s
       timeout: 4s
       retries: 3
       start_period: 20s
+    x-limitrace:
+      variant_env: LIMITRACE_CONTROLLER   # what `limitrace swap controller --to V` sets
+
+  # the controller's second slot for a hot swap (README "Hot swap"): starts in standby, takes
+  # over when `limitrace swap` switches fleet/active/controller to it
+  controller_b:
+    <<: *service
+    profiles: ["swap"]
+    command: ["limitrace", "run", "controller", "--controller",
+              "${LIMITRACE_CONTROLLER_B:-osqp_mpc}",
+              "--reference", "trajectory", "--state-source", "estimate"]
+    environment:
+      <<: *fleet-env
+      LIMITRACE_STANDBY: "1"
+    depends_on: *controller-deps
+    healthcheck: *controller-health
+    x-limitrace:
+      slot_of: controller
+      variant_env: LIMITRACE_CONTROLLER_B
 
   world_model:
     <<: *service
@@ -117,17 +136,33 @@ services:
     # 36 candidates, world-model futures, S5.5 scoring (LIMITRACE_PLANNER=world_model|
     # no_world_model|rule)
     command: ["limitrace", "run", "planner", "--planner", "${LIMITRACE_PLANNER:-world_model}"]
-    depends_on:
+    depends_on: &planner-deps
       router:
         condition: service_started
       world_model:
         condition: service_healthy
-    healthcheck:
+    healthcheck: &planner-health
       test: ["CMD", "limitrace", "health", "planner"]
       interval: 5s
       timeout: 4s
       retries: 3
       start_period: 20s
+    x-limitrace:
+      variant_env: LIMITRACE_PLANNER
+
+  planner_b:
+    <<: *service
+    profiles: ["swap"]
+    command: ["limitrace", "run", "planner", "--planner",
+              "${LIMITRACE_PLANNER_B:-no_world_model}"]
+    environment:
+      <<: *fleet-env
+      LIMITRACE_STANDBY: "1"
+    depends_on: *planner-deps
+    healthcheck: *planner-health
+    x-limitrace:
+      slot_of: planner
+      variant_env: LIMITRACE_PLANNER_B
 
   safety_monitor:
     <<: *service

@@ -7,7 +7,7 @@ Everything another process or language needs to talk to the fleet is here
 from .base import Header, Message, NDArray, Struct
 from .codec import DecodeError, DropReason, decode, encode, peek_schema
 from .control import ControlCommand, ControlDiagnostics, ControlStatus
-from .fleet import ActiveInstance, Health, TopicStats
+from .fleet import ActiveInstance, Health, SwapReply, SwapRequest, TopicStats
 from .plan import TRAJECTORY_COLUMNS, Candidates, Trajectory
 from .safety import Mode, SafetyMode, SafetyRequest
 from .sensors import (
@@ -102,6 +102,8 @@ __all__ = [
     "SimControlReply",
     "SimControlRequest",
     "Struct",
+    "SwapReply",
+    "SwapRequest",
     "TireTemperatures",
     "Topic",
     "TopicStats",

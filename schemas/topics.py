@@ -82,7 +82,19 @@ TOPICS: dict[str, Topic] = {
         _t("safety/mode", safety.SafetyMode, "safety_monitor", "Normal / Degradation / E-stop"),
         _t("safety/request", safety.SafetyRequest, "dashboard", "signed operator request"),
         _t("fleet/health/{service}", fleet.Health, "every service", "health at 1–2 Hz"),
-        _t("fleet/active/{service}", fleet.ActiveInstance, "launcher", "active instance"),
+        _t(
+            "fleet/active/{service}",
+            fleet.ActiveInstance,
+            "every service",
+            "the active instance (newest epoch wins), at 2 Hz and at each swap",
+        ),
+        _q(
+            "fleet/swap",
+            fleet.SwapRequest,
+            fleet.SwapReply,
+            "launcher",
+            "hot-swap a service, make-before-break (signed)",
+        ),
     )
 }
 

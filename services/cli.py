@@ -114,7 +114,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
             )
             return 2
         fleet = type(fleet)(
-            tuple(s for s in fleet.services if s.name in wanted),
+            tuple(s for s in fleet.services if s.name in wanted or s.slot_of in wanted),
             fleet.router_endpoint,
             fleet.router_service,
         )
@@ -129,6 +129,13 @@ def _cmd_up(args: argparse.Namespace) -> int:
         print("limitrace: Ctrl-C stops the fleet", flush=True)
 
     return Launcher(fleet, env=env, embedded_router=not args.no_router, on_ready=ready).run()
+
+
+def _status_cell(service: str, h: Any) -> str:
+    if h is None:
+        return "answers fleet/swap" if service == "launcher" else "no health"
+    state = h.status if h.ready else "not ready"
+    return f"standby, {state}" if h.role == "standby" else state
 
 
 def _cmd_status(args: argparse.Namespace) -> int:
@@ -150,7 +157,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
                 f"{h.loop_hz:.1f}" if h else "—",
                 f"{h.handler_p99_ms:.2f}" if h else "—",
                 dropped if h else "—",
-                (h.status if h.ready else "not ready") if h else "no health",
+                _status_cell(a.service, h),
             ]
         )
     if args.json:
@@ -335,6 +342,20 @@ def build_parser() -> argparse.ArgumentParser:
     he.add_argument("--timeout", type=float, default=2.5, help="seconds to wait")
     add_fleet_args(he)
     he.set_defaults(func=_cmd_health)
+
+    from .swap import add_arguments as swap_args
+
+    sw = sub.add_parser(
+        "swap",
+        help="hot-swap a service's version, make-before-break (DESIGN §5)",
+        description="Start the new version beside the old one in standby, wait until it is "
+        "healthy and producing, switch fleet/active/SERVICE, stop the old one. With "
+        "`limitrace up` the launcher does it; under docker compose the new version is the "
+        "running standby *_b entry. If the new one is not healthy in time, the old one stays.",
+    )
+    swap_args(sw)
+    add_fleet_args(sw)
+    sw.set_defaults(func=_module_main("swap"))
 
     run = sub.add_parser(
         "run",

@@ -61,6 +61,7 @@ class DashboardSettings:
 
 class DashboardNode(Node):
     name = "dashboard"
+    exclusive = False  # several engineers may each run one
 
     def __init__(
         self,

@@ -7,6 +7,13 @@ replaced by a router embedded in the launcher; ``tcp/<compose service>:port``
 endpoints are rewritten to ``tcp/127.0.0.1:port``; every child's output lines
 are prefixed with its service name; children restart per their ``restart``
 policy; Ctrl-C or SIGTERM stops everything.
+
+Services in a compose profile (the ``*_b`` twins of swappable services) are not started:
+they are the second slot a hot swap starts the new version in. A swappable service names the
+variable that picks its variant in ``x-limitrace: {variant_env: …}``, a twin its primary in
+``x-limitrace: {slot_of: …}``. The launcher answers ``fleet/swap`` (signed requests, see
+:mod:`services.swap`): it starts the new version in the free slot in standby, waits until it
+is healthy and producing, switches ``fleet/active/{service}`` and lets the old one retire.
 """
 
 from __future__ import annotations
@@ -14,18 +21,23 @@ from __future__ import annotations
 import logging
 import os
 import re
+import secrets
 import shlex
 import signal
 import subprocess
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, TYPE_CHECKING, Any
 
 import yaml
+
+if TYPE_CHECKING:
+    from schemas import SwapReply as SwapReplyT
 
 __all__ = [
     "ComposeError",
@@ -55,6 +67,14 @@ class ServiceSpec:
     depends_on: tuple[str, ...] = ()
     healthcheck: tuple[str, ...] = ()
     profiles: tuple[str, ...] = ()
+    raw_command: tuple[str, ...] = ()  # before ${VAR} interpolation (a swap re-interpolates)
+    slot_of: str = ""  # the swappable service this is the second slot of
+    variant_env: str = ""  # the variable in the command that picks the variant
+
+    @property
+    def swaps(self) -> str:
+        """The service this entry runs (itself, or the one it is a slot of)."""
+        return self.slot_of or self.name
 
 
 @dataclass(frozen=True)
@@ -99,6 +119,10 @@ def _as_env(raw: Any, where: str, env: Mapping[str, str]) -> dict[str, str]:
     if isinstance(raw, dict):
         return {str(k): _interpolate(str(v), env) for k, v in raw.items()}
     raise ComposeError(f"{where}: environment must be a map or a list")
+
+
+def _raw(raw: Any) -> tuple[str, ...]:
+    return tuple(shlex.split(raw)) if isinstance(raw, str) else tuple(str(p) for p in raw)
 
 
 def _order(specs: dict[str, ServiceSpec]) -> list[ServiceSpec]:
@@ -168,9 +192,19 @@ def load_compose(path: str | Path, env: Mapping[str, str] | None = None) -> Flee
             depends_on=deps,
             healthcheck=tuple(str(t) for t in test),
             profiles=tuple(body.get("profiles") or ()),
+            raw_command=_raw(body["command"]),
+            slot_of=str(ext.get("slot_of", "")),
+            variant_env=str(ext.get("variant_env", "")),
         )
     known = set(specs) | ({router_service} if router_service else set())
     for s in specs.values():
+        if s.slot_of and (
+            s.slot_of not in specs or not specs[s.slot_of].variant_env or not s.variant_env
+        ):
+            raise ComposeError(
+                f"service {s.name!r}: a swap slot needs its own variant_env and a slot_of "
+                f"that names a service with one ({s.slot_of!r})"
+            )
         for dep in s.depends_on:
             if dep not in known:
                 raise ComposeError(f"service {s.name!r} depends on unknown service {dep!r}")
@@ -203,7 +237,10 @@ class _Child:
     proc: subprocess.Popen[bytes] | None = None
     restarts: int = 0
     next_start: float = 0.0
-    stopped: bool = False  # stopped on purpose: no restart
+    stopped: bool = False  # stopped on purpose (or a slot not in use): no restart
+    overrides: dict[str, str] = field(default_factory=dict)  # env of a swapped-in version
+    once: dict[str, str] = field(default_factory=dict)  # env of the next start only (standby)
+    tail: deque[str] = field(default_factory=lambda: deque(maxlen=20))  # last output lines
 
 
 class Launcher:
@@ -223,7 +260,14 @@ class Launcher:
         self.embedded_router = embedded_router
         self.out = out or sys.stdout
         self.on_ready = on_ready
-        self.children = {s.name: _Child(s) for s in fleet.services}
+        self.children = {
+            s.name: _Child(s, stopped=bool(s.profiles)) for s in fleet.services
+        }  # profile entries are swap slots: not started
+        self._swap_lock = threading.Lock()  # one swap at a time
+        self._lock = threading.RLock()  # the children, between the supervisor and a swap
+        self._control: Any = None
+        self._control_objs: list[Any] = []
+        self._nonces: Any = None
         self._stop = threading.Event()
         self._out_lock = threading.Lock()
         self._router: Any = None
@@ -237,7 +281,10 @@ class Launcher:
             if self.embedded_router:
                 self._start_router()
             for child in self.children.values():
-                self._spawn(child)
+                if not child.stopped:
+                    self._spawn(child)
+            # the control plane (fleet/swap) opens beside supervision, which must not wait
+            threading.Thread(target=self._start_control, name="control", daemon=True).start()
             if self.on_ready:
                 self.on_ready()
             while not self._stop.wait(0.2):
@@ -274,8 +321,13 @@ class Launcher:
         self._emit("router", f"embedded Zenoh router listening on {self.fleet.router_endpoint}")
 
     def _spawn(self, child: _Child) -> None:
-        cmd = local_command(child.spec)
-        env = local_environment(child.spec, self.fleet, self.base_env)
+        spec = child.spec
+        base = {**self.base_env, **child.overrides, **child.once}
+        child.once = {}
+        if child.overrides:  # a swapped-in version: the command with its variant
+            spec = replace(spec, command=_as_command(list(spec.raw_command), spec.name, base))
+        cmd = local_command(spec)
+        env = local_environment(spec, self.fleet, base)
         try:
             child.proc = subprocess.Popen(
                 cmd,
@@ -289,40 +341,208 @@ class Launcher:
             child.proc = None
             child.next_start = time.monotonic() + self._backoff(child)
             return
-        self._emit(
-            child.spec.name, f"started pid {child.proc.pid}: {shlex.join(child.spec.command)}"
-        )
-        threading.Thread(target=self._pump, args=(child.spec.name, child.proc), daemon=True).start()
+        self._emit(child.spec.name, f"started pid {child.proc.pid}: {shlex.join(spec.command)}")
+        threading.Thread(target=self._pump, args=(child, child.proc), daemon=True).start()
 
-    def _pump(self, name: str, proc: subprocess.Popen[bytes]) -> None:
+    def _pump(self, child: _Child, proc: subprocess.Popen[bytes]) -> None:
         assert proc.stdout is not None
         for raw in iter(proc.stdout.readline, b""):
-            self._emit(name, raw.decode(errors="replace").rstrip("\n"))
+            line = raw.decode(errors="replace").rstrip("\n")
+            child.tail.append(line)
+            self._emit(child.spec.name, line)
 
     def _backoff(self, child: _Child) -> float:
         return min(1.0 * 2 ** min(child.restarts, 4), 10.0)
 
     def _supervise(self) -> None:
+        with self._lock:
+            self._supervise_locked()
+
+    def _supervise_locked(self) -> None:
         now = time.monotonic()
         for child in self.children.values():
-            if child.stopped:
-                continue
-            if child.proc is None:
-                if child.spec.restart != "no" and now >= child.next_start:
-                    child.restarts += 1
-                    self._spawn(child)
-                continue
-            code = child.proc.poll()
-            if code is None:
-                continue
-            self._emit(child.spec.name, f"exited with code {code}")
-            child.proc = None
-            policy = child.spec.restart
-            if policy in ("always", "unless-stopped") or (policy == "on-failure" and code != 0):
-                child.next_start = now + self._backoff(child)
-                self._emit(child.spec.name, f"restart ({policy}) in {child.next_start - now:.0f} s")
+            if child.proc is not None:
+                code = child.proc.poll()
+                if code is None:
+                    continue
+                self._emit(child.spec.name, f"exited with code {code}")
+                child.proc = None
+                if child.stopped:  # retired by a swap, or stopped on purpose
+                    continue
+                policy = child.spec.restart
+                if policy in ("always", "unless-stopped") or (policy == "on-failure" and code != 0):
+                    child.next_start = now + self._backoff(child)
+                    wait = child.next_start - now
+                    self._emit(child.spec.name, f"restart ({policy}) in {wait:.0f} s")
+                else:
+                    child.stopped = True
+            elif not child.stopped and child.spec.restart != "no" and now >= child.next_start:
+                child.restarts += 1
+                self._spawn(child)
+
+    # ---- hot swap (services.swap) ---------------------------------------------------------
+    def _start_control(self) -> None:
+        """A client session on the router: ``fleet/swap`` and the launcher's liveliness."""
+        import zenoh
+
+        from schemas import alive_key, key
+
+        from .runtime.node import package_version
+        from .runtime.zenoh_bus import ZenohSettings, zenoh_config
+        from .swap import _Nonces
+
+        car = self.base_env.get("LIMITRACE_CAR", "ego")
+        conf = zenoh_config(ZenohSettings(connect=(self.fleet.router_endpoint,)))
+        try:
+            self._control = zenoh.open(conf)
+        except Exception as exc:  # no router reachable: the fleet still runs, without swaps
+            self._emit("launcher", f"no control session ({exc}): swaps unavailable")
+            return
+        self._nonces = _Nonces()
+        self._car = car
+        # the callback only hands the query to a thread: a swap takes seconds
+        q = self._control.declare_queryable(
+            key("fleet/swap", car),
+            lambda query: threading.Thread(
+                target=self._answer_swap, args=(query,), daemon=True
+            ).start(),
+        )
+        self._control_objs = [
+            q,
+            self._control.liveliness().declare_token(
+                alive_key("launcher", package_version(), secrets.token_hex(3), car)
+            ),
+        ]
+
+    def _answer_swap(self, query: Any) -> None:
+        from schemas import DecodeError, SwapReply, SwapRequest, decode, encode
+
+        from .swap import verify_swap
+
+        try:
+            try:
+                req = decode(bytes(query.payload.to_bytes()) if query.payload else b"", SwapRequest)
+            except DecodeError as exc:
+                reply = SwapReply(ok=False, service="", reason=f"bad request: {exc}")
             else:
-                child.stopped = True
+                why = verify_swap(
+                    req, self.base_env.get("LIMITRACE_TOKEN", ""), time.time(), self._nonces
+                )
+                if why:
+                    reply = SwapReply(ok=False, service=req.service, reason=f"refused: {why}")
+                else:
+                    self._emit("launcher", f"swap {req.service} → {req.to} by {req.operator}")
+                    reply = self.swap(req.service, req.to, timeout_s=req.timeout_s)
+            self._emit(
+                "launcher",
+                f"swap {reply.service}: {'ok' if reply.ok else 'failed'}, {reply.reason}",
+            )
+            query.reply(query.key_expr, encode(reply))
+        finally:
+            query.drop()
+
+    def swap(self, service: str, to: str, *, timeout_s: float = 30.0) -> SwapReplyT:
+        """Make-before-break swap of ``service`` to version ``to`` (:mod:`services.swap`)."""
+        from schemas import SwapReply
+
+        from .swap import FleetWatch, SwapSettings, switch, wait_healthy
+
+        def fail(reason: str) -> SwapReply:
+            return SwapReply(ok=False, service=service, reason=reason)
+
+        if not 0.0 < timeout_s <= 300.0:
+            return fail(f"timeout_s must be in (0, 300] s, got {timeout_s}")
+        if self._control is None:
+            return fail("the launcher has no control session")
+        if not self._swap_lock.acquire(blocking=False):
+            return fail("another swap is in progress")
+        try:
+            with self._lock:
+                slots = [c for c in self.children.values() if c.spec.swaps == service]
+                if not slots:
+                    swappable = sorted(
+                        {c.spec.swaps for c in self.children.values() if c.spec.slot_of}
+                    )
+                    return fail(f"{service!r} has no swap slot; swappable: {swappable}")
+                free = [c for c in slots if c.proc is None]
+                running = [c for c in slots if c.proc is not None]
+                if not free:
+                    return fail(f"every slot of {service} is running: a swap is still settling")
+            settings = SwapSettings(timeout_s=timeout_s)
+            watch = FleetWatch(self._control, service, self._car)
+            try:
+                old = watch.wait_active(3.0)
+                if old is None:
+                    return fail(f"no active instance of {service} announced on fleet/active")
+                slot = free[0]
+                variant = to.partition("@")[2] or to
+                variant = variant.partition("+")[2] or variant
+                instance = secrets.token_hex(3)
+                t0 = time.monotonic()
+                with self._lock:
+                    slot.overrides = {slot.spec.variant_env: variant}
+                    slot.once = {"LIMITRACE_STANDBY": "1", "LIMITRACE_INSTANCE": instance}
+                    slot.stopped, slot.restarts = False, 0
+                    self._spawn(slot)
+
+                def exited() -> str:
+                    p = slot.proc
+                    code = p.poll() if p is not None else -1
+                    if code is None:
+                        return ""
+                    last = next((ln for ln in reversed(slot.tail) if ln.strip()), "")
+                    return f"the new instance exited with code {code}: {last}"
+
+                why = wait_healthy(watch, instance, settings, failed=exited)
+                if why:
+                    self._retire(slot)
+                    return SwapReply(
+                        ok=False,
+                        service=service,
+                        reason=f"{why}; {old.instance} ({old.version}) stays active",
+                        old_instance=old.instance,
+                        old_version=old.version,
+                        new_instance=instance,
+                    )
+                h = watch.health(instance)
+                version = h.version if h is not None else variant
+
+                def terminate_old() -> None:
+                    for c in running:
+                        self._retire(c)
+
+                reply = switch(
+                    watch,
+                    old,
+                    instance,
+                    version,
+                    settings,
+                    t0=t0,
+                    healthy_s=time.monotonic() - t0,
+                    terminate_old=terminate_old,
+                )
+                with self._lock:
+                    for c in running:
+                        c.stopped = True  # retired on purpose: no restart
+                return reply
+            finally:
+                watch.close()
+        finally:
+            self._swap_lock.release()
+
+    def _retire(self, child: _Child) -> None:
+        """Stop ``child`` on purpose (no restart)."""
+        with self._lock:
+            child.stopped = True
+            p = child.proc
+        if p is None or p.poll() is not None:
+            return
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
 
     def _shutdown(self) -> None:
         live = [c for c in self.children.values() if c.proc and c.proc.poll() is None]
@@ -339,6 +559,11 @@ class Launcher:
                 self._emit(c.spec.name, "did not stop within 5 s: killing")
                 c.proc.kill()
                 c.proc.wait()
+        if self._control is not None:
+            for obj in self._control_objs:
+                obj.undeclare()
+            self._control.close()
+            self._control = None
         if self._router is not None:
             self._router.close()
             self._router = None

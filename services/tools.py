@@ -39,6 +39,7 @@ class Echo(Node):
     """Subscribe to topics and write one line per valid message to stdout."""
 
     name = "echo"
+    exclusive = False  # any number of them may watch
 
     def __init__(self, topics: list[str], *, count: int = 0, **kw: Any) -> None:
         super().__init__(**kw)

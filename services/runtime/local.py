@@ -25,6 +25,12 @@ __all__ = ["LocalBus", "TraceEntry"]
 log = logging.getLogger("limitrace.localbus")
 
 
+def _chunks_match(pattern: list[str], chunks: list[str]) -> bool:
+    return len(pattern) == len(chunks) and all(
+        p in ("*", c) for p, c in zip(pattern, chunks, strict=True)
+    )
+
+
 @dataclass(frozen=True)
 class TraceEntry:
     """One delivered payload, for reproducibility checks."""
@@ -61,6 +67,7 @@ class LocalBus:
         self._events: list[tuple[float, int, Callable[[], None]]] = []
         self._order = itertools.count()
         self._subs: dict[str, list[tuple[Node, Subscription]]] = {}
+        self._matches: dict[str, list[tuple[Node, Subscription]]] = {}  # key → subscribers
         self._queryables: dict[str, tuple[Node, Queryable]] = {}
         self.nodes: list[Node] = []
         self.trace: list[TraceEntry] | None = [] if trace else None
@@ -69,8 +76,22 @@ class LocalBus:
     def now(self) -> float:
         return self._t
 
+    def _subscribers(self, key: str) -> list[tuple[Node, Subscription]]:
+        """Subscriptions matching ``key``; a ``*`` chunk matches any one chunk (Zenoh's)."""
+        hit = self._matches.get(key)
+        if hit is None:
+            chunks = key.split("/")
+            hit = [
+                entry
+                for pattern, entries in self._subs.items()
+                if _chunks_match(pattern.split("/"), chunks)
+                for entry in entries
+            ]
+            self._matches[key] = hit
+        return hit
+
     def publish(self, key: str, payload: bytes) -> None:
-        for node, sub in self._subs.get(key, ()):
+        for node, sub in self._subscribers(key):
             delay = self._delay(key)
             self._schedule(self._t + delay, self._delivery(node, sub, payload))
 
@@ -99,10 +120,13 @@ class LocalBus:
         self.nodes.append(node)
         for sub in node.subscriptions:
             self._subs.setdefault(sub.key, []).append((node, sub))
+        self._matches.clear()
         for q in node.queryables:
             if q.key in self._queryables:
                 raise ValueError(f"two queryables on {q.key}")
             self._queryables[q.key] = (node, q)
+        node._epoch_now = self.now  # reproducible announcements
+        node.on_start_role()
         node.on_start()
         for timer in node.timers:
             timer.next_due = self._t + timer.period

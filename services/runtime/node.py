@@ -9,6 +9,15 @@ the handlers one at a time, so node code needs no locks.
 
 Payloads that fail to decode are dropped, counted per topic and logged at a
 limited rate; a handler that raises is logged and counted; neither stops the node.
+
+Hot swap (DESIGN §5): every node follows ``fleet/active/*`` and delivers a message only if
+it comes from the active instance of the service that sent it (``header.source`` names the
+service, ``header.instance`` the instance); messages of a standby instance are counted as
+``inactive`` and skipped. A node started normally announces itself active; one started with
+``standby`` waits until an announcement names it (or until no instance of its service has
+been announced for ``CLAIM_AFTER_S``). An active node that sees a newer announcement naming
+another instance of its service retires: it stops publishing as active and, after
+``RETIRE_AFTER_S``, stops.
 """
 
 from __future__ import annotations
@@ -22,7 +31,17 @@ from typing import TYPE_CHECKING, Any, ClassVar, Generic, TypeVar
 
 import numpy as np
 
-from schemas import DEFAULT_CAR, DecodeError, Health, Message, decode, encode, key, topic
+from schemas import (
+    DEFAULT_CAR,
+    ActiveInstance,
+    DecodeError,
+    Health,
+    Message,
+    decode,
+    encode,
+    key,
+    topic,
+)
 
 from .stats import HandlerTimes, RateLimitedLog, TopicCounters
 
@@ -34,6 +53,9 @@ __all__ = ["Node", "Publisher", "Queryable", "Subscription", "Timer", "package_v
 M = TypeVar("M", bound=Message)
 
 HEALTH_HZ = 1.0  # [Hz] health publication rate (DESIGN §5: 1–2 Hz)
+ANNOUNCE_HZ = 2.0  # [Hz] the active instance repeats its fleet/active announcement
+CLAIM_AFTER_S = 3.0  # [s] wall time without any active instance before a standby claims
+RETIRE_AFTER_S = 0.5  # [s] a replaced instance keeps running this long, then stops
 
 
 def package_version() -> str:
@@ -106,6 +128,9 @@ class Node:
     """Base class of every service. Subclasses set ``name`` and declare in ``__init__``."""
 
     name: ClassVar[str] = ""
+    #: one active instance at a time (hot swap); False for services that run side by side,
+    #: like several dashboards, which never announce, retire or get filtered
+    exclusive: ClassVar[bool] = True
 
     def __init__(
         self,
@@ -115,6 +140,7 @@ class Node:
         instance: str | None = None,
         version: str | None = None,
         seed: int = 0,
+        standby: bool = False,
     ) -> None:
         if not self.name:
             raise TypeError(f"{type(self).__name__} must set the class attribute 'name'")
@@ -141,6 +167,17 @@ class Node:
         self._loop_hz = 0.0
         self._health = self.publisher(f"fleet/health/{self.name}")
         self.timer(HEALTH_HZ, self.publish_health, wall=True)
+        # hot swap: who is active, per service (newest epoch), and this node's own role
+        self.standby = standby
+        self.active: ActiveInstance | None = None  # this node's announcement while active
+        self.active_of: dict[str, ActiveInstance] = {}
+        self._wall = time.monotonic  # [s] clock of the claim and retire delays (tests replace it)
+        self._epoch_now = time.time  # [s] epochs of announcements (LocalBus: its own time)
+        self._own_seen = time.monotonic()  # last announcement of any instance of this service
+        self._retire_at: float | None = None
+        self._announce = self.publisher(f"fleet/active/{self.name}")
+        self.subscribe("fleet/active/*", self._on_active)
+        self.timer(ANNOUNCE_HZ, self._announce_tick, wall=True)
 
     # ---- declarations --------------------------------------------------------------
     def subscribe(self, name: str, handler: Callable[[Any], None]) -> Subscription:
@@ -230,7 +267,67 @@ class Node:
             st.last_drop_reason = exc.reason.value
             self._drops.warning(f"drop:{sub.topic}", f"dropped a payload on {sub.topic}: {exc}")
             return
+        if not self.from_active(sub.topic, msg):
+            st.inactive += 1
+            return
         self._run(sub.topic, sub.handler, msg)
+
+    # ---- hot swap -----------------------------------------------------------------------
+    def from_active(self, topic_name: str, msg: Message) -> bool:
+        """Whether ``msg`` comes from the active instance of its service (fleet topics and
+        services with no announcement yet: always)."""
+        if topic_name.startswith("fleet/"):
+            return True
+        service = msg.header.source.partition("@")[0]
+        a = self.active_of.get(service)
+        return a is None or a.instance == msg.header.instance
+
+    def on_start_role(self) -> None:
+        """Called by the bus before ``on_start``: a node not in standby announces itself."""
+        self._own_seen = self._wall()
+        if self.exclusive and not self.standby:
+            self._become_active(self._epoch_now())
+
+    def _become_active(self, epoch: float) -> None:
+        self.standby = False
+        self.active = ActiveInstance(
+            service=self.name, version=self.version, instance=self.instance, epoch=epoch
+        )
+        self.active_of[self.name] = self.active
+        self.log.info("active (%s, epoch %.3f)", self.instance, epoch)
+        self._announce.put(self.active)
+
+    def _on_active(self, msg: ActiveInstance) -> None:
+        prev = self.active_of.get(msg.service)
+        if prev is not None and msg.epoch < prev.epoch:
+            return  # an older announcement (a late repeat of a replaced instance)
+        if prev is not None and msg.instance != prev.instance:  # a switch, not a first sight
+            self.log.info("%s: active instance %s (%s)", msg.service, msg.instance, msg.version)
+        self.active_of[msg.service] = msg
+        if msg.service != self.name or not self.exclusive:
+            return
+        self._own_seen = self._wall()
+        if msg.instance == self.instance:
+            if self.active is None or self.active.epoch != msg.epoch:
+                self._become_active(msg.epoch)
+        elif self.active is not None:
+            self.log.info("replaced by %s (%s): retiring", msg.instance, msg.version)
+            self.active = None
+            self.standby = True
+            self._retire_at = self._wall() + RETIRE_AFTER_S
+
+    def _announce_tick(self) -> None:
+        now = self._wall()
+        if not self.exclusive:
+            return
+        if self.active is not None:
+            self._announce.put(self.active)
+        elif self._retire_at is not None:
+            if now >= self._retire_at:
+                self.request_stop()
+        elif self.standby and now - self._own_seen > CLAIM_AFTER_S:
+            self.log.warning("no active %s for %.0f s: claiming", self.name, CLAIM_AFTER_S)
+            self._become_active(self._epoch_now())
 
     def fire(self, timer: Timer) -> None:
         timer.fired += 1
@@ -293,6 +390,7 @@ class Node:
             handler_p99_ms=p99,
             topics=self.counters.snapshot(),
             ready=self.ready,
+            role="active" if self.active is not None or not self.exclusive else "standby",
         )
 
     def publish_health(self) -> None:

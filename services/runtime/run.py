@@ -41,6 +41,13 @@ def add_fleet_args(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument("--seed", type=int, default=0, help="seed of the node's random generator")
     g.add_argument(
+        "--standby",
+        action=argparse.BooleanOptionalAction,
+        default=os.environ.get("LIMITRACE_STANDBY", "") not in ("", "0", "false"),
+        help="start as a standby instance: produce, but consumers ignore it until a swap "
+        "makes it active (env LIMITRACE_STANDBY; DESIGN §5)",
+    )
+    g.add_argument(
         "--log-level", default=os.environ.get("LIMITRACE_LOG_LEVEL", "INFO"), help="logging level"
     )
 
@@ -70,6 +77,7 @@ def run_node(
 
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
+    node.standby = bool(getattr(args, "standby", False))
     bus = ZenohBus(settings_from_args(args), clock=clock, rate=rate)
     try:
         bus.run(node, stop)

@@ -225,6 +225,7 @@ class ZenohBus:
         token = self.session.liveliness().declare_token(
             alive_key(node.name, node.version, node.instance, node.car)
         )
+        node.on_start_role()
         node.on_start()
         ticker = threading.Thread(target=self._tick_loop, args=(node, stop), daemon=True)
         ticker.start()

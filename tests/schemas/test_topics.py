@@ -65,5 +65,6 @@ def test_design_topics_are_all_present() -> None:
         "safety/request",
         "fleet/health/{service}",
         "fleet/active/{service}",
+        "fleet/swap",  # added with the hot swap (README, wire contract)
     }
     assert set(TOPICS) == design

@@ -167,7 +167,7 @@ def test_restart_policy(tmp_path: Path) -> None:
     )
     proc = _launch(compose)
     try:
-        time.sleep(5.0)  # backoff 1 s, 2 s: at least three runs
+        time.sleep(8.0)  # backoff 1 s, 2 s, 4 s: at least three runs, with a margin
     finally:
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=15)

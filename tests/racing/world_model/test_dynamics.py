@@ -239,6 +239,8 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
 
 def test_kernel_reproduces_rollout() -> None:
     rng = np.random.default_rng(9)
+    torch.manual_seed(9)  # the models' initial weights
+    gen = torch.Generator().manual_seed(9)
     for settings in (
         DynamicsSettings(),  # plant nominal, saturating tire, lag actuator, residual
         DynamicsSettings(tire="linear", actuator="none", h=3),
@@ -247,7 +249,8 @@ def test_kernel_reproduces_rollout() -> None:
         model = EgoDynamicsModel(settings)
         with torch.no_grad():
             for q in model.parameters():
-                q.add_(0.1 * torch.randn_like(q))  # non-zero residual, off-nominal θ_dyn
+                # non-zero residual, off-nominal θ_dyn
+                q.add_(0.1 * torch.randn(q.shape, generator=gen, dtype=q.dtype))
         B, h = 5, settings.h
         xh = np.stack([_random_xu(rng, h, vx=(20.0, 60.0))[0] for _ in range(B)])
         uh = np.stack([_random_xu(rng, h)[1] for _ in range(B)])
