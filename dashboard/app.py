@@ -6,13 +6,14 @@
 ``GET /api/services``           services seen on ``fleet/health/*``: version, health, drops
 ``GET /api/safety``             the safety mode, its reasons, since when, and recent changes
 ``POST /api/safety/mode``       request a mode (bearer token): signed ``safety/request``
+``POST /api/fleet/swap``        hot-swap a service's version (bearer token): signed ``fleet/swap``
 ``GET /api/episode``            the simulator's current episode
 ``GET /api/envelope``           E_t and E0 at the current speed, current (a_x, a_y) and trail
 ``GET /api/traces``             speed, η_env and η_lim over the last seconds
 ``GET /api/scene``              the viser port and what the scene last drew
 ==============================  ==============================================================
 
-Only ``POST /api/safety/mode`` changes anything, and only with ``Authorization: Bearer
+Only the two POSTs change anything, and only with ``Authorization: Bearer
 <token>`` (the operator token, ``LIMITRACE_TOKEN``): without it or with a wrong one the
 answer is 401 and nothing is published. Units are SI; times are simulated seconds.
 """
@@ -20,6 +21,7 @@ answer is 401 and nothing is published. Units are SI; times are simulated second
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -304,8 +306,35 @@ def candidates_out(s: Snapshot) -> CandidatesOut:
     )
 
 
+class SwapIn(BaseModel):
+    service: str = Field(min_length=1, max_length=40, pattern=r"^[a-z_]+$")
+    to: str = Field(min_length=1, max_length=80, description="variant or version, e.g. osqp_mpc")
+    timeout_s: float = Field(default=30.0, gt=0.0, le=300.0)
+
+
+class SwapOut(BaseModel):
+    ok: bool
+    service: str
+    reason: str
+    old_instance: str
+    old_version: str
+    new_instance: str
+    new_version: str
+    healthy_s: float
+    total_s: float
+
+
+#: the node's swap client: (service, to, timeout_s) → the launcher's reply, None if none came
+Swapper = Callable[[str, str, float], Any]
+
+
 # ---- the app ------------------------------------------------------------------------------
-def create_app(store: Store, desk: OperatorDesk, scene: SceneInfo | None = None) -> FastAPI:
+def create_app(
+    store: Store,
+    desk: OperatorDesk,
+    scene: SceneInfo | None = None,
+    swapper: Swapper | None = None,
+) -> FastAPI:
     """The FastAPI application over a :class:`~dashboard.store.Store`."""
     scene = scene or SceneInfo()
     app = FastAPI(title="limitrace dashboard", version="1.0", description=__doc__)
@@ -385,6 +414,31 @@ def create_app(store: Store, desk: OperatorDesk, scene: SceneInfo | None = None)
             nonce=req.nonce,
             stamp=req.header.stamp,
         )
+
+    @app.post(
+        "/api/fleet/swap",
+        response_model=SwapOut,
+        responses={
+            401: {"description": "no or wrong bearer token: nothing was asked"},
+            503: {"description": "no launcher answered fleet/swap"},
+        },
+    )
+    def swap(
+        body: SwapIn,
+        credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
+    ) -> SwapOut:
+        """Hot-swap ``service`` to ``to``, make-before-break (DESIGN §5), and wait for the
+        outcome: ``ok`` false with the reason when the new version was not healthy in time
+        (the old one stays active)."""
+        token = credentials.credentials if credentials is not None else None
+        if not desk.authorized(token):
+            raise HTTPException(
+                401, "a valid operator token is required", headers={"WWW-Authenticate": "Bearer"}
+            )
+        reply = swapper(body.service, body.to, body.timeout_s) if swapper is not None else None
+        if reply is None:
+            raise HTTPException(503, "no launcher answered fleet/swap (is `limitrace up` running?)")
+        return SwapOut(**reply.model_dump(exclude={"header"}))
 
     @app.get("/api/episode", response_model=EpisodeReply)
     def episode() -> EpisodeReply:

@@ -13,6 +13,8 @@ x-fleet-env: &fleet-env
   LIMITRACE_LOG_LEVEL: ${LIMITRACE_LOG_LEVEL:-INFO}
   # the operator token that signs safety requests (`make up` generates one if unset)
   LIMITRACE_TOKEN: ${LIMITRACE_TOKEN:-}
+  # 1: start in standby, taken by consumers only once `limitrace swap` makes it active
+  LIMITRACE_STANDBY: ${LIMITRACE_STANDBY:-}
 
 x-service: &service
   image: limitrace:${LIMITRACE_TAG:-latest}

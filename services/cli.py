@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib
 import json
 import os
@@ -77,6 +78,12 @@ BENCHES: dict[str, tuple[str, str, str]] = {
         "The store, viser scene and REST API fed at race rates with a headless chromium on "
         "the page; redraw time and rate, handler times, GET latency.",
     ),
+    "hot-swap": (
+        "bench_hot_swap",
+        "swap the controller and the planner while the car races: missed cycles, gaps",
+        "The compose fleet through limitrace up; controller and planner swapped N times "
+        "each; missed cycles, largest gaps and interleaving as the consumers take them.",
+    ),
     "faults": (
         "bench_faults",
         "fault injection on the real fleet over Zenoh: the safety reaction",
@@ -104,6 +111,11 @@ def _cmd_up(args: argparse.Namespace) -> int:
     except ComposeError as exc:
         print(f"limitrace up: {exc}", file=sys.stderr)
         return 2
+    if args.router_port:
+        if not 0 < args.router_port < 65536:
+            print(f"limitrace up: bad --router-port {args.router_port}", file=sys.stderr)
+            return 2
+        fleet = dataclasses.replace(fleet, router_endpoint=f"tcp/127.0.0.1:{args.router_port}")
     if args.only:
         wanted = set(args.only.split(","))
         unknown = wanted - set(fleet.names())
@@ -318,6 +330,9 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--only", default="", help="comma-separated services to run (default all)")
     up.add_argument(
         "--no-router", action="store_true", help="do not embed a router (one is already running)"
+    )
+    up.add_argument(
+        "--router-port", type=int, default=0, help="embedded router port (default: compose's)"
     )
     up.set_defaults(func=_cmd_up)
 

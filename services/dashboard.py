@@ -27,7 +27,7 @@ import numpy as np
 
 from dashboard import OperatorDesk, SceneInfo, Store, StoreSettings, create_app
 from racing.track import Track, load_track
-from schemas import SafetyRequest, TrackRequest
+from schemas import SafetyRequest, SwapReply, TrackRequest
 
 from .runtime import Node, add_fleet_args, run_node, setup_logging
 from .settings import add_settings_args, settings_from_args
@@ -98,6 +98,18 @@ class DashboardNode(Node):
         if settings.lidar and settings.viser_port:
             self.subscribe("sensors/lidar", st.on_lidar)
 
+    def _swap(self, service: str, to: str, timeout_s: float) -> SwapReply | None:
+        """Ask the launcher for a hot swap (signed with the operator token); None if no
+        launcher answered. Runs on an HTTP thread: the bus query is thread-safe."""
+        from .swap import signed_request
+
+        req = signed_request(
+            service, to, self.desk.token, operator=self.settings.operator, timeout_s=timeout_s
+        )
+        self.log.info("swap %s → %s requested", service, to)
+        reply: SwapReply | None = self.query("fleet/swap", req, timeout=timeout_s + 25.0)
+        return reply
+
     def _publish(self, req: SafetyRequest, stamp: float) -> None:
         self._request_out.put(req, stamp=stamp)
         self.log.info("operator request %s by %s", req.mode, req.operator)
@@ -119,7 +131,7 @@ class DashboardNode(Node):
         if cfg.http_port:
             from .world_model_http import HttpServer
 
-            app = create_app(self.store, self.desk, self.scene_info)
+            app = create_app(self.store, self.desk, self.scene_info, swapper=self._swap)
             self.http = HttpServer(app, cfg.http_host, cfg.http_port).start()
             self.log.info("dashboard on http://%s:%d", cfg.http_host, cfg.http_port)
         if self.scene is not None:  # the track only matters to the scene

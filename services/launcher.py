@@ -224,8 +224,14 @@ def local_environment(spec: ServiceSpec, fleet: Fleet, base: Mapping[str, str]) 
     env = dict(base)
     names = {s.name for s in fleet.services} | {fleet.router_service}
     host = re.compile(r"(tcp|udp)/(" + "|".join(re.escape(n) for n in names if n) + r"):(\d+)")
+    router_port = fleet.router_endpoint.rpartition(":")[2]
+
+    def local(m: re.Match[str]) -> str:  # the router listens where the launcher put it
+        port = router_port if m.group(2) == fleet.router_service else m.group(3)
+        return f"{m.group(1)}/127.0.0.1:{port}"
+
     for k, v in spec.environment.items():
-        env[k] = host.sub(r"\1/127.0.0.1:\3", v)
+        env[k] = host.sub(local, v)
     env.setdefault("LIMITRACE_ZENOH_CONNECT", fleet.router_endpoint)
     env["PYTHONUNBUFFERED"] = "1"
     return env
@@ -322,12 +328,14 @@ class Launcher:
 
     def _spawn(self, child: _Child) -> None:
         spec = child.spec
-        base = {**self.base_env, **child.overrides, **child.once}
-        child.once = {}
+        once, child.once = child.once, {}
+        base = {**self.base_env, **child.overrides, **once}
         if child.overrides:  # a swapped-in version: the command with its variant
             spec = replace(spec, command=_as_command(list(spec.raw_command), spec.name, base))
         cmd = local_command(spec)
         env = local_environment(spec, self.fleet, base)
+        env.update(child.overrides)  # a swap's choices win over compose's environment
+        env.update(once)
         try:
             child.proc = subprocess.Popen(
                 cmd,
@@ -484,10 +492,10 @@ class Launcher:
                     slot.once = {"LIMITRACE_STANDBY": "1", "LIMITRACE_INSTANCE": instance}
                     slot.stopped, slot.restarts = False, 0
                     self._spawn(slot)
+                    started = slot.proc  # the supervisor may reap it and clear slot.proc
 
                 def exited() -> str:
-                    p = slot.proc
-                    code = p.poll() if p is not None else -1
+                    code = started.poll() if started is not None else -1
                     if code is None:
                         return ""
                     last = next((ln for ln in reversed(slot.tail) if ln.strip()), "")

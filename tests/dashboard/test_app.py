@@ -9,7 +9,7 @@ import pytest
 from racing.safety import RequestVerifier
 from schemas import Mode, SafetyRequest, decode, encode
 
-from .conftest import TOKEN, Sent
+from .conftest import TOKEN, Sent, filled_store
 
 BEARER = {"Authorization": f"Bearer {TOKEN}"}
 
@@ -129,8 +129,6 @@ def test_schemathesis_finds_no_server_error(desk: Any, sent: Sent) -> None:
 
     from dashboard import SceneInfo, create_app
 
-    from .conftest import filled_store
-
     schema = schemathesis.openapi.from_asgi(
         "/openapi.json", create_app(filled_store(), desk, SceneInfo(port=1))
     )
@@ -162,3 +160,32 @@ def test_schemathesis_finds_no_server_error(desk: Any, sent: Sent) -> None:
 
         check()
     assert all(r.operator == "alice" for r in sent.requests)
+
+
+def test_the_swap_endpoint_needs_the_token_and_relays_the_outcome(desk: Any) -> None:
+    from fastapi.testclient import TestClient
+
+    from dashboard import create_app
+    from schemas import SwapReply
+
+    asked: list[tuple[str, str, float]] = []
+
+    def swapper(service: str, to: str, timeout_s: float) -> SwapReply:
+        asked.append((service, to, timeout_s))
+        return SwapReply(ok=to != "bad", service=service, reason="swapped" if to != "bad" else "x")
+
+    with TestClient(create_app(filled_store(), desk, swapper=swapper)) as c:
+        body = {"service": "controller", "to": "osqp_mpc"}
+        for headers in ({}, {"Authorization": "Bearer wrong"}):
+            assert c.post("/api/fleet/swap", json=body, headers=headers).status_code == 401
+        assert asked == []
+        r = c.post("/api/fleet/swap", json=body, headers=BEARER)
+        assert r.status_code == 200 and r.json()["ok"] is True and r.json()["reason"] == "swapped"
+        assert asked == [("controller", "osqp_mpc", 30.0)]
+        r = c.post("/api/fleet/swap", json={**body, "to": "bad"}, headers=BEARER)
+        assert r.status_code == 200 and r.json()["ok"] is False
+        bad = c.post("/api/fleet/swap", json={"service": "Ctrl; rm", "to": "x"}, headers=BEARER)
+        assert bad.status_code == 422
+    with TestClient(create_app(filled_store(), desk, swapper=lambda *a: None)) as c:
+        r = c.post("/api/fleet/swap", json={"service": "planner", "to": "rule"}, headers=BEARER)
+        assert r.status_code == 503 and "launcher" in r.json()["detail"]
