@@ -89,6 +89,7 @@ class ServiceOut(BaseModel):
     service: str
     version: str
     instance: str
+    role: str = Field(description="active | standby (a hot swap's new or old instance)")
     alive: bool = Field(description="health seen within the timeout")
     age_s: float = Field(description="[s] wall time since its last health message")
     status: str
@@ -260,9 +261,10 @@ def services_out(store: Store, s: Snapshot) -> list[ServiceOut]:
         dropped = {k: v.dropped for k, v in h.topics.items() if v.dropped}
         out.append(
             ServiceOut(
-                service=name,
+                service=h.service,
                 version=h.version,
                 instance=h.instance,
+                role=h.role,
                 alive=store.alive(seen),
                 age_s=store.age_s(seen),
                 status=h.status,
@@ -359,7 +361,9 @@ def create_app(
             if d is not None
             else None
         )
-        versions = {k: v.health.version for k, v in s.services.items() if store.alive(v)}
+        versions = {
+            k: v.health.version for k, v in s.services.items() if store.alive(v) and "#" not in k
+        }
         planner = s.trajectory.planner if s.trajectory is not None else None
         return StateOut(
             t=s.t, ego=_ego(s), mode=_mode(s), control=control, versions=versions, planner=planner

@@ -46,6 +46,7 @@ class StoreSettings:
     trail_s: float = 3.0  # [s] length of the (a_x, a_y) trail
     trail_dt_s: float = 0.05  # [s] spacing of trail points
     health_timeout_s: float = 3.0  # [s] wall time without health → service not alive
+    forget_s: float = 60.0  # [s] wall time without health → no longer listed
     mode_changes: int = 20  # [-] mode changes kept
 
     def __post_init__(self) -> None:
@@ -227,8 +228,19 @@ class Store:
             self._mode = msg
 
     def on_health(self, msg: Health) -> None:
+        """The active instance of a service is kept under its name, a standby (hot swap)
+        under ``service#instance``; entries unheard for ``forget_s`` are dropped."""
+        name = msg.service if msg.role == "active" else f"{msg.service}#{msg.instance}"
+        now = self._wall()
         with self._lock:
-            self._services[msg.service] = ServiceSeen(msg, self._wall())
+            self._services[name] = ServiceSeen(msg, now)
+            old = self._services.get(f"{msg.service}#{msg.instance}")
+            if msg.role == "active" and old is not None:
+                del self._services[f"{msg.service}#{msg.instance}"]  # it was just promoted
+            for k in [
+                k for k, v in self._services.items() if now - v.wall > self.settings.forget_s
+            ]:
+                del self._services[k]
 
     def _advance(self, t: float) -> None:
         self._t = t

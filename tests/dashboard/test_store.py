@@ -93,3 +93,30 @@ def test_readers_and_writers_on_threads() -> None:
     finally:
         stop.set()
         w.join()
+
+
+def test_a_standby_is_listed_beside_the_active_instance_until_promoted() -> None:
+    from schemas import Health
+
+    clock = [0.0]
+    st = Store(wall=lambda: clock[0])
+
+    def health(instance: str, role: str) -> Health:
+        return Health(
+            service="controller", version=f"0.1.0+{instance}", instance=instance,
+            uptime_s=1.0, loop_hz=50.0, handler_p50_ms=1.0, handler_p99_ms=2.0, role=role,
+        )  # fmt: skip
+
+    st.on_health(health("cilqr", "active"))
+    st.on_health(health("osqp", "standby"))
+    assert set(st.snapshot().services) == {"controller", "controller#osqp"}
+    st.on_health(health("osqp", "active"))  # the swap
+    st.on_health(health("cilqr", "standby"))  # the old one, retiring
+    s = st.snapshot().services
+    assert s["controller"].health.instance == "osqp" and set(s) == {
+        "controller",
+        "controller#cilqr",
+    }
+    clock[0] = 100.0
+    st.on_health(health("osqp", "active"))
+    assert set(st.snapshot().services) == {"controller"}  # the retired one is forgotten
