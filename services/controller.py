@@ -141,9 +141,10 @@ class ControllerNode(Node):
         loop = self._ensure_loop()
         if loop is None:
             return
-        cmd, diag = loop.step(self.now())
-        self.cmd_out.put(cmd)
-        self.diag_out.put(diag)
+        t = self.now()  # the cycle's time: u_t is computed for the state at t
+        cmd, diag = loop.step(t)
+        self.cmd_out.put(cmd, stamp=t)
+        self.diag_out.put(diag, stamp=t)
 
 
 def parser() -> argparse.ArgumentParser:
