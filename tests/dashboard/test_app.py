@@ -9,6 +9,7 @@ import pytest
 from racing.safety import RequestVerifier
 from schemas import Mode, SafetyRequest, decode, encode
 
+from ..openapi import assert_no_server_error
 from .conftest import TOKEN, Sent, filled_store
 
 BEARER = {"Authorization": f"Bearer {TOKEN}"}
@@ -124,41 +125,25 @@ def test_an_empty_store_answers_with_nulls(desk: Any) -> None:
 def test_schemathesis_finds_no_server_error(desk: Any, sent: Sent) -> None:
     """Property-based requests generated from the OpenAPI document: never a 5xx, and never a
     request published without the token."""
-    import schemathesis
-    from hypothesis import HealthCheck, given, settings
-
     from dashboard import SceneInfo, create_app
 
-    schema = schemathesis.openapi.from_asgi(
-        "/openapi.json", create_app(filled_store(), desk, SceneInfo(port=1))
+    def nothing_went_out_for_a_401(response: Any) -> None:
+        if response.status_code == 401:
+            assert not any(r.nonce in response.text for r in sent.requests)
+
+    assert_no_server_error(
+        create_app(filled_store(), desk, SceneInfo(port=1)),
+        {
+            "GET /api/state",
+            "GET /api/services",
+            "GET /api/safety",
+            "POST /api/safety/mode",
+            "GET /api/episode",
+            "GET /api/envelope",
+        },
+        max_examples=30,
+        also=nothing_went_out_for_a_401,
     )
-    ops = [r.ok() for r in schema.get_all_operations()]
-    assert {f"{o.method.upper()} {o.path}" for o in ops} >= {
-        "GET /api/state",
-        "GET /api/services",
-        "GET /api/safety",
-        "POST /api/safety/mode",
-        "GET /api/episode",
-        "GET /api/envelope",
-    }
-    for op in ops:
-
-        @given(case=op.as_strategy())
-        @settings(
-            max_examples=30,
-            deadline=None,
-            derandomize=True,
-            suppress_health_check=list(HealthCheck),
-        )
-        def check(case: Any) -> None:
-            response = case.call()
-            assert response.status_code < 500, (case.method, case.path, response.text[:300])
-            if response.status_code == 401:
-                assert not any(
-                    r.nonce in response.text for r in sent.requests
-                )  # nothing went out for it
-
-        check()
     assert all(r.operator == "alice" for r in sent.requests)
 
 

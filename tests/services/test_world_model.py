@@ -35,6 +35,7 @@ from services.bench_world_model import bench_candidates
 from services.runtime import LocalBus, Node
 from services.world_model import WorldModelCore, WorldModelNode, WorldModelServiceSettings
 
+from ..openapi import assert_no_server_error
 from .runtime.test_zenoh_bus import alive, wait_for
 
 TRACK = load_track("yas_north")
@@ -202,33 +203,13 @@ def test_http_rejects_non_finite_numbers_and_bad_queries(http: Any) -> None:
 
 def test_schemathesis_finds_no_server_error(core: WorldModelCore) -> None:
     """Property-based requests generated from the OpenAPI document: never a 5xx."""
-    import schemathesis
-    from hypothesis import HealthCheck, given, settings
-
     from services.world_model_http import create_app
 
-    schema = schemathesis.openapi.from_asgi("/openapi.json", create_app(core))
-    ops = [r.ok() for r in schema.get_all_operations()]
-    assert {f"{o.method.upper()} {o.path}" for o in ops} >= {
-        "POST /v1/rollout",
-        "GET /v1/envelope",
-        "POST /v1/predict/ego",
-        "GET /v1/model",
-    }
-    for op in ops:
-
-        @given(case=op.as_strategy())
-        @settings(
-            max_examples=40,
-            deadline=None,
-            derandomize=True,
-            suppress_health_check=list(HealthCheck),
-        )
-        def check(case: Any) -> None:
-            response = case.call()
-            assert response.status_code < 500, (case.method, case.path, response.text[:300])
-
-        check()
+    assert_no_server_error(
+        create_app(core),
+        {"POST /v1/rollout", "GET /v1/envelope", "POST /v1/predict/ego", "GET /v1/model"},
+        max_examples=40,
+    )
 
 
 def test_the_shipped_bundle_loads_and_names_its_data() -> None:
