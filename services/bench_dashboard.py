@@ -27,14 +27,14 @@ import numpy as np
 
 from dashboard import OperatorDesk, SceneInfo, Store, create_app
 from racing.planning.raceline import racing_line
-from racing.track import load_track
+from racing.track import Track, load_track
 from racing.world_model.nominal import car_envelope
 from schemas import Candidates, EgoState, GroundTruth, LidarScan, VehicleTruth
 
 from .fleet import free_port
 from .report import format_table, progress_bar, update_doc_section, write_json
 
-__all__ = ["add_arguments", "main"]
+__all__ = ["add_arguments", "fan_candidates", "main"]
 
 CHROMIUM = Path("/usr/bin/chromium")
 K, H = 36, 30  # the planner's candidates × steps
@@ -48,6 +48,40 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-browser", action="store_true", help="no chromium client")
     p.add_argument("--json", default=None, help="write the summary here (flat JSON)")
     p.add_argument("--doc", default=None, help="update this Markdown file's dashboard section")
+
+
+def fan_candidates(
+    track: Track,
+    s0: float,
+    l0: float,
+    v: float,
+    t: float,
+    *,
+    score: np.ndarray,
+    rejected: np.ndarray,
+    futures: np.ndarray,
+    planner: str,
+) -> Candidates:
+    """K × H candidates fanned ±4 m across the track from (s0, l0) [m] at speed v [m/s], the
+    planner's shape; the best kept one is selected; ``futures`` (J, H+1, 2) [s, l]."""
+    tt = 0.1 * np.arange(1, H + 1)
+    s = s0 + v * tt
+    pts = np.zeros((K, H, 9))
+    for k in range(K):
+        lk = l0 + (k / (K - 1) - 0.5) * 8.0 * tt / tt[-1]
+        p = track.to_cartesian(s, lk)
+        pts[k] = np.column_stack(
+            [tt, p.x, p.y, p.psi, np.full(H, v), np.zeros(H), np.zeros(H), s, lk]
+        )
+    m = Candidates(
+        points=pts, score=score, s_safety=score, s_speed=score, s_violation=np.zeros(K),
+        rho_track=np.zeros(K), rho_opponent=np.zeros(K), eta_lim_max=np.full(K, 0.8),
+        rejected=rejected, reasons=["track" if r else "" for r in rejected],
+        selected=int(np.argmax(np.where(rejected, -np.inf, score))),
+        opponent_futures=futures, planner=planner,
+    )  # fmt: skip
+    m.header.stamp = t
+    return m
 
 
 class _Race:
@@ -88,32 +122,17 @@ class _Race:
         return m
 
     def candidates(self, t: float) -> Candidates:
-        tt = 0.1 * np.arange(1, H + 1)
-        s = SPEED * t + SPEED * tt
-        pts = np.zeros((K, H, 9))
-        for k in range(K):
-            lk = (k / (K - 1) - 0.5) * 8.0 * tt / tt[-1]
-            p = self.track.to_cartesian(s, lk)
-            pts[k] = np.column_stack(
-                [tt, p.x, p.y, p.psi, np.full(H, SPEED), np.zeros(H), np.zeros(H), s, lk]
-            )
         score = self.rng.normal(size=K)
-        rejected = self.rng.random(K) < 0.2
         fut = np.stack(
             [
                 np.column_stack([SPEED * t + d + SPEED * 0.1 * np.arange(H + 1), np.zeros(H + 1)])
                 for d in (30.0, 55.0, 80.0, 120.0)
             ]
         )
-        m = Candidates(
-            points=pts, score=score, s_safety=score, s_speed=score, s_violation=np.zeros(K),
-            rho_track=np.zeros(K), rho_opponent=np.zeros(K), eta_lim_max=np.full(K, 0.8),
-            rejected=rejected, reasons=["track" if r else "" for r in rejected],
-            selected=int(np.argmax(np.where(rejected, -np.inf, score))),
-            opponent_futures=fut, planner="bench",
+        return fan_candidates(
+            self.track, SPEED * t, 0.0, SPEED, t,
+            score=score, rejected=self.rng.random(K) < 0.2, futures=fut, planner="bench",
         )  # fmt: skip
-        m.header.stamp = t
-        return m
 
     def lidar(self, t: float) -> LidarScan:
         pts = self.rng.uniform(-60, 60, size=(30_000, 4)).astype(np.float32)

@@ -19,6 +19,7 @@ import pytest
 from racing.safety import SafetySettings
 from racing.track import load_track
 from schemas import Candidates, EgoState, Mode, SafetyMode, decode, encode, key
+from services.bench_dashboard import fan_candidates
 from services.dashboard import DashboardNode, DashboardSettings, parser
 from services.runtime import LocalBus, Node
 from services.safety_monitor import SafetyMonitorNode, SafetyServiceSettings
@@ -144,38 +145,22 @@ def _wait(cond: Any, timeout: float, what: str) -> None:
 
 
 def _candidates_ahead(ego: EgoState, track: Any, t: float) -> Candidates:
-    """36 candidates fanned out across the track ahead of the car (the planner's shape)."""
-    K, H = 36, 30
-    tt = 0.1 * np.arange(1, H + 1)
+    """36 candidates fanned out across the track ahead of the car (the planner's shape), the
+    first 6 rejected, #20 the best; one opponent future 30 m ahead."""
     here = track.to_frenet_point(ego.x, ego.y)  # the estimate's s, l need not be set
-    s = here.s + max(ego.vx, 10.0) * tt
-    pts = np.zeros((K, H, 9))
-    for k in range(K):
-        l_k = here.l + (k / (K - 1) - 0.5) * 8.0 * tt / tt[-1]
-        xy = track.to_cartesian(s, l_k)
-        pts[k] = np.column_stack(
-            [tt, xy.x, xy.y, xy.psi, np.full(H, ego.vx), np.zeros(H), np.zeros(H), s, l_k]
-        )
-    score = -np.abs(np.arange(K) - 20.0)
-    rejected = np.arange(K) < 6
-    fut_s = here.s + 30.0 + 0.9 * max(ego.vx, 10.0) * 0.1 * np.arange(H + 1)
-    m = Candidates(
-        points=pts,
-        score=score,
-        s_safety=score,
-        s_speed=score,
-        s_violation=np.zeros(K),
-        rho_track=np.zeros(K),
-        rho_opponent=np.zeros(K),
-        eta_lim_max=np.full(K, 0.7),
-        rejected=rejected,
-        reasons=["track" if r else "" for r in rejected],
-        selected=20,
-        opponent_futures=np.stack([np.column_stack([fut_s, np.full(H + 1, 2.0)])]),
+    v = max(ego.vx, 10.0)
+    fut_s = here.s + 30.0 + 0.9 * v * 0.1 * np.arange(31)
+    return fan_candidates(
+        track,
+        here.s,
+        here.l,
+        v,
+        t,
+        score=-np.abs(np.arange(36) - 20.0),
+        rejected=np.arange(36) < 6,
+        futures=np.stack([np.column_stack([fut_s, np.full(31, 2.0)])]),
         planner="synthetic",
     )
-    m.header.stamp = t
-    return m
 
 
 @pytest.fixture
