@@ -45,7 +45,7 @@ from .report import format_table, progress_bar, update_doc_section, write_json
 from .runtime import ZenohSettings, zenoh_config
 from .swap import ask_launcher, signed_request
 
-__all__ = ["StreamStats", "add_arguments", "analyse", "main"]
+__all__ = ["Observer", "StreamStats", "add_arguments", "analyse", "main"]
 
 TOPICS = {"control/command": ("controller", 0.02), "plan/trajectory": ("planner", 0.1)}
 VARIANTS = {"controller": ("osqp_mpc", "cilqr"), "planner": ("no_world_model", "world_model")}
@@ -154,7 +154,10 @@ def analyse(events: list[tuple[str, Any]], t0: float = -math.inf) -> dict[str, S
     return out
 
 
-class _Observer:
+class Observer:
+    """An observer on the router: what the consumers of the swapped services see (arrival
+    order, sender instance) and every switch of their active instance."""
+
     def __init__(self, endpoint: str) -> None:
         import zenoh
 
@@ -210,12 +213,12 @@ def main(args: argparse.Namespace) -> int:
     log = open(log_path, "wb")  # noqa: SIM115 - closed below
     proc = _fleet(args, port, token, log)
     print(f"fleet: {args.only} (log {log_path}); warming up {args.warmup_s:.0f} s")
-    obs: _Observer | None = None
+    obs: Observer | None = None
     t_measure = math.inf
     replies: list[Any] = []
     try:
         time.sleep(3.0)  # the router
-        obs = _Observer(endpoint)
+        obs = Observer(endpoint)
         time.sleep(max(args.warmup_s - args.baseline_s, 0.0))
         t_measure = time.monotonic()
         time.sleep(min(args.baseline_s, args.warmup_s))

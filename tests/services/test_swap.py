@@ -10,7 +10,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -19,8 +18,7 @@ from typing import Any
 import pytest
 
 from schemas import ActiveInstance, Mode, SafetyMode, SwapRequest, decode, key
-from services.bench_hot_swap import Sample, analyse
-from services.runtime import ZenohSettings, zenoh_config
+from services.bench_hot_swap import Observer, Sample, analyse
 from services.swap import (
     FleetWatch,
     _Nonces,
@@ -125,30 +123,13 @@ TIMEOUTS = ", ".join(
 )
 
 
-class _Obs:
-    """control/command (with the sender's instance), safety/mode and fleet/active."""
+class _Obs(Observer):
+    """The hot-swap benchmark's observer, plus safety/mode with arrival times."""
 
     def __init__(self, endpoint: str) -> None:
-        import zenoh
-
-        from schemas import ControlCommand
-
-        self.session = zenoh.open(zenoh_config(ZenohSettings(connect=(endpoint,))))
-        self.lock = threading.Lock()
-        self.events: list[tuple[str, Any]] = []
+        super().__init__(endpoint)
+        self.lock = self.record.lock
         self.modes: list[SafetyMode] = []
-
-        def on_cmd(sample: Any) -> None:
-            m = decode(bytes(sample.payload.to_bytes()), ControlCommand)
-            s = Sample(time.monotonic(), m.header.stamp, "controller", m.header.instance)
-            with self.lock:
-                self.events.append(("control/command", s))
-
-        def on_active(sample: Any) -> None:
-            a = decode(bytes(sample.payload.to_bytes()), ActiveInstance)
-            a.header.stamp = time.monotonic()
-            with self.lock:
-                self.events.append(("fleet/active", a))
 
         def on_mode(sample: Any) -> None:
             m = decode(bytes(sample.payload.to_bytes()), SafetyMode)
@@ -156,11 +137,11 @@ class _Obs:
             with self.lock:
                 self.modes.append(m)
 
-        self.subs = [
-            self.session.declare_subscriber(key("control/command"), on_cmd),
-            self.session.declare_subscriber(key("fleet/active/controller"), on_active),
-            self.session.declare_subscriber(key("safety/mode"), on_mode),
-        ]
+        self.subs.append(self.session.declare_subscriber(key("safety/mode"), on_mode))
+
+    @property
+    def events(self) -> list[tuple[str, Any]]:
+        return self.record.events
 
     def senders_since(self, t: float) -> set[str]:
         with self.lock:
@@ -178,11 +159,6 @@ class _Obs:
     def mode(self) -> SafetyMode | None:
         with self.lock:
             return self.modes[-1] if self.modes else None
-
-    def close(self) -> None:
-        for s in self.subs:
-            s.undeclare()
-        self.session.close()
 
 
 def _wait(cond: Any, timeout: float, what: str) -> None:
