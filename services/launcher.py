@@ -95,14 +95,17 @@ def _interpolate(value: str, env: Mapping[str, str]) -> str:
     return _VAR.sub(sub, value)
 
 
-def _as_command(raw: Any, where: str, env: Mapping[str, str]) -> tuple[str, ...]:
+def _split_command(raw: Any, where: str) -> tuple[str, ...]:
+    """A compose command as its words, before ``${VAR}`` interpolation."""
     if isinstance(raw, str):
-        parts = shlex.split(raw)
-    elif isinstance(raw, list) and all(isinstance(p, str | int | float) for p in raw):
-        parts = [str(p) for p in raw]
-    else:
-        raise ComposeError(f"{where}: command must be a string or a list of strings")
-    return tuple(_interpolate(p, env) for p in parts)
+        return tuple(shlex.split(raw))
+    if isinstance(raw, list) and all(isinstance(p, str | int | float) for p in raw):
+        return tuple(str(p) for p in raw)
+    raise ComposeError(f"{where}: command must be a string or a list of strings")
+
+
+def _as_command(raw: Any, where: str, env: Mapping[str, str]) -> tuple[str, ...]:
+    return tuple(_interpolate(p, env) for p in _split_command(raw, where))
 
 
 def _as_env(raw: Any, where: str, env: Mapping[str, str]) -> dict[str, str]:
@@ -119,10 +122,6 @@ def _as_env(raw: Any, where: str, env: Mapping[str, str]) -> dict[str, str]:
     if isinstance(raw, dict):
         return {str(k): _interpolate(str(v), env) for k, v in raw.items()}
     raise ComposeError(f"{where}: environment must be a map or a list")
-
-
-def _raw(raw: Any) -> tuple[str, ...]:
-    return tuple(shlex.split(raw)) if isinstance(raw, str) else tuple(str(p) for p in raw)
 
 
 def _order(specs: dict[str, ServiceSpec]) -> list[ServiceSpec]:
@@ -192,7 +191,7 @@ def load_compose(path: str | Path, env: Mapping[str, str] | None = None) -> Flee
             depends_on=deps,
             healthcheck=tuple(str(t) for t in test),
             profiles=tuple(body.get("profiles") or ()),
-            raw_command=_raw(body["command"]),
+            raw_command=_split_command(body["command"], where),
             slot_of=str(ext.get("slot_of", "")),
             variant_env=str(ext.get("variant_env", "")),
         )
@@ -453,7 +452,7 @@ class Launcher:
         """Make-before-break swap of ``service`` to version ``to`` (:mod:`services.swap`)."""
         from schemas import SwapReply
 
-        from .swap import FleetWatch, SwapSettings, switch, wait_healthy
+        from .swap import FleetWatch, SwapSettings, switch, variant_of, wait_healthy
 
         def fail(reason: str) -> SwapReply:
             return SwapReply(ok=False, service=service, reason=reason)
@@ -483,8 +482,7 @@ class Launcher:
                 if old is None:
                     return fail(f"no active instance of {service} announced on fleet/active")
                 slot = free[0]
-                variant = to.partition("@")[2] or to
-                variant = variant.partition("+")[2] or variant
+                variant = variant_of(to)
                 instance = secrets.token_hex(3)
                 t0 = time.monotonic()
                 with self._lock:

@@ -57,6 +57,7 @@ __all__ = [
     "output_topics",
     "sign_swap",
     "swap_payload",
+    "variant_of",
     "verify_swap",
 ]
 
@@ -111,10 +112,22 @@ def output_topics(service: str) -> list[str]:
     ]
 
 
+def _version_part(to: str) -> str:
+    """``service@version`` → ``version``; anything else as it is."""
+    return to.partition("@")[2] or to
+
+
+def variant_of(to: str) -> str:
+    """The variant ``to`` asks for: ``osqp_mpc`` from ``osqp_mpc``, ``0.1.0+osqp_mpc`` or
+    ``controller@0.1.0+osqp_mpc``."""
+    v = _version_part(to)
+    return v.partition("+")[2] or v
+
+
 def matches_version(version: str, to: str) -> bool:
     """Whether a node's ``version`` (``0.1.0+osqp_mpc``) is what ``to`` asks for: a variant
     (``osqp_mpc``), a full version, or ``service@version``."""
-    to = to.partition("@")[2] or to
+    to = _version_part(to)
     return version == to or version.partition("+")[2] == to
 
 

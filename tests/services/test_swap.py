@@ -27,6 +27,7 @@ from services.swap import (
     output_topics,
     sign_swap,
     signed_request,
+    variant_of,
     verify_swap,
 )
 
@@ -59,6 +60,8 @@ def test_versions_and_outputs() -> None:
     assert matches_version("0.1.0+osqp_mpc", "osqp_mpc")
     assert matches_version("0.1.0+osqp_mpc", "controller@0.1.0+osqp_mpc")
     assert not matches_version("0.1.0+cilqr", "osqp_mpc")
+    for to in ("osqp_mpc", "0.1.0+osqp_mpc", "controller@0.1.0+osqp_mpc"):
+        assert variant_of(to) == "osqp_mpc"
     assert set(output_topics("controller")) == {"control/command", "control/diagnostics"}
     assert "plan/trajectory" in output_topics("planner")
 
