@@ -177,7 +177,8 @@ class Node:
         self._retire_at: float | None = None
         self._announce = self.publisher(f"fleet/active/{self.name}")
         self.subscribe("fleet/active/*", self._on_active)
-        self.timer(ANNOUNCE_HZ, self._announce_tick, wall=True)
+        if self.exclusive:  # only an exclusive service announces, claims or retires
+            self.timer(ANNOUNCE_HZ, self._announce_tick, wall=True)
 
     # ---- declarations --------------------------------------------------------------
     def subscribe(self, name: str, handler: Callable[[Any], None]) -> Subscription:
@@ -318,8 +319,6 @@ class Node:
 
     def _announce_tick(self) -> None:
         now = self._wall()
-        if not self.exclusive:
-            return
         if self.active is not None:
             self._announce.put(self.active)
         elif self._retire_at is not None:
