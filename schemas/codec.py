@@ -9,6 +9,7 @@ arrays are read-only views of the payload (no copy).
 
 from __future__ import annotations
 
+import struct
 from enum import StrEnum
 from typing import Any, TypeVar
 
@@ -43,15 +44,36 @@ class DecodeError(ValueError):
         self.detail = detail
 
 
+#: per (dtype, shape): the msgpack bytes of ``[dtype, shape, `` before the data's bin header
+_ARRAY_PREFIX: dict[tuple[str, tuple[int, ...]], bytes] = {}
+_DTYPES: dict[str, np.dtype[Any]] = {}
+
+
+def _bin_header(n: int) -> bytes:
+    """msgpack bin 8/16/32 header for ``n`` bytes."""
+    if n < 0x100:
+        return bytes((0xC4, n))
+    if n < 0x10000:
+        return b"\xc5" + struct.pack(">H", n)
+    return b"\xc6" + struct.pack(">I", n)
+
+
 def _default(obj: Any) -> Any:
     if isinstance(obj, np.ndarray):
-        if obj.dtype.kind not in "biuf":
-            raise TypeError(f"array dtype {obj.dtype} cannot travel on the wire")
         arr = obj if obj.flags.c_contiguous else obj.copy(order="C")  # keeps 0-d shapes
         if arr.dtype.byteorder == ">":
             arr = arr.astype(arr.dtype.newbyteorder("<"))
-        body = msgpack.packb([arr.dtype.str, list(arr.shape), arr.tobytes()], use_bin_type=True)
-        return msgpack.ExtType(EXT_NDARRAY, body)
+        k = (arr.dtype.str, arr.shape)
+        prefix = _ARRAY_PREFIX.get(k)
+        if prefix is None:
+            if arr.dtype.kind not in "biuf":
+                raise TypeError(f"array dtype {arr.dtype} cannot travel on the wire")
+            # the ext body is itself msgpack [dtype, shape, bytes]: a fixarray of 3, then the
+            # packed dtype string and shape list, cached; the bytes follow per message
+            prefix = b"\x93" + msgpack.packb(k[0]) + msgpack.packb(list(k[1]))
+            _ARRAY_PREFIX[k] = prefix
+        raw = arr.tobytes()
+        return msgpack.ExtType(EXT_NDARRAY, prefix + _bin_header(len(raw)) + raw)
     if isinstance(obj, np.generic):
         return obj.item()
     raise TypeError(f"cannot encode {type(obj).__name__}")
@@ -61,9 +83,13 @@ def _ext_hook(code: int, data: bytes) -> Any:
     if code != EXT_NDARRAY:
         return msgpack.ExtType(code, data)
     dtype, shape, raw = msgpack.unpackb(data, raw=False)
-    dt = np.dtype(dtype)
-    if dt.kind not in "biuf":
-        raise ValueError(f"array dtype {dt} not allowed")
+    dt = _DTYPES.get(dtype) if isinstance(dtype, str) else None
+    if dt is None:
+        dt = np.dtype(dtype)
+        if dt.kind not in "biuf":
+            raise ValueError(f"array dtype {dt} not allowed")
+        if isinstance(dtype, str) and len(_DTYPES) < 64:
+            _DTYPES[dtype] = dt
     arr = np.frombuffer(raw, dtype=dt)
     return arr.reshape(shape)
 

@@ -124,6 +124,26 @@ def test_arrays_travel_as_binary() -> None:
     assert out.points.dtype == np.float32 and np.array_equal(out.points, pts)
 
 
+@settings(max_examples=60, deadline=None)
+@given(
+    hnp.arrays(
+        st.sampled_from(["<f4", "<f8", "<i8", "<u1", "|b1", ">f8"]),
+        hnp.array_shapes(min_dims=0, max_dims=3, max_side=300),
+    )
+)
+def test_array_ext_body_is_msgpack_dtype_shape_bytes(a: np.ndarray) -> None:
+    """The wire form of DESIGN §4, written by hand for speed, is exactly
+    ``msgpack [dtype, shape, little-endian C-order bytes]`` (bin 8, 16 and 32 sizes)."""
+    big = np.concatenate([a.ravel()] * (70_000 // max(a.nbytes, 1) + 1)) if a.size else a
+    for arr in (a, a.T, big):
+        le = np.array(arr, order="C").astype(arr.dtype.newbyteorder("<"))  # keeps 0-d
+        ext = msgpack.unpackb(encode(Imu(t_meas=0.0, acc=arr, gyro=np.zeros(3))), raw=False)["acc"]
+        assert ext.code == 1
+        assert ext.data == msgpack.packb(
+            [le.dtype.str, list(le.shape), le.tobytes()], use_bin_type=True
+        )
+
+
 def test_big_endian_arrays_arrive_little_endian() -> None:
     a = np.arange(6, dtype=">f8").reshape(2, 3)
     out = decode(encode(Imu(t_meas=0.0, acc=a, gyro=np.zeros(3))), Imu)
