@@ -83,6 +83,9 @@ class StateOut(BaseModel):
     control: ControlOut | None
     versions: dict[str, str] = Field(description="service → version of the live services")
     planner: str | None
+    rtf: float | None = Field(
+        None, description="[-] real-time factor: simulated seconds per wall second"
+    )
 
 
 class ServiceOut(BaseModel):
@@ -366,7 +369,13 @@ def create_app(
         }
         planner = s.trajectory.planner if s.trajectory is not None else None
         return StateOut(
-            t=s.t, ego=_ego(s), mode=_mode(s), control=control, versions=versions, planner=planner
+            t=s.t,
+            ego=_ego(s),
+            mode=_mode(s),
+            control=control,
+            versions=versions,
+            planner=planner,
+            rtf=s.rtf,
         )
 
     @app.get("/api/services", response_model=list[ServiceOut])

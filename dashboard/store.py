@@ -23,6 +23,7 @@ from dataclasses import dataclass
 from racing.world_model.envelope import Envelope
 from schemas import (
     Candidates,
+    Clock,
     ControlDiagnostics,
     EgoState,
     Episode,
@@ -100,6 +101,7 @@ class Snapshot:
     t: float  # [s] newest bus stamp seen
     lidar: LidarScan | None = None  # the latest sweep (sensor frame)
     lidar_received: int = 0
+    rtf: float | None = None  # [-] the simulator's clock rate (sim/clock), None before one
 
 
 @dataclass
@@ -137,6 +139,7 @@ class Store:
         self._lidar: LidarScan | None = None
         self._n_lidar = 0
         self._services: dict[str, ServiceSeen] = {}
+        self._rtf: float | None = None
         self._t = 0.0
         self._h = _Histories(
             traces=deque(maxlen=max(2, round(cfg.trace_s / cfg.trace_dt_s))),
@@ -146,6 +149,11 @@ class Store:
         self.envelope_errors = 0  # wm/envelope messages that were not a valid envelope
 
     # ---- handlers ---------------------------------------------------------------------------
+    def on_clock(self, msg: Clock) -> None:
+        """The real-time factor: simulated seconds per wall second (``--rate auto`` moves it)."""
+        with self._lock:
+            self._rtf = msg.rate if msg.running else 0.0
+
     def on_ego(self, msg: EgoState) -> None:
         t = msg.header.stamp
         with self._lock:
@@ -267,6 +275,7 @@ class Store:
                 t=self._t,
                 lidar=self._lidar,
                 lidar_received=self._n_lidar,
+                rtf=self._rtf,
             )
 
     def alive(self, seen: ServiceSeen) -> bool:

@@ -40,7 +40,7 @@ services:
 
   sim_bridge:
     <<: *service
-    command: ["limitrace", "run", "sim_bridge", "--rate", "${LIMITRACE_SIM_RATE:-1.0}",
+    command: ["limitrace", "run", "sim_bridge", "--rate", "${LIMITRACE_SIM_RATE:-auto}",
               "--track", "${LIMITRACE_TRACK:-yas_north}", "--wait-for-driver"]
     healthcheck:
       test: ["CMD", "limitrace", "health", "sim_bridge"]

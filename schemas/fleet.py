@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from pydantic import Field
 
-from .base import Message, Struct
+from .base import Message, NDArray, Struct
 
 __all__ = ["ActiveInstance", "Health", "SwapReply", "SwapRequest", "TopicStats"]
 
@@ -18,7 +18,15 @@ class TopicStats(Struct):
 
 
 class Health(Message):
-    """Published by every node at 1–2 Hz on ``fleet/health/{service}``."""
+    """Published by every node at 1–2 Hz on ``fleet/health/{service}``.
+
+    ``loops`` holds the durations [ms] of the node's named loops (``imu_update``, ``solve``,
+    ``cycle``, ``frame``, ``rollout`` …) measured since the previous report, at most
+    ``services.runtime.stats.LOOP_SAMPLES`` of them each: a benchmark concatenates the reports
+    for exact percentiles. ``cpu_s`` is the process's CPU time (user + system) so far.
+    """
+
+    SCHEMA_VERSION = (1, 1)
 
     service: str
     version: str
@@ -32,6 +40,8 @@ class Health(Message):
     role: str = "active"  # active | standby: whether consumers take this instance's outputs
     status: str = "ok"  # ok | degraded | error
     detail: str = ""
+    loops: dict[str, NDArray] = Field(default_factory=dict)  # [ms] (n,) float32 per loop
+    cpu_s: float = 0.0  # [s] process CPU time, user + system
 
 
 class ActiveInstance(Message):

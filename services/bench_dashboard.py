@@ -20,7 +20,6 @@ import argparse
 import math
 import threading
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,12 +30,12 @@ from racing.track import Track, load_track
 from racing.world_model.nominal import car_envelope
 from schemas import Candidates, EgoState, GroundTruth, LidarScan, VehicleTruth
 
+from .browser import CHROMIUM, launch_chromium
 from .fleet import free_port
 from .report import format_table, progress_bar, update_doc_section, write_json
 
 __all__ = ["add_arguments", "fan_candidates", "main"]
 
-CHROMIUM = Path("/usr/bin/chromium")
 K, H = 36, 30  # the planner's candidates × steps
 SPEED = 50.0  # [m/s] the synthetic car's speed along the racing line
 
@@ -214,11 +213,7 @@ def main(args: argparse.Namespace) -> int:
         from playwright.sync_api import sync_playwright
 
         pw = sync_playwright().start()
-        browser = pw.chromium.launch(
-            executable_path=str(CHROMIUM),
-            headless=True,
-            args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"],
-        )
+        browser = launch_chromium(pw)
         page = browser.new_page(viewport={"width": 1500, "height": 900})
         page.goto(f"http://127.0.0.1:{http_port}/")
         browser_note = "headless chromium on the page (software WebGL)"

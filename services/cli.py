@@ -84,6 +84,13 @@ BENCHES: dict[str, tuple[str, str, str]] = {
         "The compose fleet through limitrace up; controller and planner swapped N times "
         "each; missed cycles, largest gaps and interleaving as the consumers take them.",
     ),
+    "fleet": (
+        "bench_fleet",
+        "the whole compose fleet racing on this machine: modes, CPU, loop times, misses",
+        "The compose fleet through limitrace up at the rate compose sets; safety-mode shares "
+        "and reasons, CPU per service from /proc, every loop's timings from the health "
+        "reports, missed control and plan cycles, speed, episodes and the real-time factor.",
+    ),
     "faults": (
         "bench_faults",
         "fault injection on the real fleet over Zenoh: the safety reaction",

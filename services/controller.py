@@ -143,6 +143,7 @@ class ControllerNode(Node):
             return
         t = self.now()  # the cycle's time: u_t is computed for the state at t
         cmd, diag = loop.step(t)
+        self.record_loop("solve", diag.solve_ms)
         self.cmd_out.put(cmd, stamp=t)
         self.diag_out.put(diag, stamp=t)
 

@@ -86,6 +86,7 @@ class DashboardNode(Node):
         self.scene: Any = None
         st = self.store
         self.subscribe("state/ego", st.on_ego)
+        self.subscribe("sim/clock", st.on_clock)
         self.subscribe("state/objects", st.on_objects)
         self.subscribe("sim/ground_truth", st.on_truth)
         self.subscribe("sim/episode", st.on_episode)

@@ -85,6 +85,7 @@ class LocalizerNode(Node):
         if not ready:
             return
         self.update_ms.append((time.perf_counter() - t0) * 1e3)
+        self.record_loop("imu_update", self.update_ms[-1])
         self.ego_out.put(self.localizer.ego_state(), stamp=msg.t_meas)
 
     def publish_residuals(self) -> None:

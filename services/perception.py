@@ -106,6 +106,7 @@ class PerceptionNode(Node):
         now = self.poses[-1]
         objects = self.perception.objects(now.t, now)
         self.frame_ms.append((time.perf_counter() - t0) * 1e3)
+        self.record_loop("frame", self.frame_ms[-1])
         self.out.put(TrackedObjects(objects=objects, ego_s=now.s), stamp=now.t)
 
     def on_radar(self, scan: RadarScan) -> None:

@@ -159,6 +159,7 @@ class PlannerNode(Node):
             result = planner.plan(w, self.envelope, mode=Mode.emergency_stop)
         ms = (time.perf_counter() - t0) * 1e3
         self.cycle_ms.append(ms)
+        self.record_loop("cycle", ms)
         self.fallbacks += int(result.fallback)
         self._publish(result, ego.header.stamp, ms)
         self.ready = True

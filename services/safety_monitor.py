@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -108,8 +109,10 @@ class SafetyMonitorNode(Node):
         self.monitor.on_request(self.now(), req, check.ok)
 
     def tick(self) -> None:
+        t0 = time.perf_counter()
         decision = self.monitor.evaluate(self.now())
         self.out.put(decision.to_message())
+        self.record_loop("cycle", (time.perf_counter() - t0) * 1e3)
 
 
 def parser() -> argparse.ArgumentParser:

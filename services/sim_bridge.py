@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -32,7 +33,7 @@ from schemas import (
     TrackRequest,
 )
 
-from .runtime import Node, add_fleet_args, run_node, setup_logging
+from .runtime import Node, RateGovernor, add_fleet_args, run_node, setup_logging
 from .settings import add_settings_args, settings_from_args
 
 __all__ = ["SimBridge", "SimBridgeSettings", "main", "parser", "track_geometry"]
@@ -43,9 +44,9 @@ class SimBridgeSettings:
     track: str = "yas_north"  # circuit name or track file
     mode: Literal["loop", "practice", "idle"] = "loop"  # scenario loop, free practice, or wait
     scenario_seed: int = 0  # seed of the first scenario; the loop counts up from it
-    rate: float = 1.0  # [-] simulated seconds per wall second
+    rate: str = "1.0"  # [-] simulated seconds per wall second, or auto: slower when lagging
     tick_hz: float = 200.0  # [Hz] stepping timer; each tick integrates up to the bus time
-    clock_hz: float = 100.0  # [Hz] sim/clock publication
+    clock_hz: float = 50.0  # [Hz] sim/clock publication
     truth_hz: float = 50.0  # [Hz] sim/ground_truth publication
     episode_hz: float = 2.0  # [Hz] sim/episode publication (and at every change)
     pause_s: float = 1.5  # [s] between two episodes of the loop
@@ -54,11 +55,26 @@ class SimBridgeSettings:
     wait_for_driver: bool = False  # start the first episode at the first control/command
 
     def __post_init__(self) -> None:
-        if not self.rate > 0:
-            raise ValueError(f"rate must be > 0, got {self.rate}")
+        if self.rate != "auto":
+            try:
+                fixed = float(self.rate)
+            except ValueError:
+                raise ValueError(f"rate must be a number > 0 or auto, got {self.rate!r}") from None
+            if not fixed > 0:
+                raise ValueError(f"rate must be > 0, got {self.rate}")
         for name in ("tick_hz", "clock_hz", "truth_hz", "episode_hz"):
             if not getattr(self, name) > 0:
                 raise ValueError(f"{name} must be > 0")
+
+    @property
+    def auto(self) -> bool:
+        """The clock's rate follows the fleet's lag (:class:`~services.runtime.RateGovernor`)."""
+        return self.rate == "auto"
+
+    @property
+    def start_rate(self) -> float:
+        """[-] the rate at start: the fixed one, or real time for auto."""
+        return 1.0 if self.auto else float(self.rate)
 
 
 def track_geometry(track: Track) -> TrackGeometry:
@@ -86,7 +102,8 @@ class SimBridge(Node):
             self.track, SimSettings(sensors=SensorSettings(point_clouds=st.point_clouds))
         )
         self.seed = st.scenario_seed
-        self.rate = st.rate  # current clock rate; 0 while paused
+        self.rate = st.start_rate  # current clock rate; 0 while paused
+        self.governor = RateGovernor(rate=self.rate) if st.auto else None
         self.mode = st.mode
         # a fleet starts its processes in any order: with wait_for_driver the car stays on
         # the grid until a controller speaks, instead of rolling off at the first corner
@@ -105,7 +122,7 @@ class SimBridge(Node):
         self.timer(st.episode_hz, self.publish_episode)
 
     def on_start(self) -> None:
-        self.set_clock_rate(self.settings.rate)
+        self.set_clock_rate(self.rate)
 
     # ---- inputs ------------------------------------------------------------------------------
     def on_command(self, msg: ControlCommand) -> None:
@@ -113,6 +130,8 @@ class SimBridge(Node):
             self._waiting = False
             self._next_episode = self.now()
             self.log.info("a controller is on the bus: starting")
+        if self.governor is not None:
+            self.governor.lag(self.sim.t - msg.header.stamp)  # [s] simulated
         try:
             self.sim.set_command(msg.a_x, msg.delta)
         except ValueError as exc:
@@ -124,7 +143,7 @@ class SimBridge(Node):
         return track_geometry(self.track)
 
     def on_control(self, req: SimControlRequest) -> SimControlReply:
-        cmd, sim = req.command, self.sim
+        cmd, sim, st = req.command, self.sim, self.settings
         try:
             if cmd in (SimCommand.reset, SimCommand.practice):
                 if req.track and req.track != self.track.name:
@@ -148,9 +167,13 @@ class SimBridge(Node):
                 self.publish_episode()
                 return SimControlReply(ok=True, message="stopped", episode_id=sim.episode_id)
             if cmd in (SimCommand.pause, SimCommand.resume, SimCommand.set_rate):
-                rate = 0.0 if cmd == SimCommand.pause else (req.rate or self.settings.rate)
+                resumed = self.governor.rate if self.governor is not None else st.start_rate
+                rate = 0.0 if cmd == SimCommand.pause else (req.rate or resumed)
                 if cmd == SimCommand.set_rate and not (req.rate and req.rate > 0):
                     return SimControlReply(ok=False, message="set_rate needs rate > 0")
+                if cmd == SimCommand.set_rate and self.governor is not None:
+                    self.governor = None  # an explicit rate ends --rate auto
+                    self.log.info("rate set to %g: no longer automatic", rate)
                 if not self.set_clock_rate(rate):
                     return SimControlReply(ok=False, message="this bus has no adjustable clock")
                 self.rate = rate
@@ -201,6 +224,13 @@ class SimBridge(Node):
             for name, msg in sim.step():
                 self.publisher(name).put(msg, stamp=sim.t)
             steps += 1
+        if self.governor is not None and self.rate > 0:
+            self.governor.lag(t_bus - sim.t)  # the physics behind its own clock
+            new = self.governor.update(time.monotonic())
+            if new is not None and self.set_clock_rate(new):
+                self.rate = new
+                self.log.info("clock rate %.2f (auto)", new)
+                self.publish_clock()
         if sim.status != self._last_status:
             self._last_status = sim.status
             self.publish_episode()
@@ -235,4 +265,4 @@ def main(argv: Sequence[str] | None = None) -> int:
     setup_logging(args.log_level)
     settings = settings_from_args(SimBridgeSettings, args)
     node = SimBridge(settings, car=args.car, instance=args.instance, seed=args.seed)
-    return run_node(node, args, clock="wall", rate=settings.rate)
+    return run_node(node, args, clock="wall", rate=settings.start_rate)

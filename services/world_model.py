@@ -296,6 +296,8 @@ class WorldModelNode(Node):
         f = core.rollout(w, req.candidates, req.dt, req.mu)
         reply = futures_reply(f, core.bundle.version)
         reply.compute_ms = (time.perf_counter() - t0) * 1e3
+        self.record_loop("rollout", f.compute_ms)
+        self.record_loop("query", reply.compute_ms)
         return reply
 
 

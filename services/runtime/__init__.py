@@ -3,6 +3,7 @@
 from .bus import Bus
 from .local import LocalBus, TraceEntry
 from .node import Node, Publisher, Queryable, Subscription, Timer, package_version
+from .rate import RateGovernor, RateGovernorSettings
 from .run import add_fleet_args, run_node, setup_logging
 from .zenoh_bus import ScaledWallClock, SimClock, ZenohBus, ZenohSettings, zenoh_config
 
@@ -12,6 +13,8 @@ __all__ = [
     "Node",
     "Publisher",
     "Queryable",
+    "RateGovernor",
+    "RateGovernorSettings",
     "ScaledWallClock",
     "SimClock",
     "Subscription",

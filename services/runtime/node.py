@@ -43,7 +43,7 @@ from schemas import (
     topic,
 )
 
-from .stats import HandlerTimes, RateLimitedLog, TopicCounters
+from .stats import HandlerTimes, LoopTimes, RateLimitedLog, TopicCounters
 
 if TYPE_CHECKING:
     from .bus import Bus
@@ -160,6 +160,7 @@ class Node:
         self.queryables: list[Queryable] = []
         self.counters = TopicCounters()
         self.handler_times = HandlerTimes()
+        self.loop_times: dict[str, LoopTimes] = {}  # named loops, reported in health
         self._drops = RateLimitedLog(self.log)
         self._bus: Bus | None = None
         self._wall_start = time.monotonic()
@@ -233,6 +234,13 @@ class Node:
         except DecodeError as exc:
             self._drops.warning(f"reply:{name}", f"bad reply on {name}: {exc}")
             return None
+
+    def record_loop(self, name: str, ms: float) -> None:
+        """One run of the named loop took ``ms`` [ms] (wall); reported in the next health."""
+        lt = self.loop_times.get(name)
+        if lt is None:
+            lt = self.loop_times[name] = LoopTimes()
+        lt.add_ms(ms)
 
     def set_clock_rate(self, rate: float) -> bool:
         """Ask the bus to run its clock at ``rate`` (the simulator's); False if it cannot."""
@@ -390,6 +398,8 @@ class Node:
             topics=self.counters.snapshot(),
             ready=self.ready,
             role="active" if self.active is not None or not self.exclusive else "standby",
+            loops={name: lt.drain() for name, lt in self.loop_times.items()},
+            cpu_s=time.process_time(),
         )
 
     def publish_health(self) -> None:

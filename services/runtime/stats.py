@@ -10,7 +10,9 @@ import numpy as np
 
 from schemas import TopicStats
 
-__all__ = ["HandlerTimes", "RateLimitedLog", "TopicCounters"]
+__all__ = ["LOOP_SAMPLES", "HandlerTimes", "LoopTimes", "RateLimitedLog", "TopicCounters"]
+
+LOOP_SAMPLES = 4000  # [-] most durations of one loop carried by one health report
 
 
 class HandlerTimes:
@@ -27,6 +29,22 @@ class HandlerTimes:
             return 0.0, 0.0
         p50, p99 = np.percentile(np.fromiter(self._d, float), [50.0, 99.0])
         return float(p50) * 1e3, float(p99) * 1e3
+
+
+class LoopTimes:
+    """Durations [ms] of one named loop since the last :meth:`drain` (health reports)."""
+
+    def __init__(self, limit: int = LOOP_SAMPLES) -> None:
+        self._d: deque[float] = deque(maxlen=limit)
+
+    def add_ms(self, ms: float) -> None:
+        self._d.append(ms)
+
+    def drain(self) -> np.ndarray:
+        """(n,) float32 [ms], oldest first; empties the buffer."""
+        out = np.fromiter(self._d, np.float32, len(self._d))
+        self._d.clear()
+        return out
 
 
 class TopicCounters:

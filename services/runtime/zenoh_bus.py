@@ -107,25 +107,31 @@ class ScaledWallClock:
 
 
 class SimClock:
-    """Bus time from ``sim/clock`` messages, extrapolated between them.
+    """Bus time from ``sim/clock`` messages, extrapolated between them (DESIGN §5, "Time").
 
-    Extrapolation stops ``max_extrapolation_s`` wall seconds after the last
-    message, so a stalled or dead simulator freezes time instead of running on.
+    The bus hands the clock messages to :meth:`update` on its executor, in order with the
+    data, so a node's time advances with what it has processed: a starved node sees time
+    slow down, never its inputs go silent. Between messages time runs on at the clock's
+    rate, at most ``max_ahead_s`` simulated seconds past the last stamp, so a stalled, slowed
+    or dead simulator holds time still instead of letting deadlines expire. Time never goes
+    back, except for a reset (a stamp more than 1 s behind the last).
     Before the first message, time is 0 and bus timers do not fire.
     """
 
-    def __init__(self, max_extrapolation_s: float = 0.25) -> None:
+    def __init__(self, max_ahead_s: float = 0.03) -> None:
         self._lock = threading.Lock()
         self._stamp: float | None = None
         self._wall = 0.0
         self._rate = 0.0
-        self._max = max_extrapolation_s
+        self._max = max_ahead_s  # [s] simulated
+        self._floor = -math.inf  # the last time returned: now() is monotonic
 
     def update(self, msg: Clock) -> None:
         with self._lock:
             stamp = msg.header.stamp
             if self._stamp is not None and stamp < self._stamp - 1.0:
                 log.info("sim clock went back from %.3f to %.3f s (reset)", self._stamp, stamp)
+                self._floor = -math.inf
             self._stamp = stamp
             self._wall = time.monotonic()
             self._rate = msg.rate if msg.running else 0.0
@@ -138,18 +144,21 @@ class SimClock:
         with self._lock:
             if self._stamp is None:
                 return 0.0
-            ahead = min(time.monotonic() - self._wall, self._max)
-            return self._stamp + ahead * self._rate
+            ahead = min((time.monotonic() - self._wall) * self._rate, self._max)
+            self._floor = max(self._floor, self._stamp + ahead)
+            return self._floor
 
     def wall_delay(self, t: float) -> float:
         with self._lock:
             if self._stamp is None or self._rate <= 0:
                 return math.inf
+            if t > self._stamp + self._max:
+                return math.inf  # beyond what this clock extrapolates: the next message
         dt = t - self.now()
         return 0.0 if dt <= 0 else dt / self._rate
 
 
-_DELIVER, _FIRE, _SERVE = 0, 1, 2
+_DELIVER, _FIRE, _SERVE, _CLOCK = 0, 1, 2, 3
 
 
 class ZenohBus:
@@ -253,8 +262,12 @@ class ZenohBus:
 
     # ---- internals ------------------------------------------------------------------------
     def _on_clock(self, sample: zenoh.Sample) -> None:
+        # through the executor's queue: time advances in order with the data (SimClock)
+        self._queue.put((_CLOCK, None, bytes(sample.payload.to_bytes())))
+
+    def _update_clock(self, payload: bytes) -> None:
         try:
-            msg = decode(bytes(sample.payload.to_bytes()), Clock)
+            msg = decode(payload, Clock)
         except DecodeError as exc:
             log.warning("bad sim/clock payload: %s", exc)
             return
@@ -287,6 +300,8 @@ class ZenohBus:
                 continue
             if kind == _DELIVER:
                 node.deliver(what, data)
+            elif kind == _CLOCK:
+                self._update_clock(data)
             elif kind == _FIRE:
                 with self._pending_lock:
                     self._pending.discard(id(what))

@@ -9,6 +9,7 @@ from dashboard import OperatorDesk, SceneInfo, Store
 from racing.world_model.nominal import car_envelope
 from schemas import (
     Candidates,
+    Clock,
     ControlDiagnostics,
     EgoState,
     Episode,
@@ -153,6 +154,7 @@ def filled_store() -> Store:
     st.on_candidates(candidates(2.0))
     st.on_mode(mode(1.0, Mode.emergency_stop, ["waiting for sensors"]))
     st.on_mode(mode(1.5, Mode.normal, since=1.5))
+    st.on_clock(Clock(rate=0.8))  # --rate auto slowed the simulator
     return st
 
 

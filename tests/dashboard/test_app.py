@@ -21,6 +21,7 @@ def test_state_has_the_ego_the_mode_and_the_versions(client: Any) -> None:
     assert s["mode"]["mode"] == "normal" and s["mode"]["since"] == 1.5
     assert s["control"]["eta_env"] == pytest.approx(0.7)
     assert s["versions"] == {"controller": "1.2.3", "localizer": "1.2.3"}
+    assert s["rtf"] == pytest.approx(0.8)  # the real-time factor the page shows
 
 
 def test_services_list_health_and_dropped_counts(client: Any) -> None:
@@ -116,6 +117,7 @@ def test_an_empty_store_answers_with_nulls(desk: Any) -> None:
 
     with TestClient(create_app(Store(), desk)) as c:
         assert c.get("/api/state").json()["ego"] is None
+        assert c.get("/api/state").json()["rtf"] is None
         assert c.get("/api/envelope").json()["E_t"] is None
         assert c.get("/api/episode").json() == {"episode": None}
         assert c.get("/api/scene").json()["viser_port"] is None

@@ -20,6 +20,7 @@ from racing.safety import SafetySettings
 from racing.track import load_track
 from schemas import Candidates, EgoState, Mode, SafetyMode, decode, encode, key
 from services.bench_dashboard import fan_candidates
+from services.browser import CHROMIUM, launch_chromium
 from services.dashboard import DashboardNode, DashboardSettings, parser
 from services.runtime import LocalBus, Node
 from services.safety_monitor import SafetyMonitorNode, SafetyServiceSettings
@@ -27,7 +28,6 @@ from services.safety_monitor import SafetyMonitorNode, SafetyServiceSettings
 from ..conftest import REPO, free_port
 
 TOKEN = "dashboard-fleet-token"
-CHROMIUM = Path("/usr/bin/chromium")
 SCREENSHOT = REPO / "docs" / "img" / "dashboard.png"
 
 
@@ -261,11 +261,7 @@ def test_the_page_in_chromium_shows_the_fleet_and_switches_the_mode(
         obs.candidates.put(encode(_candidates_ahead(ego, track, ego.header.stamp)))
 
     with sync_playwright() as pw:
-        browser = pw.chromium.launch(
-            executable_path=str(CHROMIUM),
-            headless=True,
-            args=["--no-sandbox", "--disable-gpu", "--disable-background-networking"],
-        )
+        browser = launch_chromium(pw)
         try:
             page = browser.new_page(viewport={"width": 1500, "height": 900})
             page.goto(url + "/")

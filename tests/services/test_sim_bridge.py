@@ -39,7 +39,7 @@ RATES = {  # [Hz] in simulated time
     "sensors/tires": 10,
     "sensors/lidar": 10,
     "sensors/radar": 20,
-    "sim/clock": 100,
+    "sim/clock": 50,
     "sim/ground_truth": 50,
 }
 
@@ -140,7 +140,12 @@ def test_sim_bridge_on_local_bus_loops_scenarios() -> None:
 
 def test_sim_bridge_settings_are_validated() -> None:
     with pytest.raises(ValueError, match="rate must be > 0"):
-        SimBridgeSettings(rate=0.0)
+        SimBridgeSettings(rate="0")
+    with pytest.raises(ValueError, match="or auto"):
+        SimBridgeSettings(rate="fast")
+    auto = SimBridgeSettings(rate="auto")
+    assert auto.auto and auto.start_rate == 1.0
+    assert SimBridgeSettings(rate="0.5").start_rate == 0.5
 
 
 def test_with_wait_for_driver_the_first_episode_starts_at_the_first_command() -> None:

@@ -131,9 +131,26 @@ def test_bus_timers_follow_the_sim_clock(router_endpoint: str, client_session: A
 
 
 def test_sim_clock_freezes_when_the_simulator_stops() -> None:
-    clock = SimClock(max_extrapolation_s=0.1)
+    clock = SimClock(max_ahead_s=0.03)
     msg = Clock(rate=1.0)
     msg.header.stamp = 10.0
     clock.update(msg)
-    time.sleep(0.3)
-    assert 10.0 < clock.now() <= 10.1 + 1e-6
+    time.sleep(0.1)
+    assert 10.0 < clock.now() <= 10.03 + 1e-9
+    assert clock.wall_delay(10.05) == float("inf")  # past the extrapolation: the next message
+
+
+def test_sim_clock_extrapolates_at_the_clock_rate_and_never_goes_back() -> None:
+    clock = SimClock(max_ahead_s=10.0)
+    msg = Clock(rate=0.25)
+    msg.header.stamp = 5.0
+    clock.update(msg)
+    time.sleep(0.2)
+    t = clock.now()
+    assert 5.0 + 0.25 * 0.15 < t < 5.0 + 0.25 * 1.0  # a quarter of the wall time
+    msg.header.stamp = 5.01  # a message behind the extrapolation: time holds
+    clock.update(msg)
+    assert clock.now() >= t
+    msg.header.stamp = 0.0  # a reset goes back
+    clock.update(msg)
+    assert clock.now() < 1.0

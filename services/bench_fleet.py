@@ -1,0 +1,510 @@
+"""``limitrace bench fleet``: the compose fleet racing on this machine, measured.
+
+The fleet of ``deploy/compose.yaml`` runs through ``limitrace up`` at the rate compose sets
+(``LIMITRACE_SIM_RATE``, ``auto`` by default), exactly as ``make up`` runs it. After
+``--warmup-s`` of racing, this process watches for ``--seconds`` from the bus and from
+``/proc``; ``--browser`` keeps a headless chromium on the dashboard page the whole time.
+
+From the bus (an observer on the router):
+
+* the share of wall time in each safety mode, and the time per reason (``safety/mode``);
+  a silence of the monitor longer than ``SILENT_S`` counts as "no mode";
+* entries into Emergency stop whose reasons name a sensor dropout;
+* control and plan cycles missed: consecutive ``control/command`` (``plan/trajectory``)
+  stamps more than 1.5 periods apart in simulated time, within one episode;
+* the loop timings every node reports in its health (``Health.loops``, every duration since
+  the previous report, so the percentiles are exact);
+* mean true speed (``sim/ground_truth``), episode outcomes (``sim/episode``) and the real-time
+  factor, simulated seconds per wall second (``sim/clock``).
+
+From ``/proc``: CPU time per process of the launcher's tree (and the browser's), as % of one
+core over the measured wall time, summed per service.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import re
+import secrets
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter, defaultdict
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from schemas import (
+    Clock,
+    ControlCommand,
+    DecodeError,
+    Episode,
+    EpisodeStatus,
+    GroundTruth,
+    Health,
+    Mode,
+    SafetyMode,
+    Trajectory,
+    decode,
+    key,
+)
+
+from .fleet import free_port
+from .report import format_table, progress_bar, update_doc_section, write_json
+from .runtime import ZenohSettings, zenoh_config
+
+__all__ = ["FleetRecord", "ProcessCpu", "add_arguments", "analyse", "main"]
+
+PERIODS = {"control/command": 0.02, "plan/trajectory": 0.1}  # [s] simulated
+SILENT_S = 0.5  # [s] wall: no safety/mode for this long counts as "no mode"
+#: (service, loop in Health.loops) → the row of the report, with the budget p95 [ms]
+LOOPS = {
+    ("controller", "solve"): ("controller solve (CiLQR)", 5.0),
+    ("planner", "cycle"): ("planner cycle, world model included", 20.0),
+    ("world_model", "rollout"): ("world-model rollout (36 × 30)", 8.0),
+    ("world_model", "query"): ("wm/rollout query handler", math.nan),
+    ("localizer", "imu_update"): ("localizer, per IMU sample", 0.3),
+    ("perception", "frame"): ("perception, one LiDAR frame", 25.0),
+    ("safety_monitor", "cycle"): ("safety monitor cycle", math.nan),
+}
+MODE_NAMES = {Mode.normal: "normal", Mode.degradation: "degradation", Mode.emergency_stop: "estop"}
+ENDED = {
+    EpisodeStatus.success,
+    EpisodeStatus.collision,
+    EpisodeStatus.boundary,
+    EpisodeStatus.instability,
+}
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seconds", type=float, default=120.0, help="[s] measured, after warm-up")
+    p.add_argument("--warmup-s", type=float, default=30.0, help="[s] racing before measuring")
+    p.add_argument("--browser", action="store_true", help="a headless chromium on the page")
+    p.add_argument("--only", default="", help="services of the fleet to run (default: all)")
+    p.add_argument("--log", default=None, help="write the fleet's output here")
+    p.add_argument("--json", default=None, help="write the summary here (flat JSON)")
+    p.add_argument("--doc", default=None, help="update this Markdown file's fleet section")
+    p.add_argument("--plots", default=None, help="write fleet_cpu[_browser].png here")
+
+
+# ---- what the observer records -------------------------------------------------------------
+@dataclass
+class FleetRecord:
+    """Everything seen on the bus, with the wall time (monotonic) of arrival."""
+
+    modes: list[tuple[float, Mode, tuple[str, ...]]] = field(default_factory=list)
+    stamps: dict[str, list[tuple[float, float]]] = field(
+        default_factory=lambda: {t: [] for t in PERIODS}
+    )
+    speeds: list[tuple[float, float]] = field(default_factory=list)  # (wall, |v| [m/s])
+    clock: list[tuple[float, float]] = field(default_factory=list)  # (wall, sim stamp)
+    episodes: dict[int, tuple[float, EpisodeStatus, str]] = field(default_factory=dict)
+    health: list[tuple[float, Health]] = field(default_factory=list)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+class Observer:
+    """Subscribes to what the report needs; decodes on zenoh's threads, stores tuples."""
+
+    def __init__(self, endpoint: str) -> None:
+        import zenoh
+
+        self.session = zenoh.open(zenoh_config(ZenohSettings(connect=(endpoint,))))
+        self.record = FleetRecord()
+        handlers: dict[str, tuple[type, Any]] = {
+            "safety/mode": (SafetyMode, self._mode),
+            "control/command": (ControlCommand, self._stamp("control/command")),
+            "plan/trajectory": (Trajectory, self._stamp("plan/trajectory")),
+            "sim/ground_truth": (GroundTruth, self._truth),
+            "sim/clock": (Clock, self._clock),
+            "sim/episode": (Episode, self._episode),
+            "fleet/health/*": (Health, self._health),
+        }
+        self.subs = [
+            self.session.declare_subscriber(key(name), self._cb(cls, fn))
+            for name, (cls, fn) in handlers.items()
+        ]
+
+    def _cb(self, cls: type, fn: Any) -> Any:
+        rec = self.record
+
+        def cb(sample: Any) -> None:
+            try:
+                msg = decode(bytes(sample.payload.to_bytes()), cls)
+            except DecodeError:
+                return
+            with rec.lock:
+                fn(time.monotonic(), msg)
+
+        return cb
+
+    def _mode(self, wall: float, m: SafetyMode) -> None:
+        self.record.modes.append((wall, Mode(m.mode), tuple(m.reasons)))
+
+    def _stamp(self, name: str) -> Any:
+        return lambda wall, m: self.record.stamps[name].append((wall, m.header.stamp))
+
+    def _truth(self, wall: float, g: GroundTruth) -> None:
+        self.record.speeds.append((wall, math.hypot(g.ego.vx, g.ego.vy)))
+
+    def _clock(self, wall: float, c: Clock) -> None:
+        self.record.clock.append((wall, c.header.stamp))
+
+    def _episode(self, wall: float, e: Episode) -> None:
+        prev = self.record.episodes.get(e.episode_id)
+        if prev is None or prev[1] not in ENDED:
+            self.record.episodes[e.episode_id] = (wall, e.status, e.reason)
+
+    def _health(self, wall: float, h: Health) -> None:
+        self.record.health.append((wall, h))
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+        self.session.close()
+
+
+# ---- CPU from /proc ------------------------------------------------------------------------
+_TCK = os.sysconf("SC_CLK_TCK")
+
+
+def _proc_ticks(pid: int) -> tuple[int, int] | None:
+    """(ppid, utime + stime [ticks]) of a process, or None if it is gone."""
+    try:
+        raw = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return None
+    fields = raw[raw.rindex(")") + 2 :].split()
+    return int(fields[1]), int(fields[11]) + int(fields[12])
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+    except OSError:
+        return ""
+
+
+def service_of(cmdline: str) -> str | None:
+    """The service a process is, from its command line (None: not ours)."""
+    m = re.search(r"\b(?:services|limitrace) run (\w+)", cmdline)
+    if m:
+        return m.group(1)
+    if re.search(r"\b(?:services|limitrace) up\b", cmdline):
+        return "launcher"
+    if "chromium" in cmdline or "playwright" in cmdline:
+        return "browser"
+    return None
+
+
+class ProcessCpu:
+    """CPU time of the launcher's process tree and of the browser, sampled from ``/proc``."""
+
+    def __init__(self, root: int) -> None:
+        self.root = root
+        self.first: dict[int, int] = {}  # pid → ticks when first seen while measuring
+        self.last: dict[int, int] = {}
+        self.name: dict[int, str] = {}
+        self.started = False
+
+    def _ours(self) -> dict[int, int]:
+        parents: dict[int, int] = {}
+        ticks: dict[int, int] = {}
+        for entry in os.listdir("/proc"):
+            if entry.isdigit():
+                got = _proc_ticks(int(entry))
+                if got is not None:
+                    parents[int(entry)], ticks[int(entry)] = got
+        keep: dict[int, int] = {}
+        for pid, t in ticks.items():
+            p, depth = pid, 0
+            while p not in (0, 1, self.root) and depth < 32:
+                p, depth = parents.get(p, 0), depth + 1
+            in_tree = p == self.root
+            if pid not in self.name:
+                name = service_of(_cmdline(pid))
+                if name is None or (not in_tree and name != "browser"):
+                    continue
+                self.name[pid] = name
+            keep[pid] = t
+        return keep
+
+    def sample(self) -> None:
+        for pid, t in self._ours().items():
+            if self.started:
+                self.first.setdefault(pid, self.last.get(pid, 0))
+            self.last[pid] = t
+
+    def start(self) -> None:
+        self.sample()
+        self.first = dict(self.last)
+        self.started = True
+
+    def percent(self, wall_s: float) -> dict[str, float]:
+        """[% of one core] per service over ``wall_s``."""
+        out: dict[str, float] = defaultdict(float)
+        for pid, t0 in self.first.items():
+            out[self.name[pid]] += 100.0 * (self.last[pid] - t0) / _TCK / wall_s
+        return dict(out)
+
+
+# ---- the analysis --------------------------------------------------------------------------
+def _reason_kind(reason: str) -> str:
+    """A reason without its numbers: "dropout: imu (silent 0.07 s)" → "dropout: imu",
+    "velocity: e_ke 3.1 m/s > 2" → "velocity: e_ke"."""
+    head = re.split(r"[(,]|\s[-+]?\d", reason, maxsplit=1)[0].strip()
+    return re.sub(r"\s(for|>|<)$", "", head)
+
+
+def _window(xs: list[tuple[float, Any]], t0: float, t1: float) -> list[tuple[float, Any]]:
+    return [x for x in xs if t0 <= x[0] <= t1]
+
+
+def analyse(rec: FleetRecord, t0: float, t1: float) -> dict[str, Any]:
+    """The report's figures over wall times [t0, t1] (monotonic)."""
+    wall = t1 - t0
+    # modes: a step function of the arrivals; the mode before t0 holds until the first one
+    time_in: Counter[str] = Counter()
+    reasons: Counter[str] = Counter()
+    before = [m for m in rec.modes if m[0] < t0]
+    events = ([(t0, *before[-1][1:])] if before else []) + _window(rec.modes, t0, t1)
+    marks = [e[0] for e in events] + [t1]
+    if not events:
+        time_in["none"] += wall
+    elif events[0][0] > t0:
+        time_in["none"] += events[0][0] - t0
+    estops_dropout = 0
+    prev_mode: Mode | None = before[-1][1] if before else None
+    for (w, mode, why), w_next in zip(events, marks[1:], strict=True):
+        held = min(w_next - w, SILENT_S)
+        time_in[MODE_NAMES[mode]] += held
+        time_in["none"] += (w_next - w) - held
+        if mode != Mode.normal:
+            for r in {_reason_kind(r) for r in why}:
+                reasons[f"{MODE_NAMES[mode]}: {r}"] += held
+        if (
+            mode == Mode.emergency_stop
+            and prev_mode != Mode.emergency_stop
+            and w >= t0
+            and any(r.startswith("dropout") for r in why)
+        ):
+            estops_dropout += 1
+        prev_mode = mode
+    out: dict[str, Any] = {
+        f"{name}_frac": time_in[name] / wall for name in ("normal", "degradation", "estop")
+    }
+    out["nomode_frac"] = time_in["none"] / wall
+    out["estops_dropout"] = estops_dropout
+    out["reasons_s"] = dict(reasons.most_common())
+    # missed cycles: gaps in simulated time within an episode (a reset sends the clock back)
+    for name, period in PERIODS.items():
+        stamps = [s for _w, s in _window(rec.stamps[name], t0, t1)]
+        gaps = np.diff(stamps) if len(stamps) > 1 else np.zeros(0)
+        gaps = gaps[gaps > 0]
+        out[f"{name.split('/')[0]}_missed"] = int(np.sum(gaps > 1.5 * period))
+        out[f"{name.split('/')[0]}_max_gap_ms"] = float(gaps.max() * 1e3) if gaps.size else 0.0
+        out[f"{name.split('/')[0]}_messages"] = len(stamps)
+    speeds = [v for _w, v in _window(rec.speeds, t0, t1)]
+    out["mean_speed_mps"] = float(np.mean(speeds)) if speeds else math.nan
+    out["max_speed_mps"] = float(np.max(speeds)) if speeds else math.nan
+    clock = [s for _w, s in _window(rec.clock, t0, t1)]
+    dsim = np.diff(clock) if len(clock) > 1 else np.zeros(0)
+    out["rtf"] = float(np.sum(dsim[dsim > 0]) / wall)
+    ended = [st for w, st, _r in rec.episodes.values() if t0 <= w <= t1 and st in ENDED]
+    out["episodes"] = len(ended)
+    out["outcomes"] = dict(Counter(st.value for st in ended))
+    out["success_rate"] = (
+        sum(st == EpisodeStatus.success for st in ended) / len(ended) if ended else math.nan
+    )
+    loops: dict[tuple[str, str], list[np.ndarray]] = defaultdict(list)
+    for _w, h in _window(rec.health, t0, t1):
+        if h.role == "active":
+            for name, arr in h.loops.items():
+                loops[(h.service, name)].append(np.asarray(arr, dtype=np.float64))
+    out["loops"] = {k: np.concatenate(v) for k, v in loops.items() if sum(a.size for a in v) > 0}
+    return out
+
+
+# ---- the run --------------------------------------------------------------------------------
+def _fleet(args: argparse.Namespace, port: int, dash: int, token: str, log: Any) -> Any:
+    env = {**os.environ, "LIMITRACE_TOKEN": token, "LIMITRACE_DASHBOARD_PORT": str(dash)}
+    cmd = [sys.executable, "-m", "services", "up", "--router-port", str(port)]
+    if args.only:
+        cmd += ["--only", args.only]
+    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
+
+
+def main(args: argparse.Namespace) -> int:
+    if not args.seconds > 0 or args.warmup_s < 0:
+        print("limitrace bench fleet: --seconds must be > 0, --warmup-s ≥ 0", file=sys.stderr)
+        return 2
+    port, dash, token = free_port(), free_port(), secrets.token_urlsafe(12)
+    log_path = Path(args.log) if args.log else Path(tempfile.mkdtemp()) / "fleet.log"
+    log = open(log_path, "wb")  # noqa: SIM115 - closed below
+    proc = _fleet(args, port, dash, token, log)
+    what = "with a headless chromium on the page" if args.browser else "no browser"
+    print(f"fleet through limitrace up, {what} (log {log_path})")
+    cpu = ProcessCpu(proc.pid)
+    obs: Observer | None = None
+    t0 = t1 = time.monotonic()
+    try:
+        with ExitStack() as stack:
+            time.sleep(3.0)  # the router
+            obs = Observer(f"tcp/127.0.0.1:{port}")
+            if args.browser:
+                from .browser import chromium_page
+
+                _wait_http(dash, timeout_s=60.0)
+                stack.enter_context(chromium_page(f"http://127.0.0.1:{dash}/"))
+            _sleep_with_bar(args.warmup_s, "warming up", proc)
+            cpu.start()
+            t0 = time.monotonic()
+            _sleep_with_bar(args.seconds, "measuring", proc, cpu)
+            cpu.sample()
+            t1 = time.monotonic()
+        print()
+    finally:
+        if obs is not None:
+            obs.close()
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+    if proc.returncode not in (0, -signal.SIGTERM) and t1 - t0 < args.seconds:
+        print(f"the fleet exited with {proc.returncode} (log {log_path})", file=sys.stderr)
+        return 1
+    assert obs is not None
+    with obs.record.lock:
+        res = analyse(obs.record, t0, t1)
+    res["cpu"] = cpu.percent(t1 - t0)
+    return _report(args, res)
+
+
+def _wait_http(port: int, timeout_s: float) -> None:
+    import httpx
+
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            httpx.get(f"http://127.0.0.1:{port}/api/state", timeout=1.0)
+            return
+        except httpx.HTTPError:
+            time.sleep(0.5)
+    raise RuntimeError(f"the dashboard did not answer on port {port} in {timeout_s:.0f} s")
+
+
+def _sleep_with_bar(seconds: float, label: str, proc: Any, cpu: ProcessCpu | None = None) -> None:
+    t_end = time.monotonic() + seconds
+    while (left := t_end - time.monotonic()) > 0:
+        if proc.poll() is not None:
+            raise RuntimeError(f"the fleet exited with code {proc.returncode}")
+        progress_bar(seconds - left, seconds, f"{label} {seconds - left:5.0f}/{seconds:.0f} s")
+        time.sleep(min(1.0, left))
+        if cpu is not None:
+            cpu.sample()
+    progress_bar(seconds, seconds, f"{label} {seconds:5.0f}/{seconds:.0f} s")
+    print()
+
+
+def _report(args: argparse.Namespace, res: dict[str, Any]) -> int:
+    cpu: dict[str, float] = res["cpu"]
+    fleet_cpu = {k: v for k, v in cpu.items() if k != "browser"}
+    metrics: dict[str, float] = {
+        k: v for k, v in res.items() if isinstance(v, int | float) and not isinstance(v, bool)
+    }
+    metrics["cpu_total_pct"] = sum(fleet_cpu.values())
+    if "browser" in cpu:
+        metrics["cpu_browser_pct"] = cpu["browser"]
+    for name, pct in fleet_cpu.items():
+        metrics[f"cpu_{name}_pct"] = pct
+    loop_rows = []
+    for (service, loop), (label, budget) in LOOPS.items():
+        ms = res["loops"].get((service, loop))
+        if ms is None:
+            continue
+        p50, p95 = np.percentile(ms, [50, 95])
+        metrics[f"{service}_{loop}_p95_ms"] = float(p95)
+        loop_rows.append([label, ms.size, float(p50), float(p95), float(ms.max()), budget])
+    summary = format_table(
+        ["figure", "value"],
+        [
+            ["Normal / Degradation / E-stop / no mode [% of wall time]", _pcts(res)],
+            ["E-stops for a sensor dropout", res["estops_dropout"]],
+            ["control cycles missed (> 30 ms)", res["control_missed"]],
+            ["plan cycles missed (> 150 ms)", res["plan_missed"]],
+            ["largest control gap [ms]", res["control_max_gap_ms"]],
+            ["mean / max true speed [m/s]", f"{res['mean_speed_mps']:.1f} / "
+             f"{res['max_speed_mps']:.1f}"],
+            ["episodes ended (outcomes)", f"{res['episodes']} {res['outcomes']}"],
+            ["success rate", res["success_rate"]],
+            ["real-time factor", res["rtf"]],
+            ["fleet CPU [% of one core]", metrics["cpu_total_pct"]],
+        ],
+    )  # fmt: skip
+    cpu_table = format_table(
+        ["process", "CPU [% of one core]"],
+        [[k, v] for k, v in sorted(cpu.items(), key=lambda kv: -kv[1])],
+    )
+    loops = format_table(
+        ["loop", "samples", "p50 [ms]", "p95 [ms]", "max [ms]", "budget p95 [ms]"], loop_rows
+    )
+    reasons = format_table(
+        ["mode: reason", "wall s"], [[k, v] for k, v in res["reasons_s"].items()] or [["—", 0.0]]
+    )
+    text = "\n\n".join([summary, cpu_table, loops, reasons])
+    print(text)
+    suffix = "_browser" if args.browser else ""
+    if args.plots:
+        _plot(Path(args.plots) / f"fleet_cpu{suffix}.png", cpu, args.browser)
+    if args.json:
+        write_json(args.json, metrics)
+    if args.doc:
+        what = "with a headless chromium on the dashboard" if args.browser else "no browser"
+        img = f"\n\n![CPU per service](img/fleet_cpu{suffix}.png)" if args.plots else ""
+        update_doc_section(
+            args.doc,
+            f"fleet{suffix}",
+            f"## The whole fleet on this machine ({what})\n\n"
+            f"`limitrace bench fleet --seconds {args.seconds:g}"
+            f"{' --browser' if args.browser else ''}` (also `benchmarks/fleet.py`): the compose "
+            f"fleet through `limitrace up` at the rate compose sets, measured for "
+            f"{args.seconds:g} s after {args.warmup_s:g} s of racing. Mode shares are of wall "
+            "time; loop timings are every duration the nodes reported in their health; CPU "
+            f"is from /proc, 100 % = one core.\n\n{text}{img}\n",
+        )
+    return 0
+
+
+def _pcts(res: dict[str, Any]) -> str:
+    keys = ("normal_frac", "degradation_frac", "estop_frac", "nomode_frac")
+    return " / ".join(f"{100 * res[k]:.1f}" for k in keys)
+
+
+def _plot(path: Path, cpu: dict[str, float], browser: bool) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    items = sorted(cpu.items(), key=lambda kv: kv[1])
+    fig, ax = plt.subplots(figsize=(7, 0.35 * len(items) + 1.2))
+    ax.barh([k for k, _ in items], [v for _, v in items], color="#3a7bd5")
+    total = sum(v for k, v in cpu.items() if k != "browser")
+    ax.set_xlabel("CPU [% of one core]")
+    ax.set_title(f"fleet CPU per process: {total:.0f} % in all{' (+ browser)' if browser else ''}")
+    for i, (_k, v) in enumerate(items):
+        ax.text(v + 0.5, i, f"{v:.1f}", va="center", fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
