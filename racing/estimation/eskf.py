@@ -39,11 +39,10 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import lapack
 
-from racing.estimation import so3
+from racing.estimation import kernels
 from racing.estimation.factor import Covariance, FullCovariance, SqrtCovariance
-from racing.estimation.measurements import N_ERR, Measurement, NavState, predict, residual
+from racing.estimation.measurements import N_ERR, Ensemble, Measurement, NavState
 
 __all__ = [
     "ChannelReport",
@@ -53,7 +52,6 @@ __all__ = [
     "huber_weight",
     "process_noise_factor",
     "propagate",
-    "transition_template",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -121,17 +119,6 @@ def huber_weight(norm: float, delta: float) -> float:
 
 
 _I3 = np.eye(3)
-_I18 = np.eye(N_ERR)
-
-
-def transition_template(dt: float) -> FloatArray:
-    """F (18, 18) with the blocks that depend on ``dt`` only; :func:`propagate` fills the
-    state-dependent ones in place."""
-    F = np.eye(N_ERR)
-    F[3:6, 6:9] = dt * _I3
-    F[3:6, 15:18] = 0.5 * dt * dt * _I3
-    F[6:9, 15:18] = dt * _I3
-    return F
 
 
 def propagate(
@@ -150,7 +137,7 @@ def propagate(
         omega_m: (3,) gyro sample at t_k [rad/s].
         a_m: (3,) accelerometer sample (specific force) at t_k [m/s²].
         dt: t_{k+1} − t_k [s].
-        F: optional buffer from :func:`transition_template` for this ``dt``, filled in place.
+        F: optional (18, 18) float64 buffer for the transition, overwritten.
 
     Returns:
         The state at t_{k+1}, the error transition F (18, 18) and a square-root
@@ -159,41 +146,25 @@ def propagate(
             δθ' = Exp(−ω̂ dt) δθ − J_r dt δb_g            + J_r dt w_g
             δv' = δv − R̂ â^ dt δθ − R̂ dt δb_a + dt δg     + R̂ dt w_a
             δp' = δp + dt δv + ½dt² (−R̂ â^ δθ − R̂ δb_a + δg) + ½dt² R̂ w_a
+
+        with ``ω̂ = ω_m − b_g``, ``â = a_m − b_a`` (:func:`kernels.propagate`).
     """
-    R = x.R
-    w = omega_m - x.b_g
-    a = a_m - x.b_a
-    phi = w * dt
-    theta2 = float(phi @ phi)
-    K = so3.hat(phi)
-    K2 = K @ K
-    if theta2 < 1e-12:
-        c1, c2, c3 = 1.0, 0.5, 1.0 / 6.0
-    else:
-        theta = math.sqrt(theta2)
-        sin, cos = math.sin(theta), math.cos(theta)
-        c1, c2, c3 = sin / theta, (1.0 - cos) / theta2, (theta - sin) / (theta2 * theta)
-    Exp = _I3 + c1 * K + c2 * K2
-    acc_w = R @ a + x.g
-    h2 = 0.5 * dt * dt
-    nxt = NavState(
-        R=R @ Exp,
-        p=x.p + x.v * dt + h2 * acc_w,
-        v=x.v + acc_w * dt,
-        b_g=x.b_g,
-        b_a=x.b_a,
-        g=x.g,
-    )
     if F is None:
-        F = transition_template(dt)
-    Ra = R @ so3.hat(a)
-    F[0:3, 0:3] = Exp.T
-    F[0:3, 9:12] = (c2 * dt) * K - dt * _I3 - (c3 * dt) * K2  # −J_r dt
-    F[3:6, 0:3] = -h2 * Ra
-    F[3:6, 12:15] = -h2 * R
-    F[6:9, 0:3] = -dt * Ra
-    F[6:9, 12:15] = -dt * R
-    return nxt, F, process_noise_factor(dt, st)
+        F = np.empty((N_ERR, N_ERR))
+    R, p, v = kernels.propagate(
+        x.R,
+        x.p,
+        x.v,
+        x.b_g,
+        x.b_a,
+        x.g,
+        np.asarray(omega_m, np.float64),
+        np.asarray(a_m, np.float64),
+        float(dt),
+        F,
+    )
+    # the biases and gravity are constant over the step; nodes share those arrays
+    return NavState(R=R, p=p, v=v, b_g=x.b_g, b_a=x.b_a, g=x.g), F, process_noise_factor(dt, st)
 
 
 @lru_cache(maxsize=64)
@@ -230,8 +201,8 @@ class Node:
     cov: Covariance
     omega_m: FloatArray  # (3,) [rad/s]
     a_m: FloatArray  # (3,) [m/s²]
-    applied: list[list[Measurement]] = field(default_factory=list)
-    queued: list[list[Measurement]] = field(default_factory=list)  # not yet fused
+    applied: list[Ensemble] = field(default_factory=list)
+    queued: list[Ensemble] = field(default_factory=list)  # not yet fused
 
 
 @dataclass
@@ -274,7 +245,8 @@ class Eskf:
         self.history: deque[Node] = deque()
         self.pending: list[Measurement] = []
         self.counters = _Counters()
-        self._F, self._F_dt = transition_template(0.0), 0.0
+        self._F = np.empty((N_ERR, N_ERR))  # transition buffer of _step
+        self._Gq, self._Gq_dt = process_noise_factor(0.005, self.settings), 0.005
         self._next: int | None = None  # re-propagation cursor: next node to bring up to date
         self._reprop = False  # whether that node must first be re-propagated
         self._reports: list[ChannelReport] = []
@@ -339,19 +311,26 @@ class Eskf:
                 t=t,
                 x=x,
                 cov=self._new_cov(s),
-                omega_m=np.zeros(3) if omega_m is None else np.asarray(omega_m, float),
-                a_m=np.array([0.0, 0.0, G]) if a_m is None else np.asarray(a_m, float),
+                omega_m=np.zeros(3)
+                if omega_m is None
+                else np.ascontiguousarray(omega_m, np.float64),
+                a_m=np.array([0.0, 0.0, G])
+                if a_m is None
+                else np.ascontiguousarray(a_m, np.float64),
             )
         )
 
     # ---- propagation ---------------------------------------------------------------------
     def _step(self, node: Node, t: float) -> tuple[NavState, Covariance]:
         dt = t - node.t
-        key = round(dt, 9)
-        if self._F_dt != key:
-            self._F, self._F_dt = transition_template(dt), key
-        x, F, Gq = propagate(node.x, node.omega_m, node.a_m, dt, self.settings, F=self._F)
-        return x, node.cov.propagated(F, Gq)
+        if dt != self._Gq_dt:  # Q depends on dt only (process_noise_factor)
+            self._Gq, self._Gq_dt = process_noise_factor(dt, self.settings), dt
+        x = node.x
+        R, p, v = kernels.propagate(
+            x.R, x.p, x.v, x.b_g, x.b_a, x.g, node.omega_m, node.a_m, dt, self._F
+        )
+        nxt = NavState(R=R, p=p, v=v, b_g=x.b_g, b_a=x.b_a, g=x.g)
+        return nxt, node.cov.propagated(self._F, self._Gq)
 
     def on_imu(self, t: float, omega_m: FloatArray, a_m: FloatArray) -> list[ChannelReport]:
         """Associate what arrived since the last IMU sample (one ensemble, S2.3), propagate
@@ -364,7 +343,11 @@ class Eskf:
             raise ValueError(f"IMU sample at {t:.6f} s is not after the newest node {last.t:.6f}")
         x, cov = self._step(last, t)
         node = Node(
-            t=t, x=x, cov=cov, omega_m=np.asarray(omega_m, float), a_m=np.asarray(a_m, float)
+            t=t,
+            x=x,
+            cov=cov,
+            omega_m=np.ascontiguousarray(omega_m, np.float64),
+            a_m=np.ascontiguousarray(a_m, np.float64),
         )
         self.history.appendleft(node)
         if self._next is not None:
@@ -439,7 +422,7 @@ class Eskf:
             groups.setdefault(i, []).append(meas)
         self.pending = keep
         for i, ensemble in groups.items():
-            self.history[i].queued.append(ensemble)
+            self.history[i].queued.append(Ensemble(ensemble))
             if self._next is None or i > self._next:  # older than the cursor: start there
                 self._next, self._reprop = i, False
 
@@ -468,32 +451,23 @@ class Eskf:
         return reports
 
     def _update(
-        self, node: Node, ensemble: list[Measurement], *, replay: bool = False
+        self, node: Node, ensemble: Ensemble, *, replay: bool = False
     ) -> list[ChannelReport]:
         """Joint robust update of the measurements associated with one node (S2.3–S2.4).
         ``replay``: the ensemble was fused here before; do not count or report it again."""
         st = self.settings
-        Hs, rs, sigmas = [], [], []
-        for meas in ensemble:
-            h, H = predict(meas, node.x)
-            Hs.append(H)
-            rs.append(residual(meas, h))
-            sigmas.append(meas.sigma)
-        sigma = np.concatenate(sigmas)
-        Hw = np.vstack(Hs) / sigma[:, None]  # pre-whitened by R^½ (diagonal)
-        rw = np.concatenate(rs) / sigma
+        r, Hw, rw = ensemble.residuals(node.x)  # (M,), (M, 18) and (M,), whitened by R^½
         A = node.cov.innovation_factor(Hw)  # (n, M): Aᵀ A = Hw P Hwᵀ
-        scale = np.ones_like(rw)
-        reports, row = [], 0
+        # normalised innovation of each measurement against its nominal cov. H P Hᵀ + R_j
+        nis_j = kernels.block_nis(A, rw, ensemble.start)
+        start = ensemble.start.tolist()
+        scale: list[float] = []  # per measurement: √w if accepted, else 0 (R_j / w)
+        reports = []
         gated_since = self.counters.gated_since
-        for meas, r in zip(ensemble, rs, strict=True):
-            sl = slice(row, row + r.shape[0])
-            row += r.shape[0]
-            A_j, rw_j = A[:, sl], rw[sl]
-            # normalised innovation against its nominal covariance H P Hᵀ + R_j
-            S_j = A_j.T @ A_j
-            S_j.flat[:: r.shape[0] + 1] += 1.0  # I + Hw P Hwᵀ
-            nis = float(rw_j @ _solve_spd(S_j, rw_j))
+        for b, meas in enumerate(ensemble.measurements):
+            nis = float(nis_j[b])
+            if not math.isfinite(nis):
+                raise np.linalg.LinAlgError("innovation covariance not positive definite")
             norm = math.sqrt(nis)
             w = huber_weight(norm, st.huber_delta)
             accepted, reason = True, ""
@@ -506,26 +480,19 @@ class Eskf:
                     self.counters.gated += not accepted
             elif not replay:
                 gated_since.pop(meas.name, None)
-            scale[sl] = math.sqrt(w) if accepted else 0.0  # R_j / w: whiten by √w / σ
+            scale.append(math.sqrt(w) if accepted else 0.0)
             if not replay:
+                r_j = r[start[b] : start[b + 1]]
                 reports.append(
-                    ChannelReport(meas.name, meas.group, meas.t_meas, r, nis, w, accepted, reason)
+                    ChannelReport(meas.name, meas.group, meas.t_meas, r_j, nis, w, accepted, reason)
                 )
-        keep = scale > 0.0
-        if keep.all():
-            dx, _ = node.cov.update(Hw * scale[:, None], rw * scale)
-            node.x.inject(dx)
-            self.counters.updates += not replay
-        elif keep.any():
-            dx, _ = node.cov.update(Hw[keep] * scale[keep, None], rw[keep] * scale[keep])
-            node.x.inject(dx)
-            self.counters.updates += not replay
+        if any(c != 1.0 for c in scale):  # whiten by √w / σ, drop the rejected rows
+            rows = np.repeat(np.asarray(scale), np.diff(ensemble.start))
+            keep = rows > 0.0
+            if not keep.any():
+                return reports
+            Hw, rw = Hw[keep] * rows[keep, None], rw[keep] * rows[keep]
+        dx, _ = node.cov.update(Hw, rw)
+        node.x.inject(dx)
+        self.counters.updates += not replay
         return reports
-
-
-def _solve_spd(S: FloatArray, b: FloatArray) -> FloatArray:
-    """``S⁻¹ b`` for a small symmetric positive-definite S (Cholesky; no inverse)."""
-    _c, x, info = lapack.dposv(S, b)
-    if info != 0:
-        raise np.linalg.LinAlgError(f"innovation covariance not positive definite ({info})")
-    return np.asarray(x)

@@ -14,12 +14,12 @@ Shapes: ``n`` error-state dimension, ``m`` stacked measurement rows.
 
 from __future__ import annotations
 
-from functools import lru_cache
 from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.linalg import lapack
+
+from racing.estimation import kernels
 
 __all__ = ["Covariance", "FullCovariance", "SqrtCovariance", "qr_r"]
 
@@ -30,28 +30,18 @@ def qr_r(A: FloatArray, *, overwrite: bool = False) -> FloatArray:
     """The upper-triangular factor ``U`` (k, k) of ``A = Q U`` for A (r, k), r ≥ k.
 
     ``Uᵀ U = Aᵀ A``: the square-root factor of a sum of covariances whose factors are
-    stacked in the rows of ``A``.
+    stacked in the rows of ``A``. Householder reflections (:func:`kernels.qr_r_inplace`);
+    ``overwrite`` lets it work in A (float64, C-contiguous) instead of a copy.
     """
-    qr, _tau, _work, info = lapack.dgeqrf(A, overwrite_a=int(overwrite))
-    if info != 0:  # pragma: no cover - LAPACK argument error
-        raise np.linalg.LinAlgError(f"dgeqrf failed (info={info})")
     k = A.shape[1]
-    return qr[:k, :k] * _upper(k)
-
-
-@lru_cache(maxsize=8)
-def _upper(k: int) -> FloatArray:
-    mask = np.triu(np.ones((k, k)))
-    mask.setflags(write=False)
-    return mask
-
-
-def _solve_upper_t(U: FloatArray, b: FloatArray) -> FloatArray:
-    """Solve ``Uᵀ y = b`` for upper-triangular U (a forward substitution)."""
-    y, info = lapack.dtrtrs(U, b, lower=0, trans=1)
-    if info != 0:
-        raise np.linalg.LinAlgError(f"singular innovation factor (dtrtrs info={info})")
-    return np.asarray(y)
+    if A.shape[0] < k:
+        raise ValueError(f"qr_r needs at least as many rows as columns, got {A.shape}")
+    if overwrite and A.dtype == np.float64 and A.flags.c_contiguous:
+        work = A
+    else:
+        work = np.array(A, dtype=np.float64, order="C")
+    kernels.qr_r_inplace(work)
+    return work[:k].copy()
 
 
 class Covariance(Protocol):
@@ -85,7 +75,7 @@ class SqrtCovariance:
     """``P = Sᵀ S``, S (n, n) upper triangular (eq. supp_factorized_cov)."""
 
     def __init__(self, S: FloatArray) -> None:
-        self.S = np.asarray(S, dtype=np.float64)
+        self.S = np.ascontiguousarray(S, dtype=np.float64)
 
     @classmethod
     def from_std(cls, std: FloatArray) -> SqrtCovariance:
@@ -97,28 +87,18 @@ class SqrtCovariance:
 
     def propagated(self, F: FloatArray, Gq: FloatArray) -> SqrtCovariance:
         # F P Fᵀ + Q = (S Fᵀ)ᵀ(S Fᵀ) + Gqᵀ Gq: the factor of the stack [S Fᵀ; Gq]
-        n = self.S.shape[0]
-        A = np.empty((n + Gq.shape[0], n))
-        np.matmul(self.S, F.T, out=A[:n])
-        A[n:] = Gq
-        return SqrtCovariance(qr_r(A, overwrite=True))
+        return SqrtCovariance(kernels.sqrt_propagate(self.S, F, Gq))
 
     def innovation_factor(self, Hw: FloatArray) -> FloatArray:
         return self.S @ Hw.T
 
     def update(self, Hw: FloatArray, rw: FloatArray) -> tuple[FloatArray, float]:
-        m, n = Hw.shape
         # pre-array [[I, 0], [S Hwᵀ, S]] → [[U11, U12], [0, U22]]:
-        # U11ᵀU11 = I + Hw P Hwᵀ, U12 = U11⁻ᵀ Hw P, U22ᵀU22 = P⁺
-        A = np.zeros((m + n, m + n))
-        A.flat[: m * (m + n + 1) : m + n + 1] = 1.0  # the identity block
-        np.matmul(self.S, Hw.T, out=A[m:, :m])
-        A[m:, m:] = self.S
-        U = qr_r(A, overwrite=True)
-        U11, U12 = U[:m, :m], U[:m, m:]
-        y = _solve_upper_t(U11, rw)  # U11⁻ᵀ rw
-        self.S = U[m:, m:].copy()
-        return U12.T @ y, float(y @ y)
+        # U11ᵀU11 = I + Hw P Hwᵀ, U12 = U11⁻ᵀ Hw P, U22ᵀU22 = P⁺; δx = U12ᵀ U11⁻ᵀ rw
+        self.S, dx, nis = kernels.sqrt_update(
+            self.S, np.ascontiguousarray(Hw, np.float64), np.ascontiguousarray(rw, np.float64)
+        )
+        return dx, nis
 
     def copy(self) -> SqrtCovariance:
         return SqrtCovariance(self.S.copy())

@@ -15,21 +15,28 @@ The error state is ``δx = [δθ, δp, δv, δb_g, δb_a, δg]`` (18,), with ``R
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from enum import StrEnum
 
 import numpy as np
 from numpy.typing import NDArray
 
-from racing.estimation import so3
+from racing.estimation import kernels
 
-__all__ = ["ERR", "N_ERR", "Kind", "Measurement", "NavState", "predict", "residual"]
+__all__ = [
+    "ERR",
+    "N_ERR",
+    "Ensemble",
+    "Kind",
+    "Measurement",
+    "NavState",
+    "predict",
+    "residual",
+]
 
 FloatArray = NDArray[np.float64]
 
 N_ERR = 18  # [-] error-state dimension
-_I3 = np.eye(3)
 ERR = {  # slices of the error state
     "theta": slice(0, 3),
     "p": slice(3, 6),
@@ -62,13 +69,11 @@ class NavState:
         )
 
     def inject(self, dx: FloatArray) -> None:
-        """``x ← x ⊞ δx``: right-multiply the rotation, add the rest (error reset)."""
-        self.R = self.R @ so3.exp(dx[0:3])
-        self.p = self.p + dx[3:6]
-        self.v = self.v + dx[6:9]
-        self.b_g = self.b_g + dx[9:12]
-        self.b_a = self.b_a + dx[12:15]
-        self.g = self.g + dx[15:18]
+        """``x ← x ⊞ δx``: right-multiply the rotation, add the rest (error reset). New
+        arrays: nodes of the history share the constant ones."""
+        self.R, self.p, self.v, self.b_g, self.b_a, self.g = kernels.inject(
+            self.R, self.p, self.v, self.b_g, self.b_a, self.g, np.asarray(dx, np.float64)
+        )
 
     @property
     def v_body(self) -> FloatArray:
@@ -80,6 +85,13 @@ class Kind(StrEnum):
     position = "position"
     yaw = "yaw"
     body_velocity = "body_velocity"
+
+
+_KIND_CODE = {
+    Kind.position: kernels.KIND_POSITION,
+    Kind.yaw: kernels.KIND_YAW,
+    Kind.body_velocity: kernels.KIND_BODY_VELOCITY,
+}
 
 
 @dataclass(frozen=True)
@@ -108,35 +120,76 @@ class Measurement:
             raise ValueError(f"{self.name}: {len(self.axes)} axes for a ({m},) measurement")
         if not np.all(np.isfinite(self.z)):
             raise ValueError(f"{self.name}: non-finite value {self.z}")
-        object.__setattr__(self, "_lever_hat", so3.hat(self.lever))
-        object.__setattr__(self, "_rows", list(self.axes))
+        # what the compiled model (kernels.predict_into) takes
+        object.__setattr__(self, "_code", _KIND_CODE[self.kind])
+        object.__setattr__(self, "_lever", np.ascontiguousarray(self.lever, dtype=np.float64))
+        rows = (0,) if self.kind is Kind.yaw else self.axes
+        object.__setattr__(self, "_rows", np.asarray(rows, dtype=np.int64))
 
 
 def predict(meas: Measurement, x: NavState) -> tuple[FloatArray, FloatArray]:
-    """``h_j(x̂)`` (m,) and its Jacobian ``H_j = ∂h/∂δx`` (m, 18) at the nominal state."""
-    ax: list[int] = meas._rows  # type: ignore[attr-defined]
-    if meas.kind is Kind.position:
-        # h = p + R ℓ;  ∂/∂δθ (R Exp(δθ) ℓ) = −R ℓ^
-        h = x.p + x.R @ meas.lever
-        H = np.zeros((3, N_ERR))
-        H[:, 0:3] = -x.R @ meas._lever_hat  # type: ignore[attr-defined]
-        H[:, 3:6] = _I3
-        return h[ax], H[ax]
-    if meas.kind is Kind.yaw:
-        H = np.zeros((1, N_ERR))
-        H[0, 0:3] = so3.yaw_jacobian(x.R)
-        return np.array([so3.yaw(x.R) + meas.offset]), H
-    # body velocity: v_b = Rᵀ v;  δv_b = R̂ᵀ δv + v̂_b^ δθ
-    v_b = x.R.T @ x.v
-    H = np.zeros((3, N_ERR))
-    H[:, 0:3] = so3.hat(v_b)
-    H[:, 6:9] = x.R.T
-    return v_b[ax], H[ax]
+    """``h_j(x̂)`` (m,) and its Jacobian ``H_j = ∂h/∂δx`` (m, 18) at the nominal state:
+
+    * position ``h = p + R ℓ``;  ``∂/∂δθ (R Exp(δθ) ℓ) = −R ℓ^``, ``∂/∂δp = I``;
+    * heading ``h = ψ(R) + ψ_0``;  ``∂/∂δθ`` of :func:`so3.yaw_jacobian`;
+    * body velocity ``v_b = Rᵀ v``;  ``δv_b = R̂ᵀ δv + v̂_b^ δθ``.
+    """
+    m = meas.z.shape[0]
+    h, H = np.empty(m), np.zeros((m, N_ERR))
+    kernels.predict_into(
+        meas._code,  # type: ignore[attr-defined]
+        x.R,
+        x.p,
+        x.v,
+        meas._lever,  # type: ignore[attr-defined]
+        meas.offset,
+        meas._rows,  # type: ignore[attr-defined]
+        h,
+        H,
+    )
+    return h, H
 
 
 def residual(meas: Measurement, h: FloatArray) -> FloatArray:
     """``r_j = z_j − h_j`` (m,); headings wrapped to (−π, π]."""
-    r = meas.z - h
-    if meas.kind is Kind.yaw:
-        r = (r + math.pi) % (2.0 * math.pi) - math.pi
+    r = np.empty(meas.z.shape[0])
+    kernels.residual_into(meas._code, np.asarray(meas.z, np.float64), h, r)  # type: ignore[attr-defined]
     return r
+
+
+class Ensemble:
+    """Measurements fused jointly at one node (S2.3), with their stacked arrays.
+
+    Rows ``start[b]:start[b+1]`` of the stacked residual belong to ``measurements[b]``.
+    """
+
+    def __init__(self, measurements: list[Measurement]) -> None:
+        self.measurements = tuple(measurements)
+        ms = self.measurements
+        self.kind = np.array([m._code for m in ms], dtype=np.int64)  # type: ignore[attr-defined]
+        self.start = np.cumsum([0] + [m.z.shape[0] for m in ms], dtype=np.int64)  # (k+1,)
+        self.z = np.concatenate([m.z for m in ms]).astype(np.float64)  # (M,)
+        self.sigma = np.concatenate([m.sigma for m in ms]).astype(np.float64)  # (M,)
+        self.lever = np.array([m._lever for m in ms], dtype=np.float64).reshape(-1, 3)  # type: ignore[attr-defined]
+        self.offset = np.array([m.offset for m in ms], dtype=np.float64)  # (k,) [rad]
+        self.rows = np.concatenate([m._rows for m in ms])  # type: ignore[attr-defined]
+
+    def __len__(self) -> int:
+        return len(self.measurements)
+
+    def residuals(self, x: NavState) -> tuple[FloatArray, FloatArray, FloatArray]:
+        """At the nominal state x: the stacked residual ``r = z − h(x)`` (M,), the
+        Jacobian pre-whitened by the (diagonal) noise, ``Hw = R^-½ H`` (M, 18), and
+        ``rw = R^-½ r`` (M,) (:func:`predict`, :func:`residual` of every measurement)."""
+        return kernels.ensemble_residuals(
+            self.kind,
+            self.start,
+            self.z,
+            self.sigma,
+            self.lever,
+            self.offset,
+            self.rows,
+            x.R,
+            x.p,
+            x.v,
+        )

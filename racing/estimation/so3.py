@@ -11,6 +11,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from racing.estimation import kernels
+
 __all__ = ["exp", "hat", "right_jacobian", "rot_z", "yaw", "yaw_jacobian"]
 
 FloatArray = NDArray[np.float64]
@@ -18,32 +20,17 @@ FloatArray = NDArray[np.float64]
 
 def hat(w: FloatArray) -> FloatArray:
     """(·)^ of S2.1: the skew-symmetric matrix (3, 3) of a vector (3,), ``hat(a) @ b = a × b``."""
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]], dtype=np.float64)
+    return kernels.hat(np.asarray(w, dtype=np.float64))
 
 
 def exp(phi: FloatArray) -> FloatArray:
     """Exp: rotation vector (3,) [rad] → rotation matrix (3, 3) (Rodrigues)."""
-    theta = math.sqrt(float(phi @ phi))
-    K = hat(phi)
-    if theta < 1e-8:
-        return np.eye(3) + K + 0.5 * (K @ K)
-    a = math.sin(theta) / theta
-    b = (1.0 - math.cos(theta)) / (theta * theta)
-    return np.eye(3) + a * K + b * (K @ K)
+    return kernels.exp(np.asarray(phi, dtype=np.float64))
 
 
 def right_jacobian(phi: FloatArray) -> FloatArray:
     """J_r(φ) (3, 3): ``Exp(φ + δ) ≈ Exp(φ) Exp(J_r(φ) δ)``."""
-    theta = math.sqrt(float(phi @ phi))
-    K = hat(phi)
-    if theta < 1e-6:
-        return np.eye(3) - 0.5 * K + (K @ K) / 6.0
-    t2 = theta * theta
-    return (
-        np.eye(3)
-        - (1.0 - math.cos(theta)) / t2 * K
-        + (theta - math.sin(theta)) / (t2 * theta) * (K @ K)
-    )
+    return kernels.right_jacobian(np.asarray(phi, dtype=np.float64))
 
 
 def rot_z(psi: float) -> FloatArray:
@@ -54,7 +41,7 @@ def rot_z(psi: float) -> FloatArray:
 
 def yaw(R: FloatArray) -> float:
     """Heading ψ [rad] of the body x axis in the world frame, wrapped to (−π, π]."""
-    return math.atan2(R[1, 0], R[0, 0])
+    return float(kernels.yaw(np.asarray(R, dtype=np.float64)))
 
 
 def yaw_jacobian(R: FloatArray) -> FloatArray:
@@ -62,11 +49,4 @@ def yaw_jacobian(R: FloatArray) -> FloatArray:
 
     Column 0 of ``R̂ δθ^`` is ``R̂[:, 1] δθ_z − R̂[:, 2] δθ_y``; ψ = atan2(R10, R00).
     """
-    n = R[0, 0] ** 2 + R[1, 0] ** 2
-    return np.array(
-        [
-            0.0,
-            (R[1, 0] * R[0, 2] - R[0, 0] * R[1, 2]) / n,
-            (R[0, 0] * R[1, 1] - R[1, 0] * R[0, 1]) / n,
-        ]
-    )
+    return kernels.yaw_jacobian(np.asarray(R, dtype=np.float64))
