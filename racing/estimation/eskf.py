@@ -151,20 +151,9 @@ def propagate(
     """
     if F is None:
         F = np.empty((N_ERR, N_ERR))
-    R, p, v = kernels.propagate(
-        x.R,
-        x.p,
-        x.v,
-        x.b_g,
-        x.b_a,
-        x.g,
-        np.asarray(omega_m, np.float64),
-        np.asarray(a_m, np.float64),
-        float(dt),
-        F,
-    )
-    # the biases and gravity are constant over the step; nodes share those arrays
-    return NavState(R=R, p=p, v=v, b_g=x.b_g, b_a=x.b_a, g=x.g), F, process_noise_factor(dt, st)
+    om, am = np.asarray(omega_m, np.float64), np.asarray(a_m, np.float64)
+    nxt = NavState.from_buf(kernels.propagate(x.buf, om, am, float(dt), F))
+    return nxt, F, process_noise_factor(dt, st)
 
 
 @lru_cache(maxsize=64)
@@ -325,12 +314,8 @@ class Eskf:
         dt = t - node.t
         if dt != self._Gq_dt:  # Q depends on dt only (process_noise_factor)
             self._Gq, self._Gq_dt = process_noise_factor(dt, self.settings), dt
-        x = node.x
-        R, p, v = kernels.propagate(
-            x.R, x.p, x.v, x.b_g, x.b_a, x.g, node.omega_m, node.a_m, dt, self._F
-        )
-        nxt = NavState(R=R, p=p, v=v, b_g=x.b_g, b_a=x.b_a, g=x.g)
-        return nxt, node.cov.propagated(self._F, self._Gq)
+        buf = kernels.propagate(node.x.buf, node.omega_m, node.a_m, dt, self._F)
+        return NavState.from_buf(buf), node.cov.propagated(self._F, self._Gq)
 
     def on_imu(self, t: float, omega_m: FloatArray, a_m: FloatArray) -> list[ChannelReport]:
         """Associate what arrived since the last IMU sample (one ensemble, S2.3), propagate
@@ -457,9 +442,8 @@ class Eskf:
         ``replay``: the ensemble was fused here before; do not count or report it again."""
         st = self.settings
         r, Hw, rw = ensemble.residuals(node.x)  # (M,), (M, 18) and (M,), whitened by R^½
-        A = node.cov.innovation_factor(Hw)  # (n, M): Aᵀ A = Hw P Hwᵀ
         # normalised innovation of each measurement against its nominal cov. H P Hᵀ + R_j
-        nis_j = kernels.block_nis(A, rw, ensemble.start)
+        nis_j = node.cov.block_nis(Hw, rw, ensemble.start)
         start = ensemble.start.tolist()
         scale: list[float] = []  # per measurement: √w if accepted, else 0 (R_j / w)
         reports = []

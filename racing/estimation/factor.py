@@ -24,6 +24,7 @@ from racing.estimation import kernels
 __all__ = ["Covariance", "FullCovariance", "SqrtCovariance", "qr_r"]
 
 FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
 
 
 def qr_r(A: FloatArray, *, overwrite: bool = False) -> FloatArray:
@@ -60,6 +61,12 @@ class Covariance(Protocol):
         """``A`` (n, m) with ``Aᵀ A = Hw P Hwᵀ`` for a whitened Jacobian Hw (m, n)."""
         ...
 
+    def block_nis(self, Hw: FloatArray, rw: FloatArray, start: IntArray) -> FloatArray:
+        """Normalised innovation squared (k,) of each block ``b`` of rows
+        ``start[b]:start[b+1]`` of Hw (m, n), rw (m,) on its own: ``rw_bᵀ (I + Hw_b P
+        Hw_bᵀ)⁻¹ rw_b``; NaN where that covariance is not positive definite."""
+        ...
+
     def update(self, Hw: FloatArray, rw: FloatArray) -> tuple[FloatArray, float]:
         """Kalman update with whitened Jacobian Hw (m, n) and residual rw (m,).
 
@@ -91,6 +98,9 @@ class SqrtCovariance:
 
     def innovation_factor(self, Hw: FloatArray) -> FloatArray:
         return self.S @ Hw.T
+
+    def block_nis(self, Hw: FloatArray, rw: FloatArray, start: IntArray) -> FloatArray:
+        return kernels.sqrt_block_nis(self.S, Hw, rw, start)
 
     def update(self, Hw: FloatArray, rw: FloatArray) -> tuple[FloatArray, float]:
         # pre-array [[I, 0], [S Hwᵀ, S]] → [[U11, U12], [0, U22]]:
@@ -125,6 +135,10 @@ class FullCovariance:
     def innovation_factor(self, Hw: FloatArray) -> FloatArray:
         L = np.linalg.cholesky(self._P + 1e-300 * np.eye(self._P.shape[0]))
         return L.T @ Hw.T
+
+    def block_nis(self, Hw: FloatArray, rw: FloatArray, start: IntArray) -> FloatArray:
+        A = np.ascontiguousarray(self.innovation_factor(Hw))
+        return kernels.block_nis(A, rw, start)
 
     def update(self, Hw: FloatArray, rw: FloatArray) -> tuple[FloatArray, float]:
         m, n = Hw.shape

@@ -28,6 +28,8 @@ __all__ = [
     "KIND_BODY_VELOCITY",
     "KIND_POSITION",
     "KIND_YAW",
+    "N_BUF",
+    "N_TABLE",
     "block_nis",
     "ensemble_residuals",
     "exp",
@@ -38,6 +40,7 @@ __all__ = [
     "qr_r_inplace",
     "residual_into",
     "right_jacobian",
+    "sqrt_block_nis",
     "sqrt_propagate",
     "sqrt_update",
     "yaw",
@@ -45,6 +48,8 @@ __all__ = [
 ]
 
 KIND_POSITION, KIND_YAW, KIND_BODY_VELOCITY = 0, 1, 2  # measurements.Kind, as integers
+N_BUF = 24  # the packed nominal state (24,): R (row-major, 9), p, v, b_g, b_a, g
+N_TABLE = 8  # a measurement row (8,): kind, component, z, σ, offset [rad], lever ℓ (3) [m]
 
 
 # ---- SO(3) (S2.1) ------------------------------------------------------------------------
@@ -132,39 +137,51 @@ def yaw_jacobian(R):
 
 
 @njit(cache=True)
-def inject(R, p, v, b_g, b_a, g, dx):
-    """``x ⊞ δx`` as new arrays: ``R Exp(δθ), p + δp, v + δv, b_g + δb_g, …``."""
-    out = np.empty(15)
+def _unpack_R(buf):
+    R = np.empty((3, 3))
     for i in range(3):
-        out[i] = p[i] + dx[3 + i]
-        out[3 + i] = v[i] + dx[6 + i]
-        out[6 + i] = b_g[i] + dx[9 + i]
-        out[9 + i] = b_a[i] + dx[12 + i]
-        out[12 + i] = g[i] + dx[15 + i]
-    return _matmul3(R, exp(dx[0:3])), out[0:3], out[3:6], out[6:9], out[9:12], out[12:15]
+        for j in range(3):
+            R[i, j] = buf[3 * i + j]
+    return R
+
+
+@njit(cache=True)
+def inject(buf, dx):
+    """``x ⊞ δx`` of the packed state (24,), a new array: ``R Exp(δθ), p + δp, …``."""
+    out = np.empty(N_BUF)
+    Rn = _matmul3(_unpack_R(buf), exp(dx[0:3]))
+    for i in range(3):
+        for j in range(3):
+            out[3 * i + j] = Rn[i, j]
+    for i in range(15):
+        out[9 + i] = buf[9 + i] + dx[3 + i]
+    return out
 
 
 # ---- propagation (eq. supp_disc_model) ---------------------------------------------------
 @njit(cache=True)
-def propagate(R, p, v, b_g, b_a, g, omega_m, a_m, dt, F):
-    """One IMU step: returns ``R', p', v'`` (biases and gravity are constant) and fills
-    the error transition F (18, 18) in place::
+def propagate(buf, omega_m, a_m, dt, F):
+    """One IMU step of the packed state (24,): returns the new state (biases and gravity
+    are constant) and fills the error transition F (18, 18) in place::
 
+        R' = R Exp(ω̂ dt),  v' = v + (R â + g) dt,  p' = p + v dt + ½dt² (R â + g)
         δθ' = Exp(−ω̂ dt) δθ − J_r dt δb_g
         δp' = δp + dt δv + ½dt² (−R̂ â^ δθ − R̂ δb_a + δg)
         δv' = δv − R̂ â^ dt δθ − R̂ dt δb_a + dt δg
+
+    with ``ω̂ = ω_m − b_g``, ``â = a_m − b_a``.
     """
+    R = _unpack_R(buf)
     a = np.empty(3)
     phi = np.empty(3)
     for i in range(3):
-        a[i] = a_m[i] - b_a[i]
-        phi[i] = (omega_m[i] - b_g[i]) * dt
+        a[i] = a_m[i] - buf[18 + i]
+        phi[i] = (omega_m[i] - buf[15 + i]) * dt
     c1, c2, c3 = _coefficients(phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2])
     E = _series(phi, c1, c2)  # Exp(ω̂ dt)
     Jr = _series(phi, -c2, c3)
     acc_w = _matvec3(R, a)
     Rn = _matmul3(R, E)
-    out = np.empty(6)
     h2 = 0.5 * dt * dt
     Ra = _matmul3(R, hat(a))
     for i in range(18):
@@ -181,11 +198,16 @@ def propagate(R, p, v, b_g, b_a, g, omega_m, a_m, dt, F):
             F[3 + i, 12 + j] = -h2 * R[i, j]
             F[6 + i, j] = -dt * Ra[i, j]
             F[6 + i, 12 + j] = -dt * R[i, j]
+    out = np.empty(N_BUF)
     for i in range(3):
-        acc = acc_w[i] + g[i]
-        out[i] = p[i] + v[i] * dt + h2 * acc
-        out[3 + i] = v[i] + acc * dt
-    return Rn, out[0:3], out[3:6]
+        for j in range(3):
+            out[3 * i + j] = Rn[i, j]
+        acc = acc_w[i] + buf[21 + i]
+        out[9 + i] = buf[9 + i] + buf[12 + i] * dt + h2 * acc
+        out[12 + i] = buf[12 + i] + acc * dt
+    for i in range(15, N_BUF):
+        out[i] = buf[i]
+    return out
 
 
 # ---- square-root covariance (eq. supp_factorized_cov) ------------------------------------
@@ -331,38 +353,56 @@ def block_nis(A, rw, start):
     return out
 
 
+@njit(cache=True)
+def sqrt_block_nis(S, Hw, rw, start):
+    """:func:`block_nis` for ``P = Sᵀ S``: ``A = S Hwᵀ`` (n, m)."""
+    n = S.shape[0]
+    m = Hw.shape[0]
+    A = np.empty((n, m))
+    for i in range(n):
+        for c in range(m):
+            acc = 0.0
+            for col in range(n):
+                acc += S[i, col] * Hw[c, col]
+            A[i, c] = acc
+    return block_nis(A, rw, start)
+
+
 # ---- measurement models (S2.2, eq. supp_meas_general) ------------------------------------
 @njit(cache=True)
-def predict_into(kind, R, p, v, lever, offset, rows, h, H):
-    """``h_j(x̂)`` into h (m,) and ``H_j = ∂h/∂δx`` into H (m, 18) (zeros on entry) of a
-    measurement of ``kind`` observing components ``rows`` (m,):
+def predict_into(table, buf, h, H):
+    """``h_j(x̂)`` into h (m,) and ``H_j = ∂h/∂δx`` into H (m, 18) (zeros on entry) of one
+    measurement, its rows ``table`` (m, 8), at the packed state ``buf`` (24,):
 
     * position ``p + R ℓ``: ``∂/∂δθ = −R ℓ^``, ``∂/∂δp = I``;
     * yaw ``ψ(R) + offset`` (m = 1): ``∂/∂δθ`` from :func:`yaw_jacobian`;
     * body velocity ``Rᵀ v``: ``∂/∂δθ = (Rᵀ v)^``, ``∂/∂δv = Rᵀ``.
     """
+    R = _unpack_R(buf)
+    kind = int(table[0, 0])
     if kind == KIND_YAW:
-        h[0] = yaw(R) + offset
+        h[0] = yaw(R) + table[0, 4]
         J = yaw_jacobian(R)
         for j in range(3):
             H[0, j] = J[j]
         return
     if kind == KIND_POSITION:
+        lever = table[0, 5:8].copy()
         Rl = _matvec3(R, lever)
         J = _matmul3(R, hat(lever))
-        for r in range(rows.shape[0]):
-            ax = rows[r]
-            h[r] = p[ax] + Rl[ax]
+        for r in range(table.shape[0]):
+            ax = int(table[r, 1])
+            h[r] = buf[9 + ax] + Rl[ax]
             for j in range(3):
                 H[r, j] = -J[ax, j]
             H[r, 3 + ax] = 1.0
         return
     v_b = np.empty(3)
     for i in range(3):
-        v_b[i] = R[0, i] * v[0] + R[1, i] * v[1] + R[2, i] * v[2]
+        v_b[i] = R[0, i] * buf[12] + R[1, i] * buf[13] + R[2, i] * buf[14]
     K = hat(v_b)
-    for r in range(rows.shape[0]):
-        ax = rows[r]
+    for r in range(table.shape[0]):
+        ax = int(table[r, 1])
         h[r] = v_b[ax]
         for j in range(3):
             H[r, j] = K[ax, j]
@@ -370,31 +410,32 @@ def predict_into(kind, R, p, v, lever, offset, rows, h, H):
 
 
 @njit(cache=True)
-def residual_into(kind, z, h, r):
-    """``r = z − h``; headings wrapped to (−π, π]."""
-    for i in range(z.shape[0]):
-        d = z[i] - h[i]
-        if kind == KIND_YAW:
+def residual_into(table, h, r):
+    """``r = z − h`` of one measurement's rows ``table`` (m, 8); headings wrapped to
+    (−π, π]."""
+    for i in range(table.shape[0]):
+        d = table[i, 2] - h[i]
+        if int(table[i, 0]) == KIND_YAW:
             d = (d + math.pi) % (2.0 * math.pi) - math.pi
         r[i] = d
 
 
 @njit(cache=True)
-def ensemble_residuals(kind, start, z, sigma, lever, offset, rows, R, p, v):
+def ensemble_residuals(table, start, buf):
     """The stacked residual r (m,), whitened Jacobian ``Hw = H / σ`` (m, 18) and
-    whitened residual ``rw = r / σ`` (m,) of k measurements: ``kind`` (k,), rows
-    ``start[b]:start[b+1]`` of measurement b, ``lever`` (k, 3), ``offset`` (k,)."""
-    m = z.shape[0]
+    whitened residual ``rw = r / σ`` (m,) of k measurements at the packed state buf
+    (24,): rows ``start[b]:start[b+1]`` of ``table`` (m, 8) are measurement b."""
+    m = table.shape[0]
     h = np.empty(m)
     r = np.empty(m)
     Hw = np.zeros((m, 18))
-    for b in range(kind.shape[0]):
+    for b in range(start.shape[0] - 1):
         s0, s1 = start[b], start[b + 1]
-        predict_into(kind[b], R, p, v, lever[b], offset[b], rows[s0:s1], h[s0:s1], Hw[s0:s1])
-        residual_into(kind[b], z[s0:s1], h[s0:s1], r[s0:s1])
+        predict_into(table[s0:s1], buf, h[s0:s1], Hw[s0:s1])
+        residual_into(table[s0:s1], h[s0:s1], r[s0:s1])
     rw = np.empty(m)
     for i in range(m):
-        inv = 1.0 / sigma[i]
+        inv = 1.0 / table[i, 3]
         rw[i] = r[i] * inv
         for j in range(18):
             Hw[i, j] *= inv
@@ -406,22 +447,23 @@ def ensemble_residuals(kind, start, z, sigma, lever, offset, rows, R, p, v):
 # and int scalars), compiled now or loaded from numba's cache, so that no first call pays a
 # compilation. Other argument types still work: numba compiles them on their first call.
 _M, _V = types.float64[:, ::1], types.float64[::1]  # (n, k) and (n,) float64
-_I, _f, _i = types.int64[::1], types.float64, types.int64
+_I, _f = types.int64[::1], types.float64
 _SIGNATURES: dict[Any, tuple[Any, ...]] = {
     hat: (_V,),
     exp: (_V,),
     right_jacobian: (_V,),
     yaw: (_M,),
     yaw_jacobian: (_M,),
-    inject: (_M, _V, _V, _V, _V, _V, _V),
-    propagate: (_M, _V, _V, _V, _V, _V, _V, _V, _f, _M),
+    inject: (_V, _V),
+    propagate: (_V, _V, _V, _f, _M),
     qr_r_inplace: (_M,),
     sqrt_propagate: (_M, _M, _M),
     sqrt_update: (_M, _M, _V),
     block_nis: (_M, _V, _I),
-    predict_into: (_i, _M, _V, _V, _V, _f, _I, _V, _M),
-    residual_into: (_i, _V, _V, _V),
-    ensemble_residuals: (_I, _I, _V, _V, _M, _V, _I, _M, _V, _V),
+    sqrt_block_nis: (_M, _M, _V, _I),
+    predict_into: (_M, _V, _V, _M),
+    residual_into: (_M, _V, _V),
+    ensemble_residuals: (_M, _I, _V),
 }
 for _kernel, _args in _SIGNATURES.items():
     _kernel.compile(_args)

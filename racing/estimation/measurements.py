@@ -37,6 +37,7 @@ __all__ = [
 FloatArray = NDArray[np.float64]
 
 N_ERR = 18  # [-] error-state dimension
+N_BUF = kernels.N_BUF  # [-] packed nominal state: R (9), p, v, b_g, b_a, g
 ERR = {  # slices of the error state
     "theta": slice(0, 3),
     "p": slice(3, 6),
@@ -47,38 +48,106 @@ ERR = {  # slices of the error state
 }
 
 
-@dataclass
 class NavState:
-    """The nominal state of eq. supp_state_def; world frame, SI units."""
+    """The nominal state of eq. supp_state_def; world frame, SI units.
 
-    R: FloatArray  # (3, 3) body → world
-    p: FloatArray  # (3,) [m]
-    v: FloatArray  # (3,) [m/s] world frame
-    b_g: FloatArray  # (3,) [rad/s]
-    b_a: FloatArray  # (3,) [m/s²]
-    g: FloatArray  # (3,) [m/s²]
+    Kept packed in ``buf`` (24,) ``= [R (row-major, 9), p, v, b_g, b_a, g]``, the layout the
+    kernels take; the fields read views of it and assigning one replaces the buffer (a
+    view taken before keeps the old value, as with separate arrays).
+    """
+
+    __slots__ = ("buf",)
+
+    def __init__(
+        self,
+        R: FloatArray,  # (3, 3) body → world
+        p: FloatArray,  # (3,) [m]
+        v: FloatArray,  # (3,) [m/s] world frame
+        b_g: FloatArray,  # (3,) [rad/s]
+        b_a: FloatArray,  # (3,) [m/s²]
+        g: FloatArray,  # (3,) [m/s²]
+    ) -> None:
+        parts = (np.ravel(R), p, v, b_g, b_a, g)
+        self.buf: FloatArray = np.concatenate(parts, dtype=np.float64)
+        if self.buf.shape != (N_BUF,):
+            raise ValueError(f"NavState: R (3, 3) and five (3,) vectors, got {self.buf.shape}")
+
+    @classmethod
+    def from_buf(cls, buf: FloatArray) -> NavState:
+        """The state packed in ``buf`` (24,) float64 (taken, not copied)."""
+        x = cls.__new__(cls)
+        x.buf = buf
+        return x
+
+    def _set(self, i: int, n: int, value: FloatArray) -> None:
+        buf = self.buf.copy()
+        buf[i : i + n] = np.ravel(value)
+        self.buf = buf
+
+    @property
+    def R(self) -> FloatArray:
+        return self.buf[0:9].reshape(3, 3)
+
+    @R.setter
+    def R(self, value: FloatArray) -> None:
+        self._set(0, 9, value)
+
+    @property
+    def p(self) -> FloatArray:
+        return self.buf[9:12]
+
+    @p.setter
+    def p(self, value: FloatArray) -> None:
+        self._set(9, 3, value)
+
+    @property
+    def v(self) -> FloatArray:
+        return self.buf[12:15]
+
+    @v.setter
+    def v(self, value: FloatArray) -> None:
+        self._set(12, 3, value)
+
+    @property
+    def b_g(self) -> FloatArray:
+        return self.buf[15:18]
+
+    @b_g.setter
+    def b_g(self, value: FloatArray) -> None:
+        self._set(15, 3, value)
+
+    @property
+    def b_a(self) -> FloatArray:
+        return self.buf[18:21]
+
+    @b_a.setter
+    def b_a(self, value: FloatArray) -> None:
+        self._set(18, 3, value)
+
+    @property
+    def g(self) -> FloatArray:
+        return self.buf[21:24]
+
+    @g.setter
+    def g(self, value: FloatArray) -> None:
+        self._set(21, 3, value)
 
     def copy(self) -> NavState:
-        return NavState(
-            self.R.copy(),
-            self.p.copy(),
-            self.v.copy(),
-            self.b_g.copy(),
-            self.b_a.copy(),
-            self.g.copy(),
-        )
+        return NavState.from_buf(self.buf.copy())
 
     def inject(self, dx: FloatArray) -> None:
-        """``x ← x ⊞ δx``: right-multiply the rotation, add the rest (error reset). New
-        arrays: nodes of the history share the constant ones."""
-        self.R, self.p, self.v, self.b_g, self.b_a, self.g = kernels.inject(
-            self.R, self.p, self.v, self.b_g, self.b_a, self.g, np.asarray(dx, np.float64)
-        )
+        """``x ← x ⊞ δx``: right-multiply the rotation, add the rest (error reset)."""
+        self.buf = kernels.inject(self.buf, np.asarray(dx, np.float64))
 
     @property
     def v_body(self) -> FloatArray:
         """(3,) ``Rᵀ v`` [m/s]."""
         return self.R.T @ self.v
+
+    def __repr__(self) -> str:
+        return f"NavState(R={self.R.tolist()}, p={self.p}, v={self.v}, b_g={self.b_g}, " + (
+            f"b_a={self.b_a}, g={self.g})"
+        )
 
 
 class Kind(StrEnum):
@@ -120,11 +189,15 @@ class Measurement:
             raise ValueError(f"{self.name}: {len(self.axes)} axes for a ({m},) measurement")
         if not np.all(np.isfinite(self.z)):
             raise ValueError(f"{self.name}: non-finite value {self.z}")
-        # what the compiled model (kernels.predict_into) takes
-        object.__setattr__(self, "_code", _KIND_CODE[self.kind])
-        object.__setattr__(self, "_lever", np.ascontiguousarray(self.lever, dtype=np.float64))
-        rows = (0,) if self.kind is Kind.yaw else self.axes
-        object.__setattr__(self, "_rows", np.asarray(rows, dtype=np.int64))
+        # what the compiled model takes (kernels.predict_into): one row per component
+        table = np.empty((m, kernels.N_TABLE))
+        table[:, 0] = _KIND_CODE[self.kind]
+        table[:, 1] = (0,) if self.kind is Kind.yaw else self.axes
+        table[:, 2] = self.z
+        table[:, 3] = self.sigma
+        table[:, 4] = self.offset
+        table[:, 5:8] = self.lever
+        object.__setattr__(self, "_table", table)
 
 
 def predict(meas: Measurement, x: NavState) -> tuple[FloatArray, FloatArray]:
@@ -134,26 +207,16 @@ def predict(meas: Measurement, x: NavState) -> tuple[FloatArray, FloatArray]:
     * heading ``h = ψ(R) + ψ_0``;  ``∂/∂δθ`` of :func:`so3.yaw_jacobian`;
     * body velocity ``v_b = Rᵀ v``;  ``δv_b = R̂ᵀ δv + v̂_b^ δθ``.
     """
-    m = meas.z.shape[0]
-    h, H = np.empty(m), np.zeros((m, N_ERR))
-    kernels.predict_into(
-        meas._code,  # type: ignore[attr-defined]
-        x.R,
-        x.p,
-        x.v,
-        meas._lever,  # type: ignore[attr-defined]
-        meas.offset,
-        meas._rows,  # type: ignore[attr-defined]
-        h,
-        H,
-    )
+    table = meas._table  # type: ignore[attr-defined]
+    h, H = np.empty(table.shape[0]), np.zeros((table.shape[0], N_ERR))
+    kernels.predict_into(table, x.buf, h, H)
     return h, H
 
 
 def residual(meas: Measurement, h: FloatArray) -> FloatArray:
     """``r_j = z_j − h_j`` (m,); headings wrapped to (−π, π]."""
     r = np.empty(meas.z.shape[0])
-    kernels.residual_into(meas._code, np.asarray(meas.z, np.float64), h, r)  # type: ignore[attr-defined]
+    kernels.residual_into(meas._table, np.asarray(h, np.float64), r)  # type: ignore[attr-defined]
     return r
 
 
@@ -165,14 +228,12 @@ class Ensemble:
 
     def __init__(self, measurements: list[Measurement]) -> None:
         self.measurements = tuple(measurements)
-        ms = self.measurements
-        self.kind = np.array([m._code for m in ms], dtype=np.int64)  # type: ignore[attr-defined]
-        self.start = np.cumsum([0] + [m.z.shape[0] for m in ms], dtype=np.int64)  # (k+1,)
-        self.z = np.concatenate([m.z for m in ms]).astype(np.float64)  # (M,)
-        self.sigma = np.concatenate([m.sigma for m in ms]).astype(np.float64)  # (M,)
-        self.lever = np.array([m._lever for m in ms], dtype=np.float64).reshape(-1, 3)  # type: ignore[attr-defined]
-        self.offset = np.array([m.offset for m in ms], dtype=np.float64)  # (k,) [rad]
-        self.rows = np.concatenate([m._rows for m in ms])  # type: ignore[attr-defined]
+        tables = [m._table for m in self.measurements]  # type: ignore[attr-defined]
+        self.table = tables[0] if len(tables) == 1 else np.concatenate(tables)  # (M, 8)
+        start = [0]
+        for t in tables:
+            start.append(start[-1] + t.shape[0])
+        self.start = np.array(start, dtype=np.int64)  # (k+1,)
 
     def __len__(self) -> int:
         return len(self.measurements)
@@ -181,15 +242,4 @@ class Ensemble:
         """At the nominal state x: the stacked residual ``r = z − h(x)`` (M,), the
         Jacobian pre-whitened by the (diagonal) noise, ``Hw = R^-½ H`` (M, 18), and
         ``rw = R^-½ r`` (M,) (:func:`predict`, :func:`residual` of every measurement)."""
-        return kernels.ensemble_residuals(
-            self.kind,
-            self.start,
-            self.z,
-            self.sigma,
-            self.lever,
-            self.offset,
-            self.rows,
-            x.R,
-            x.p,
-            x.v,
-        )
+        return kernels.ensemble_residuals(self.table, self.start, x.buf)
