@@ -235,7 +235,7 @@ class Eskf:
         self.pending: list[Measurement] = []
         self.counters = _Counters()
         self._F = np.empty((N_ERR, N_ERR))  # transition buffer of _step
-        self._Gq, self._Gq_dt = process_noise_factor(0.005, self.settings), 0.005
+        self._Gq, self._Gq_dt = process_noise_factor(0.005, self.settings).copy(), 0.005
         self._next: int | None = None  # re-propagation cursor: next node to bring up to date
         self._reprop = False  # whether that node must first be re-propagated
         self._reports: list[ChannelReport] = []
@@ -313,9 +313,15 @@ class Eskf:
     def _step(self, node: Node, t: float) -> tuple[NavState, Covariance]:
         dt = t - node.t
         if dt != self._Gq_dt:  # Q depends on dt only (process_noise_factor)
-            self._Gq, self._Gq_dt = process_noise_factor(dt, self.settings), dt
+            self._Gq, self._Gq_dt = process_noise_factor(dt, self.settings).copy(), dt
+        cov = node.cov
+        if type(cov) is SqrtCovariance:  # state, F and factor in one compiled call
+            buf, S = kernels.sqrt_step(
+                node.x.buf, node.omega_m, node.a_m, dt, cov.S, self._Gq, self._F
+            )
+            return NavState.from_buf(buf), SqrtCovariance(S)
         buf = kernels.propagate(node.x.buf, node.omega_m, node.a_m, dt, self._F)
-        return NavState.from_buf(buf), node.cov.propagated(self._F, self._Gq)
+        return NavState.from_buf(buf), cov.propagated(self._F, self._Gq)
 
     def on_imu(self, t: float, omega_m: FloatArray, a_m: FloatArray) -> list[ChannelReport]:
         """Associate what arrived since the last IMU sample (one ensemble, S2.3), propagate

@@ -42,6 +42,7 @@ __all__ = [
     "right_jacobian",
     "sqrt_block_nis",
     "sqrt_propagate",
+    "sqrt_step",
     "sqrt_update",
     "yaw",
     "yaw_jacobian",
@@ -271,6 +272,14 @@ def sqrt_propagate(S, F, Gq):
 
 
 @njit(cache=True)
+def sqrt_step(buf, omega_m, a_m, dt, S, Gq, F):
+    """:func:`propagate` and :func:`sqrt_propagate` in one call: the packed state (24,)
+    and the covariance factor (n, n) at the next IMU sample; F (18, 18) is filled."""
+    nxt = propagate(buf, omega_m, a_m, dt, F)
+    return nxt, sqrt_propagate(S, F, Gq)
+
+
+@njit(cache=True)
 def sqrt_update(S, Hw, rw):
     """Array-form Kalman update of ``P = Sᵀ S`` with whitened Jacobian Hw (m, n) and
     residual rw (m,). The pre-array ``[[I, 0], [S Hwᵀ, S]]`` triangularises to
@@ -458,6 +467,7 @@ _SIGNATURES: dict[Any, tuple[Any, ...]] = {
     propagate: (_V, _V, _V, _f, _M),
     qr_r_inplace: (_M,),
     sqrt_propagate: (_M, _M, _M),
+    sqrt_step: (_V, _V, _V, _f, _M, _M, _M),
     sqrt_update: (_M, _M, _V),
     block_nis: (_M, _V, _I),
     sqrt_block_nis: (_M, _M, _V, _I),
