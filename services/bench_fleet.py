@@ -61,7 +61,15 @@ from .fleet import free_port
 from .report import format_table, progress_bar, update_doc_section, write_json
 from .runtime import ZenohSettings, zenoh_config
 
-__all__ = ["FleetRecord", "ProcessCpu", "add_arguments", "analyse", "main"]
+__all__ = [
+    "FleetRecord",
+    "FleetRun",
+    "ProcessCpu",
+    "add_arguments",
+    "analyse",
+    "main",
+    "measure_fleet",
+]
 
 PERIODS = {"control/command": 0.02, "plan/trajectory": 0.1}  # [s] simulated
 SILENT_S = 0.5  # [s] wall: no safety/mode for this long counts as "no mode"
@@ -334,59 +342,94 @@ def analyse(rec: FleetRecord, t0: float, t1: float) -> dict[str, Any]:
 
 
 # ---- the run --------------------------------------------------------------------------------
-def _fleet(args: argparse.Namespace, port: int, dash: int, token: str, log: Any) -> Any:
-    env = {**os.environ, "LIMITRACE_TOKEN": token, "LIMITRACE_DASHBOARD_PORT": str(dash)}
-    cmd = [sys.executable, "-m", "services", "up", "--router-port", str(port)]
-    if args.only:
-        cmd += ["--only", args.only]
-    return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
+@dataclass(frozen=True)
+class FleetRun:
+    """What one measured run of the fleet gave: the analysis and CPU per process."""
+
+    result: dict[str, Any]
+    cpu: dict[str, float]  # [% of one core] per process kind
+    log: Path
+
+
+def measure_fleet(
+    *,
+    seconds: float,
+    warmup_s: float,
+    browser: bool = False,
+    only: str = "",
+    env: dict[str, str] | None = None,
+    prefix: tuple[str, ...] = (),
+    log_path: Path | None = None,
+    progress: bool = True,
+) -> FleetRun:
+    """Run the compose fleet through ``limitrace up`` (``prefix`` before the command, e.g.
+    ``("taskset", "-c", "0")``), race ``warmup_s``, then measure for ``seconds``."""
+    port, dash, token = free_port(), free_port(), secrets.token_urlsafe(12)
+    log_path = log_path or Path(tempfile.mkdtemp()) / "fleet.log"
+    full_env = {
+        **os.environ,
+        "LIMITRACE_TOKEN": token,
+        "LIMITRACE_DASHBOARD_PORT": str(dash),
+        **(env or {}),
+    }
+    cmd = [*prefix, sys.executable, "-m", "services", "up", "--router-port", str(port)]
+    if only:
+        cmd += ["--only", only]
+    with open(log_path, "wb") as log:
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=full_env)
+        cpu = ProcessCpu(proc.pid)
+        obs: Observer | None = None
+        t0 = t1 = time.monotonic()
+        try:
+            with ExitStack() as stack:
+                time.sleep(3.0)  # the router
+                obs = Observer(f"tcp/127.0.0.1:{port}")
+                if browser:
+                    from .browser import chromium_page
+
+                    _wait_http(dash, timeout_s=60.0)
+                    stack.enter_context(chromium_page(f"http://127.0.0.1:{dash}/"))
+                _wait(warmup_s, "warming up", proc, None, progress)
+                cpu.start()
+                t0 = time.monotonic()
+                _wait(seconds, "measuring", proc, cpu, progress)
+                cpu.sample()
+                t1 = time.monotonic()
+        finally:
+            if obs is not None:
+                obs.close()
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+    assert obs is not None
+    with obs.record.lock:
+        res = analyse(obs.record, t0, t1)
+    return FleetRun(res, cpu.percent(t1 - t0), log_path)
 
 
 def main(args: argparse.Namespace) -> int:
     if not args.seconds > 0 or args.warmup_s < 0:
         print("limitrace bench fleet: --seconds must be > 0, --warmup-s ≥ 0", file=sys.stderr)
         return 2
-    port, dash, token = free_port(), free_port(), secrets.token_urlsafe(12)
-    log_path = Path(args.log) if args.log else Path(tempfile.mkdtemp()) / "fleet.log"
-    log = open(log_path, "wb")  # noqa: SIM115 - closed below
-    proc = _fleet(args, port, dash, token, log)
     what = "with a headless chromium on the page" if args.browser else "no browser"
+    log_path = Path(args.log) if args.log else Path(tempfile.mkdtemp()) / "fleet.log"
     print(f"fleet through limitrace up, {what} (log {log_path})")
-    cpu = ProcessCpu(proc.pid)
-    obs: Observer | None = None
-    t0 = t1 = time.monotonic()
     try:
-        with ExitStack() as stack:
-            time.sleep(3.0)  # the router
-            obs = Observer(f"tcp/127.0.0.1:{port}")
-            if args.browser:
-                from .browser import chromium_page
-
-                _wait_http(dash, timeout_s=60.0)
-                stack.enter_context(chromium_page(f"http://127.0.0.1:{dash}/"))
-            _sleep_with_bar(args.warmup_s, "warming up", proc)
-            cpu.start()
-            t0 = time.monotonic()
-            _sleep_with_bar(args.seconds, "measuring", proc, cpu)
-            cpu.sample()
-            t1 = time.monotonic()
-        print()
-    finally:
-        if obs is not None:
-            obs.close()
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        log.close()
-    if proc.returncode not in (0, -signal.SIGTERM) and t1 - t0 < args.seconds:
-        print(f"the fleet exited with {proc.returncode} (log {log_path})", file=sys.stderr)
+        run = measure_fleet(
+            seconds=args.seconds,
+            warmup_s=args.warmup_s,
+            browser=args.browser,
+            only=args.only,
+            log_path=log_path,
+        )
+    except RuntimeError as exc:
+        print(f"limitrace bench fleet: {exc} (log {log_path})", file=sys.stderr)
         return 1
-    assert obs is not None
-    with obs.record.lock:
-        res = analyse(obs.record, t0, t1)
-    res["cpu"] = cpu.percent(t1 - t0)
+    res = dict(run.result)
+    res["cpu"] = run.cpu
     return _report(args, res)
 
 
@@ -403,17 +446,21 @@ def _wait_http(port: int, timeout_s: float) -> None:
     raise RuntimeError(f"the dashboard did not answer on port {port} in {timeout_s:.0f} s")
 
 
-def _sleep_with_bar(seconds: float, label: str, proc: Any, cpu: ProcessCpu | None = None) -> None:
+def _wait(seconds: float, label: str, proc: Any, cpu: ProcessCpu | None, progress: bool) -> None:
+    """Sleep ``seconds`` (sampling CPU each second); fails if the fleet exits."""
     t_end = time.monotonic() + seconds
     while (left := t_end - time.monotonic()) > 0:
         if proc.poll() is not None:
             raise RuntimeError(f"the fleet exited with code {proc.returncode}")
-        progress_bar(seconds - left, seconds, f"{label} {seconds - left:5.0f}/{seconds:.0f} s")
+        if progress:
+            done = seconds - left
+            progress_bar(done, seconds, f"{label} {done:5.0f}/{seconds:.0f} s")
         time.sleep(min(1.0, left))
         if cpu is not None:
             cpu.sample()
-    progress_bar(seconds, seconds, f"{label} {seconds:5.0f}/{seconds:.0f} s")
-    print()
+    if progress:
+        progress_bar(seconds, seconds, f"{label} {seconds:5.0f}/{seconds:.0f} s")
+        print()
 
 
 def _report(args: argparse.Namespace, res: dict[str, Any]) -> int:

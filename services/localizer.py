@@ -1,8 +1,9 @@
 """localizer: ego-state estimation from the car's sensors (S2.1–S2.4; DESIGN §1).
 
 Reads ``sensors/imu``, ``gnss``, ``gnss_heading``, ``lidar_pose``, ``wheels`` and
-``optical_speed``; publishes ``state/ego`` at the IMU rate (stamped with the IMU sample's
-time) and ``state/residuals`` at ``--residuals-hz`` for the safety monitor. Frenet s, l come
+``optical_speed``; fuses every IMU sample and publishes ``state/ego`` at ``--ego-hz`` (every
+IMU sample at or above the IMU rate; stamped with the IMU sample's time) and
+``state/residuals`` at ``--residuals-hz`` for the safety monitor. Frenet s, l come
 from the ``sim/track`` queryable.
 """
 
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import time
 from collections import deque
 from collections.abc import Sequence
@@ -29,6 +31,7 @@ __all__ = ["LocalizerNode", "LocalizerServiceSettings", "main", "parser"]
 
 @dataclass(frozen=True)
 class LocalizerServiceSettings:
+    ego_hz: float = 100.0  # [Hz] state/ego rate, simulated time (every IMU sample at ≥ 200)
     residuals_hz: float = 50.0  # [Hz] state/residuals rate (the safety monitor's rate)
     track_timeout_s: float = 0.5  # [s] wait per sim/track query (Frenet s, l)
     keep_timings: int = 20000  # [-] update times kept for benchmarks
@@ -36,6 +39,8 @@ class LocalizerServiceSettings:
     def __post_init__(self) -> None:
         if not 1.0 <= self.residuals_hz <= 500.0:
             raise ValueError(f"residuals_hz must be in [1, 500], got {self.residuals_hz}")
+        if not 10.0 <= self.ego_hz <= 1000.0:
+            raise ValueError(f"ego_hz must be in [10, 1000], got {self.ego_hz}")
 
 
 class LocalizerNode(Node):
@@ -49,6 +54,7 @@ class LocalizerNode(Node):
         self.localizer = Localizer(loc)
         self.update_ms: deque[float] = deque(maxlen=settings.keep_timings)
         self._track_asked = False
+        self._next_ego = -math.inf  # [s] t_meas from which the next state/ego goes out
         self.ego_out = self.publisher("state/ego")
         self.res_out = self.publisher("state/residuals")
         self.subscribe("sensors/imu", self.on_imu)
@@ -86,6 +92,13 @@ class LocalizerNode(Node):
             return
         self.update_ms.append((time.perf_counter() - t0) * 1e3)
         self.record_loop("imu_update", self.update_ms[-1])
+        t, period = msg.t_meas, 1.0 / self.settings.ego_hz
+        if self._next_ego - 2.0 * period <= t < self._next_ego - 1e-6:
+            return  # fused; the next state/ego carries it
+        # on the grid of the period (a late sample does not shift the later ones); a gap or
+        # a clock that went back starts the grid anew
+        on_grid = 0.0 <= t - self._next_ego < period
+        self._next_ego = self._next_ego + period if on_grid else t + period
         self.ego_out.put(self.localizer.ego_state(), stamp=msg.t_meas)
 
     def publish_residuals(self) -> None:

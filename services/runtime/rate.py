@@ -29,11 +29,11 @@ class RateGovernorSettings:
     max_rate: float = 1.0  # [-] the fastest (real time)
     period_s: float = 0.5  # [s] wall time between decisions
     quantile: float = 0.9  # [-] of the lags seen in one period
-    lag_high_s: float = 0.045  # [s] simulated: above this the clock slows (~2 control periods)
-    lag_low_s: float = 0.03  # [s] simulated: below this for calm_s, it speeds up
-    calm_s: float = 3.0  # [s] wall time with low lags before each speed-up
-    down: float = 0.8  # [-] factor per slow-down
-    up: float = 1.1  # [-] factor per speed-up
+    lag_high_s: float = 0.04  # [s] simulated: above this the clock slows (2 control periods)
+    lag_low_s: float = 0.02  # [s] simulated: below this for calm_s, it speeds up
+    calm_s: float = 4.0  # [s] wall time with low lags before each speed-up
+    down: float = 0.75  # [-] factor per slow-down
+    up: float = 1.05  # [-] factor per speed-up
 
     def __post_init__(self) -> None:
         if not 0 < self.min_rate <= self.max_rate:

@@ -31,7 +31,7 @@ def test_closed_loop_on_local_bus_stays_within_the_papers_bounds() -> None:
     """The controller drives on the estimate; errors far inside the paper's bounds."""
     r = run("test", duration_s=6.0)
     m = summarize(r, flying=False)
-    assert m["crashed"] == 0.0 and m["samples"] > 900
+    assert m["crashed"] == 0.0 and m["samples"] > 450  # state/ego at 100 Hz
     assert m["e_lat_max_m"] < 0.3 and m["e_lon_max_m"] < 2.0
     assert m["e_v_max_mps"] < 1.8 and m["e_yaw_max_rad"] < 0.06
     assert m["e_v_median_mps"] < 0.1
@@ -135,3 +135,31 @@ def test_localizer_and_perception_over_zenoh(router_endpoint: str, client_sessio
             p.send_signal(signal.SIGTERM)
         outs = [p.communicate(timeout=15)[0] for p in procs]
     assert all(p.returncode == 0 for p in procs), outs
+
+
+def test_state_ego_goes_out_at_ego_hz_on_the_imu_grid() -> None:
+    """Every IMU sample is fused; state/ego goes out at ``ego_hz`` (100 Hz of 200 Hz IMU)."""
+    from racing.estimation.localizer import LocalizerSettings
+    from services.localizer import LocalizerNode, LocalizerServiceSettings
+    from services.runtime import LocalBus, Node
+    from services.sim_bridge import SimBridge, SimBridgeSettings
+
+    class Stamps(Node):
+        name = "stamps"
+        exclusive = False
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.t: list[float] = []
+            self.subscribe("state/ego", lambda m: self.t.append(m.header.stamp))
+
+    bus = LocalBus(seed=1)
+    bus.add(SimBridge(SimBridgeSettings(mode="practice", point_clouds=False)))
+    loc = bus.add(LocalizerNode(LocalizerServiceSettings(ego_hz=100.0), LocalizerSettings()))
+    rec = bus.add(Stamps())
+    bus.run_until(4.0)
+    gaps = np.diff(rec.t)
+    assert len(rec.t) > 250 and np.allclose(gaps, 0.01, atol=1e-6)
+    assert len(loc.update_ms) > 1.9 * len(rec.t)  # each IMU sample fused, every 2nd sent
+    with pytest.raises(ValueError, match="ego_hz"):
+        LocalizerServiceSettings(ego_hz=1.0)

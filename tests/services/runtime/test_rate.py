@@ -28,14 +28,14 @@ def test_a_lagging_fleet_slows_the_clock_down_to_the_floor() -> None:
 def test_a_fleet_that_keeps_up_returns_to_real_time_and_no_further() -> None:
     gov = RateGovernor(rate=0.3)
     t = run(gov, 0.01, 2.0)
-    assert gov.rate == pytest.approx(0.3)  # calm_s (3 s) before the first speed-up
-    run(gov, 0.01, 120.0, t)
+    assert gov.rate == pytest.approx(0.3)  # calm_s (4 s) before the first speed-up
+    run(gov, 0.01, 200.0, t)
     assert gov.rate == pytest.approx(1.0)
 
 
 def test_lags_between_the_thresholds_hold_the_rate() -> None:
     gov = RateGovernor(rate=0.5)
-    run(gov, 0.035, 20.0)
+    run(gov, 0.03, 20.0)
     assert gov.rate == pytest.approx(0.5)
 
 
