@@ -52,6 +52,12 @@ with α ∈ {1, ½, ¼, …}; accept on J⁺ < J and λ ← max(λ λ_decay, λ_
 the previous solution shifted by one step (or u_ref, whichever rolls out cheaper); the final
 inputs are hard-clamped to the box and re-rolled.
 
+**Implementation.** The rollouts, Jacobians, J and its derivatives, the backward pass and the
+line-search rollout run as compiled loops (:mod:`racing.control.kernels`, numba): at 6 states
+and H ≈ 25 numpy's per-call overhead was most of the solve. The numpy forms stay as the
+readable references they are tested against (``_Objective.cost_numpy``,
+``_Objective.derivatives_numpy``, :func:`_backward_numpy`, ``dynamics.jacobians_batch``).
+
 **Model.** By default the single-track model with linear tires (S6.1) with automatic Euler
 substeps (:func:`racing.control.dynamics.euler_substeps` at the horizon's lowest speed), so
 that the prediction stays stable at the dt given; any :class:`DynamicsModel` can be injected
@@ -68,15 +74,10 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from racing.control import kernels
 from racing.control.base import ControlProblem, ControlSolution
-from racing.control.dynamics import (
-    SingleTrackParams,
-    _step_list,
-    euler_substeps,
-    jacobians_batch,
-    rollout,
-    step,
-)
+from racing.control.dynamics import SingleTrackParams, euler_substeps, step, theta
+from racing.world_model.envelope import Envelope
 
 __all__ = [
     "BARRIER_NAMES",
@@ -210,15 +211,25 @@ class SingleTrackModel:
 
     p: SingleTrackParams
     substeps: int = 1  # [-] Euler substeps per Δt
+    theta: FloatArray = field(init=False, repr=False, compare=False)  # (6,) kernels' θ of p
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.substeps, int) and self.substeps >= 1):
+            raise ValueError(f"substeps must be an int >= 1, got {self.substeps!r}")
+        object.__setattr__(self, "theta", theta(self.p))
 
     def step(self, x: FloatArray, u: FloatArray, dt: float) -> FloatArray:
         return step(x, u, self.p, dt, substeps=self.substeps)
 
     def rollout(self, x0: FloatArray, U: FloatArray, dt: float) -> FloatArray:
-        return rollout(x0, U, self.p, dt, substeps=self.substeps)
+        """X (H+1, 6) from x0 (6,) under U (H, 2) (compiled ``dynamics.rollout``)."""
+        n = self.substeps
+        return kernels.st_rollout(x0, U, self.theta, dt / n, n)
 
     def jacobians(self, X: FloatArray, U: FloatArray, dt: float) -> tuple[FloatArray, FloatArray]:
-        return jacobians_batch(X, U, self.p, dt, substeps=self.substeps)
+        """A (H, 6, 6), B (H, 6, 2) at X (H, 6), U (H, 2) (compiled ``jacobians_batch``)."""
+        n = self.substeps
+        return kernels.st_jacobians(X, U, self.theta, dt / n, n)
 
 
 @dataclass(frozen=True)
@@ -256,6 +267,17 @@ def exp_barrier(
     return e * (1.0 + dz * (1.0 + 0.5 * dz)), q2 * e * (1.0 + dz), q2 * q2 * e
 
 
+def envelope_grid(envelope: Envelope) -> FloatArray:
+    """E_t at its grid speeds, (V, 5) columns v, a_x,acc, a_x,dec, a_y, c, for the kernels.
+
+    ``Envelope.limits`` interpolates its grid linearly and holds it past the ends, so the
+    scaled limits at the grid speeds interpolate to ``limits(v)`` at any v.
+    """
+    v = np.asarray(envelope.E0.speeds, dtype=np.float64)
+    lim = envelope.limits(v)
+    return np.column_stack((v, lim.a_x_acc, lim.a_x_dec, lim.a_y, lim.c))
+
+
 @dataclass(frozen=True)
 class CostDerivatives:
     """Stage-cost derivatives along a trajectory on the augmented state x̃_k = [x_k, u_{k−1}].
@@ -286,9 +308,17 @@ class _EnvelopeTerms:
 
 
 class _Objective:
-    """J of one :class:`ControlProblem` (per-problem constants precomputed), vectorised over k."""
+    """J of one :class:`ControlProblem` (per-problem constants precomputed).
 
-    def __init__(self, problem: ControlProblem, st: CiLQRSettings) -> None:
+    :meth:`cost` and :meth:`derivatives` run the compiled kernels
+    (:func:`racing.control.kernels.cost`, :func:`~racing.control.kernels.derivatives`) on
+    :attr:`packed`; :meth:`cost_numpy` and :meth:`derivatives_numpy` are the same formulas
+    vectorised over k in numpy, the readable reference the kernels are tested against.
+    """
+
+    def __init__(
+        self, problem: ControlProblem, st: CiLQRSettings, env_grid: FloatArray | None = None
+    ) -> None:
         self.problem = problem
         self.st = st
         H = problem.H
@@ -296,11 +326,15 @@ class _Objective:
         # tracking weights of x_1 … x_H: position block W (H, 2, 2) and diag w (H, 6)
         w = np.tile(np.asarray(st.Q, dtype=np.float64), (H, 1))
         w[-1] *= st.Q_terminal_scale
-        n = np.asarray(problem.road[1:, 0:2], dtype=np.float64)  # (H, 2) unit left normals
+        road = np.array(problem.road[1:], dtype=np.float64)
+        n = np.ascontiguousarray(road[:, 0:2])  # (H, 2) unit left normals
         self.n = n
         if st.tracking == "path":
-            t = np.stack([n[:, 1], -n[:, 0]], axis=1)
-            W = st.q_lat * n[:, :, None] * n[:, None, :] + st.q_lon * t[:, :, None] * t[:, None, :]
+            nx, ny = n[:, 0], n[:, 1]
+            W = np.empty((H, 2, 2))  # q_lat n̂ n̂ᵀ + q_lon t̂ t̂ᵀ with t̂ = (n_y, −n_x)
+            W[:, 0, 0] = st.q_lat * nx * nx + st.q_lon * ny * ny
+            W[:, 0, 1] = W[:, 1, 0] = (st.q_lat - st.q_lon) * nx * ny
+            W[:, 1, 1] = st.q_lat * ny * ny + st.q_lon * nx * nx
             W[-1] *= st.Q_terminal_scale
         else:
             W = np.zeros((H, 2, 2))
@@ -308,33 +342,25 @@ class _Objective:
         w[:, 0:2] = 0.0
         self.W = W
         self.w = w
-        self.x_ref = np.asarray(problem.x_ref[1:], dtype=np.float64)  # (H, 6)
-        self.u_ref = np.asarray(problem.u_ref, dtype=np.float64)
-        self.u_prev = np.asarray(problem.u_prev, dtype=np.float64)
+        # copies: the kernels are compiled for writable C-contiguous arrays
+        self.x_ref = np.array(problem.x_ref[1:], dtype=np.float64)  # (H, 6)
+        self.u_ref = np.array(problem.u_ref, dtype=np.float64)
+        self.u_prev = np.array(problem.u_prev, dtype=np.float64)
         self.R = np.asarray(st.R, dtype=np.float64)
         self.P = np.asarray(st.P, dtype=np.float64)
-        # constant Hessian blocks of the tracking and smoothness terms
-        self.l_xx0 = np.zeros((H + 1, _N, _N))
-        self.l_xx0[1:, 0:2, 0:2] = 2.0 * W
-        self.l_xx0[1:, 2:6, 2:6] = 2.0 * np.einsum("ki,ij->kij", w[:, 2:6], np.eye(4))
-        self.l_xx0[0:H, 6:8, 6:8] += np.diag(2.0 * self.P)
-        self.l_uu0 = np.broadcast_to(np.diag(2.0 * (self.R + self.P)), (H, 2, 2)).copy()
-        self.l_ux0 = np.zeros((H, 2, _N))
-        self.l_ux0[:, :, 6:8] = -np.diag(2.0 * self.P)
         # box constraints on x_1..x_H, columns [v_x up, v_x low, v_y up, v_y low, r up, r low,
         # road up, road low], and on u_0..u_{H−1}, columns [a_x up, a_x low, δ up, δ low]
         self.on = st.barriers
-        road = np.asarray(problem.road[1:], dtype=np.float64)
         self.p_ref = self.x_ref[:, 0:2]
-        self.d_max = road[:, 2]
-        self.d_min = road[:, 3]
+        self.d_max = np.ascontiguousarray(road[:, 2])
+        self.d_min = np.ascontiguousarray(road[:, 3])
         qx = [st.barrier_speed, st.barrier_vy, st.barrier_yaw, st.barrier_road]
         qs = np.repeat(np.asarray(qx, dtype=np.float64), 2, axis=0)  # (8, 2)
-        self.qx1, self.qx2 = qs[:, 0], qs[:, 1]
+        self.qx1, self.qx2 = np.ascontiguousarray(qs[:, 0]), np.ascontiguousarray(qs[:, 1])
         qu = np.repeat(
             np.asarray([st.barrier_accel, st.barrier_steer], dtype=np.float64), 2, axis=0
         )
-        self.qu1, self.qu2 = qu[:, 0], qu[:, 1]
+        self.qu1, self.qu2 = np.ascontiguousarray(qu[:, 0]), np.ascontiguousarray(qu[:, 1])
         # c = sign · x[idx] − lim for the six speed / v_y / r bounds and the four input bounds
         self._box_idx = np.array([3, 3, 4, 4, 5, 5])
         self._box_sign = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
@@ -346,6 +372,43 @@ class _Objective:
         self._u_lim = np.array([st.a_max, -st.a_min, st.delta_max, st.delta_max])
         self.q_env = st.barrier_envelope
         self.env = problem.envelope
+        p_env = st.envelope_exponent
+        self.packed = kernels.Objective(
+            x_ref=self.x_ref,
+            w=w,
+            W=W,
+            u_ref=self.u_ref,
+            n=n,
+            d_max=self.d_max,
+            d_min=self.d_min,
+            R=self.R,
+            P=self.P,
+            u_prev=self.u_prev,
+            qx1=self.qx1,
+            qx2=self.qx2,
+            x_lim=self._box_lim,
+            qu1=self.qu1,
+            qu2=self.qu2,
+            u_lim=self._u_lim,
+            env=envelope_grid(problem.envelope) if env_grid is None else env_grid,
+            z_max=float(st.barrier_z_max),
+            q1_env=float(self.q_env[0]),
+            q2_env=float(self.q_env[1]),
+            v_thr=float(st.v_thr),
+            p_env=0.0 if p_env is None else float(p_env),
+            composite=st.envelope_hessian == "composite",
+            barriers=bool(st.barriers),
+        )
+
+    def cost(self, X: FloatArray, U: FloatArray) -> float:
+        """J (eq. supp_control_cost_decomp) of X (H+1, 6), U (H, 2) (compiled)."""
+        return float(kernels.cost(X, U, self.packed))
+
+    def derivatives(self, X: FloatArray, U: FloatArray) -> CostDerivatives:
+        """l_x, l_xx, l_u, l_uu, l_ux of :class:`CostDerivatives` at X (H+1, 6), U (H, 2)
+        (compiled)."""
+        l_x, l_xx, l_u, l_uu, l_ux = kernels.derivatives(X, U, self.packed)
+        return CostDerivatives(l_x=l_x, l_xx=l_xx, l_u=l_u, l_uu=l_uu, l_ux=l_ux)
 
     # ---- pieces ------------------------------------------------------------------------------
     def _errors(self, X: FloatArray) -> FloatArray:
@@ -421,9 +484,9 @@ class _Objective:
             c=c, c_ax=g_ax, c_vx=g_ay * r, c_r=g_ay * vx, h_ax=h_ax, h_ay=h_ay, vx=vx, r=r
         )
 
-    # ---- J and its derivatives ---------------------------------------------------------------
-    def cost(self, X: FloatArray, U: FloatArray) -> float:
-        """J (eq. supp_control_cost_decomp) of X (H+1, 6), U (H, 2)."""
+    # ---- J and its derivatives, numpy reference -----------------------------------------------
+    def cost_numpy(self, X: FloatArray, U: FloatArray) -> float:
+        """:meth:`cost` vectorised in numpy (the reference)."""
         e = self._errors(X)
         ep = e[:, 0:2]
         J = float(np.einsum("ki,kij,kj->", ep, self.W, ep) + np.sum(self.w * e * e))
@@ -439,19 +502,24 @@ class _Objective:
             J += float(np.sum(exp_barrier(c_env, self.q_env[0], self.q_env[1], z)[0]))
         return J
 
-    def derivatives(self, X: FloatArray, U: FloatArray) -> CostDerivatives:
-        """l_x, l_xx, l_u, l_uu, l_ux of :class:`CostDerivatives` at X (H+1, 6), U (H, 2)."""
-        H = self.H
+    def derivatives_numpy(self, X: FloatArray, U: FloatArray) -> CostDerivatives:
+        """:meth:`derivatives` vectorised in numpy (the reference)."""
+        H, W, w, P = self.H, self.W, self.w, self.P
         e = self._errors(X)
         l_x = np.zeros((H + 1, _N))
-        l_x[1:, 0:2] = 2.0 * np.einsum("kij,kj->ki", self.W, e[:, 0:2])
-        l_x[1:, 2:6] = 2.0 * self.w[:, 2:6] * e[:, 2:6]
+        l_x[1:, 0:2] = 2.0 * np.einsum("kij,kj->ki", W, e[:, 0:2])
+        l_x[1:, 2:6] = 2.0 * w[:, 2:6] * e[:, 2:6]
         du = np.diff(U, axis=0, prepend=self.u_prev[None])
         l_u = 2.0 * self.R * (U - self.u_ref) + 2.0 * self.P * du
         l_x[0:H, 6:8] -= 2.0 * self.P * du
-        l_xx = self.l_xx0.copy()
-        l_uu = self.l_uu0.copy()
-        l_ux = self.l_ux0.copy()
+        # constant Hessian blocks of the tracking and smoothness terms
+        l_xx = np.zeros((H + 1, _N, _N))
+        l_xx[1:, 0:2, 0:2] = 2.0 * W
+        l_xx[1:, 2:6, 2:6] = 2.0 * np.einsum("ki,ij->kij", w[:, 2:6], np.eye(4))
+        l_xx[0:H, 6:8, 6:8] += np.diag(2.0 * P)
+        l_uu = np.broadcast_to(np.diag(2.0 * (self.R + P)), (H, 2, 2)).copy()
+        l_ux = np.zeros((H, 2, _N))
+        l_ux[:, :, 6:8] = -np.diag(2.0 * P)
         if self.on:
             z = self.st.barrier_z_max
             # state boxes on x_1..x_H: v_x, v_y, r pairs and the road pair (∂c/∂p = ±n̂)
@@ -512,9 +580,11 @@ class CiLQR:
         self.params = params or SingleTrackParams.from_vehicle()
         self._model = model
         self._models: dict[int, SingleTrackModel] = {}
+        self._env: tuple[Envelope, FloatArray] | None = None  # E_t and its envelope_grid
         self._warm: tuple[FloatArray, float] | None = None  # (U (H, 2), Δt)
         self.K: FloatArray | None = None  # (H, 2, 8) gains of the last backward pass
         self.d: FloatArray | None = None  # (H, 2) feedforward of the last backward pass
+        kernels.warm_up()
 
     def reset(self) -> None:
         self._warm = None
@@ -540,13 +610,13 @@ class CiLQR:
 
     def cost(self, problem: ControlProblem, X: FloatArray, U: FloatArray) -> float:
         """J of X (H+1, 6), U (H, 2) for ``problem``."""
-        return _Objective(problem, self.settings).cost(X, U)
+        return _Objective(problem, self.settings).cost(_c(X), _c(U))
 
     def cost_derivatives(
         self, problem: ControlProblem, X: FloatArray, U: FloatArray
     ) -> CostDerivatives:
         """Stage-cost and barrier derivatives at X (H+1, 6), U (H, 2) for ``problem``."""
-        return _Objective(problem, self.settings).derivatives(X, U)
+        return _Objective(problem, self.settings).derivatives(_c(X), _c(U))
 
     # ---- TrackingController ------------------------------------------------------------------
     def solve(self, problem: ControlProblem) -> ControlSolution:
@@ -558,13 +628,15 @@ class CiLQR:
             if not np.all(np.isfinite(getattr(problem, name))):
                 raise ValueError(f"ControlProblem.{name} is not finite")
         model = self.model_for(problem)
-        obj = _Objective(problem, st)
-        x0 = np.asarray(problem.x0, dtype=np.float64)
+        if self._env is None or self._env[0] is not problem.envelope:
+            self._env = (problem.envelope, envelope_grid(problem.envelope))
+        obj = _Objective(problem, st, self._env[1])
+        x0 = _c(problem.x0)
         box_lo = np.array([st.a_min, -st.delta_max])
         box_hi = np.array([st.a_max, st.delta_max])
 
         # initial controls: u_ref, or the previous solution shifted by one step if cheaper
-        candidates = [np.clip(np.asarray(problem.u_ref, dtype=np.float64), box_lo, box_hi)]
+        candidates = [np.clip(_c(problem.u_ref), box_lo, box_hi)]
         if st.warm_start and self._warm is not None:
             U_w, dt_w = self._warm
             if U_w.shape == (H, 2) and dt_w == dt:
@@ -585,10 +657,10 @@ class CiLQR:
         for _ in range(st.max_iterations):
             iterations += 1
             A, B = model.jacobians(X[:-1], U, dt)
-            S = _stack(A, B, obj.derivatives(X, U))
+            A, B, D = _c(A), _c(B), obj.derivatives(X, U)
             back = None
             while back is None:
-                back = _backward(S, lam)
+                back = _backward(A, B, D, lam)
                 if back is None:
                     lam *= st.lambda_amp
                     if lam > st.lambda_max:
@@ -640,7 +712,7 @@ class CiLQR:
         """Hard clamp (S6.5), re-roll if it changed anything, store the warm start."""
         U_c = np.clip(U, box_lo, box_hi)
         if X is None or not np.array_equal(U_c, U):
-            X, J = _evaluate(model, obj, np.asarray(problem.x0, dtype=np.float64), U_c, problem.dt)
+            X, J = _evaluate(model, obj, _c(problem.x0), U_c, problem.dt)
         else:
             J = obj.cost(X, U_c)
         self._warm = (U_c.copy(), problem.dt) if math.isfinite(J) else None
@@ -656,6 +728,12 @@ class CiLQR:
 
 
 # ---- the two passes --------------------------------------------------------------------------
+def _c(a: npt.ArrayLike) -> FloatArray:
+    """``a`` as a writable C-contiguous float64 array (what the kernels are compiled for)."""
+    b = np.ascontiguousarray(a, dtype=np.float64)
+    return b if b.flags.writeable else b.copy()
+
+
 def _evaluate(
     model: DynamicsModel, obj: _Objective, x0: FloatArray, U: FloatArray, dt: float
 ) -> tuple[FloatArray, float]:
@@ -664,7 +742,7 @@ def _evaluate(
         try:
             roll = getattr(model, "rollout", None)
             if roll is not None:
-                X = np.asarray(roll(x0, U, dt), dtype=np.float64)
+                X = _c(roll(x0, U, dt))
             else:
                 X = np.empty((U.shape[0] + 1, 6))
                 X[0] = x0
@@ -676,6 +754,15 @@ def _evaluate(
             return X, math.inf
         J = obj.cost(X, U)
     return X, J if math.isfinite(J) else math.inf
+
+
+def _backward(
+    A: FloatArray, B: FloatArray, D: CostDerivatives, lam: float
+) -> tuple[FloatArray, FloatArray, float, float] | None:
+    """Backward pass of S6.6 (compiled :func:`racing.control.kernels.backward`; the numpy
+    reference with the equations is :func:`_backward_numpy`)."""
+    ok, K, d, dJ1, dJ2 = kernels.backward(A, B, D.l_x, D.l_xx, D.l_u, D.l_uu, D.l_ux, lam)
+    return (K, d, float(dJ1), float(dJ2)) if ok else None
 
 
 def _stack(A: FloatArray, B: FloatArray, D: CostDerivatives) -> _Stacked:
@@ -711,8 +798,8 @@ class _Stacked:
     V_xx: FloatArray  # (8, 8) terminal l_xx
 
 
-def _backward(S: _Stacked, lam: float) -> tuple[FloatArray, FloatArray, float, float] | None:
-    """Backward pass of S6.6 on x̃ = [x, u_{k−1}] with Tikhonov λ on Q_uu.
+def _backward_numpy(S: _Stacked, lam: float) -> tuple[FloatArray, FloatArray, float, float] | None:
+    """Backward pass of S6.6 on x̃ = [x, u_{k−1}] with Tikhonov λ on Q_uu (numpy reference).
 
     With z = [x̃, u] and F_k = [Ã_k, B̃_k]: ``Q_z = l_z + F_kᵀ V_x`` stacks Q_x, Q_u and
     ``Q_zz = l_zz + F_kᵀ V_xx F_k`` stacks Q_xx, Q_ux, Q_uu; d = −(Q_uu + λI)⁻¹ Q_u,
@@ -773,6 +860,12 @@ def _forward(
 
     Returns X_new (H+1, 6), U_new (H, 2) and J⁺ (inf for a diverging trial).
     """
+    if isinstance(model, SingleTrackModel):  # compiled rollout and J
+        n = model.substeps
+        X_new, U_new, J = kernels.st_forward(
+            X, U, K, d, alpha, gamma, model.theta, dt / n, n, obj.packed
+        )
+        return X_new, U_new, float(J)
     H = U.shape[0]
     X_new = np.empty_like(X)
     U_new = np.empty_like(U)
@@ -781,56 +874,18 @@ def _forward(
     gK = gamma * K
     with np.errstate(all="ignore"):
         try:
-            if isinstance(model, SingleTrackModel):
-                _forward_floats(model, X, U, ff, gK, dt, X_new, U_new)
-            else:
-                x = X[0]
-                dxa = np.zeros(_N)  # x̃_k^new − x̃_k
-                for k in range(H):
-                    dxa[0:6] = x - X[k]
-                    u = ff[k] + gK[k] @ dxa
-                    U_new[k] = u
-                    dxa[6:8] = u - U[k]
-                    x = model.step(x, u, dt)
-                    X_new[k + 1] = x
+            x = X[0]
+            dxa = np.zeros(_N)  # x̃_k^new − x̃_k
+            for k in range(H):
+                dxa[0:6] = x - X[k]
+                u = ff[k] + gK[k] @ dxa
+                U_new[k] = u
+                dxa[6:8] = u - U[k]
+                x = model.step(x, u, dt)
+                X_new[k + 1] = x
         except (ValueError, OverflowError):  # a diverging trial (math.cos(inf), ...)
             return X_new, U_new, math.inf
         if not np.all(np.isfinite(X_new)):
             return X_new, U_new, math.inf
         J = obj.cost(X_new, U_new)
     return X_new, U_new, J if math.isfinite(J) else math.inf
-
-
-def _forward_floats(
-    model: SingleTrackModel,
-    X: FloatArray,
-    U: FloatArray,
-    ff: FloatArray,
-    gK: FloatArray,
-    dt: float,
-    X_new: FloatArray,
-    U_new: FloatArray,
-) -> None:
-    """:func:`_forward`'s loop for the single-track model in Python floats (no numpy per step);
-    fills X_new[1:] (H, 6) and U_new (H, 2)."""
-    p, n = model.p, model.substeps
-    h = dt / n
-    Xl, Ul, ffl, Kl = X.tolist(), U.tolist(), ff.tolist(), gK.tolist()
-    x = Xl[0]
-    du0 = du1 = 0.0  # u_{k−1}^new − u_{k−1}
-    rows_x: list[list[float]] = []
-    rows_u: list[list[float]] = []
-    for k in range(len(Ul)):
-        xk, (K0, K1), (f0, f1) = Xl[k], Kl[k], ffl[k]
-        e = [x[0] - xk[0], x[1] - xk[1], x[2] - xk[2], x[3] - xk[3], x[4] - xk[4], x[5] - xk[5]]
-        u0 = f0 + K0[6] * du0 + K0[7] * du1
-        u1 = f1 + K1[6] * du0 + K1[7] * du1
-        for i in range(6):
-            u0 += K0[i] * e[i]
-            u1 += K1[i] * e[i]
-        du0, du1 = u0 - Ul[k][0], u1 - Ul[k][1]
-        x = _step_list(x, u0, u1, p, h, n)
-        rows_x.append(x)
-        rows_u.append([u0, u1])
-    X_new[1:] = rows_x
-    U_new[:] = rows_u

@@ -45,6 +45,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from racing.control import kernels
+from racing.control.kernels import VX_MIN
 from racing.sim.vehicle import VehicleParams, single_track_fit
 
 __all__ = [
@@ -60,13 +62,15 @@ __all__ = [
     "lateral_rate",
     "rollout",
     "step",
+    "theta",
 ]
 
 FloatArray = npt.NDArray[np.float64]
 
 STATE_NAMES: tuple[str, ...] = ("X", "Y", "psi", "vx", "vy", "r")
 INPUT_NAMES: tuple[str, ...] = ("a_x", "delta")
-VX_MIN = 1.0  # [m/s] floor of the slip-angle denominator v̄_x = max(v_x, VX_MIN)
+# VX_MIN [m/s], the floor of the slip-angle denominator v̄_x = max(v_x, VX_MIN), is defined
+# beside the compiled model (racing.control.kernels) and re-exported here
 
 
 @dataclass(frozen=True, slots=True)
@@ -129,40 +133,6 @@ def f_c(x: npt.ArrayLike, u: npt.ArrayLike, p: SingleTrackParams) -> FloatArray:
     )
 
 
-def _f_c_scalar(
-    psi: float, vx: float, vy: float, r: float, a_x: float, delta: float, p: SingleTrackParams
-) -> tuple[float, float, float, float, float, float]:
-    """f_c for one state in Python floats (the hot path of rollouts)."""
-    vxs = vx if vx > VX_MIN else VX_MIN
-    F_yf = p.C_f * (delta - math.atan2(vy + p.l_f * r, vxs))
-    F_yr = -p.C_r * math.atan2(vy - p.l_r * r, vxs)
-    c, s, cd = math.cos(psi), math.sin(psi), math.cos(delta)
-    return (
-        vx * c - vy * s,
-        vx * s + vy * c,
-        r,
-        a_x + vy * r,
-        (F_yf * cd + F_yr) / p.m - vx * r,
-        (p.l_f * F_yf * cd - p.l_r * F_yr) / p.I_z,
-    )
-
-
-def _step_list(
-    x: list[float], a_x: float, delta: float, p: SingleTrackParams, h: float, n: int
-) -> list[float]:
-    """``n`` Euler steps of ``h`` from ``x`` (6 floats); returns the new 6 floats."""
-    X, Y, psi, vx, vy, r = x
-    for _ in range(n):
-        dX, dY, dpsi, dvx, dvy, dr = _f_c_scalar(psi, vx, vy, r, a_x, delta, p)
-        X += h * dX
-        Y += h * dY
-        psi += h * dpsi
-        vx += h * dvx
-        vy += h * dvy
-        r += h * dr
-    return [X, Y, psi, vx, vy, r]
-
-
 def step(
     x: npt.ArrayLike, u: npt.ArrayLike, p: SingleTrackParams, dt: float, *, substeps: int = 1
 ) -> FloatArray:
@@ -173,7 +143,8 @@ def step(
     ua = np.asarray(u, dtype=np.float64)
     h = dt / n
     if xa.shape == (6,) and ua.shape == (2,):
-        return np.array(_step_list(xa.tolist(), float(ua[0]), float(ua[1]), p, h, n))
+        # copies: the kernel is compiled for writable C-contiguous arrays
+        return kernels.st_rollout(np.array(xa), np.array(ua).reshape(1, 2), theta(p), h, n)[1]
     for _ in range(n):
         xa = xa + h * f_c(xa, ua, p)
     return xa
@@ -184,15 +155,17 @@ def rollout(
 ) -> FloatArray:
     """States X (H+1, 6) from x0 (6,) under inputs U (H, 2) with :func:`step`; X[0] = x0."""
     n = _check_substeps(substeps)
-    Ua = np.asarray(U, dtype=np.float64)
-    X = np.empty((Ua.shape[0] + 1, 6))
-    X[0] = x0
-    x = X[0].tolist()
-    h = dt / n
-    for k, (a_x, delta) in enumerate(Ua.tolist()):
-        x = _step_list(x, a_x, delta, p, h, n)
-        X[k + 1] = x
-    return X
+    x0a = np.array(x0, dtype=np.float64)  # copies: writable C-contiguous for the kernel
+    Ua = np.array(U, dtype=np.float64)
+    if x0a.shape != (6,) or Ua.ndim != 2 or Ua.shape[1] != 2:
+        raise ValueError(f"rollout needs x0 (6,) and U (H, 2), got {x0a.shape}, {Ua.shape}")
+    return kernels.st_rollout(x0a, Ua, theta(p), dt / n, n)
+
+
+def theta(p: SingleTrackParams) -> FloatArray:
+    """θ (6,) = [m, I_z, l_f, l_r, C_f, C_r] of ``p``, the compiled kernels' layout
+    (:data:`racing.control.kernels.THETA`)."""
+    return np.array([p.m, p.I_z, p.l_f, p.l_r, p.C_f, p.C_r])
 
 
 # ---- Jacobians -------------------------------------------------------------------------------

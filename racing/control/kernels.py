@@ -1,0 +1,603 @@
+"""Compiled inner loops of the CiLQR solver (S6.1–S6.6), numba ``@njit(cache=True)``.
+
+A 6-state / 2-input horizon of H ≈ 25 steps is too small for numpy: each call costs ~1 µs,
+more than its arithmetic, and one CiLQR iteration is hundreds of them. These kernels do the
+same arithmetic in plain loops:
+
+* :func:`st_rollout`, :func:`st_jacobians`: the single-track model of
+  :mod:`racing.control.dynamics` (eq. supp_dyn_system, Euler substeps, eq.
+  supp_discrete_jacobians); ``dynamics.step``/``rollout`` call :func:`st_rollout`,
+  :func:`racing.control.dynamics.jacobians_batch` is the vectorised numpy reference.
+* :func:`cost`, :func:`derivatives`: J and its derivatives on x̃_k = [x_k, u_{k−1}]; the
+  numpy reference is ``racing.control.cilqr._Objective`` (same formulas, tested equal).
+* :func:`backward`, :func:`st_forward`: the backward pass and the line-search rollout of
+  S6.6 (numpy reference: ``cilqr._backward_numpy``).
+
+Every formula is documented where the solver describes it (:mod:`racing.control.cilqr`);
+this file only makes it fast. No fastmath: IEEE arithmetic, so results agree with the
+numpy references to round-off. All compiled code sits in this one file: numba's on-disk
+cache is invalidated by changes to the file of the function compiled only, so a kernel
+calling a compiled function of another file would keep a stale copy of it.
+
+Conventions: arrays float64 and C-contiguous; the model parameters θ (6,) are
+``[m, I_z, l_f, l_r, C_f, C_r]`` (:data:`THETA`); the objective's constants travel as one
+:class:`Objective`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+__all__ = [
+    "THETA",
+    "VX_MIN",
+    "Objective",
+    "backward",
+    "cost",
+    "derivatives",
+    "exp_barrier",
+    "st_forward",
+    "st_jacobians",
+    "st_rollout",
+    "warm_up",
+]
+
+FloatArray = npt.NDArray[np.float64]
+
+VX_MIN = 1.0  # [m/s] floor of the slip-angle denominator v̄_x = max(v_x, VX_MIN)
+THETA = ("m", "I_z", "l_f", "l_r", "C_f", "C_r")  #: layout of the parameter vector θ (6,)
+_N = 8  # augmented state size: x (6) and u_{k−1} (2)
+
+
+class Objective(NamedTuple):
+    """The constants of J for one problem (``cilqr._Objective.packed``); stage arrays are
+    over k = 0..H−1, i.e. x_{k+1} and u_k."""
+
+    x_ref: FloatArray  # (H, 6) x_1^ref … x_H^ref
+    w: FloatArray  # (H, 6) diagonal state weights (0 on X, Y)
+    W: FloatArray  # (H, 2, 2) position weight block
+    u_ref: FloatArray  # (H, 2)
+    n: FloatArray  # (H, 2) unit left normals n̂_k of x_1..x_H's reference points
+    d_max: FloatArray  # (H,) [m] road upper bound on d_k
+    d_min: FloatArray  # (H,) [m] road lower bound
+    R: FloatArray  # (2,) diag of R
+    P: FloatArray  # (2,) diag of P
+    u_prev: FloatArray  # (2,) u_{−1}
+    qx1: FloatArray  # (8,) q1 of the state bounds: v_x, v_y, r, road, each up then low
+    qx2: FloatArray  # (8,) q2 of the state bounds
+    x_lim: FloatArray  # (6,) c = ±x − lim of the v_x, v_y, r bounds (signs +, −, +, −, +, −)
+    qu1: FloatArray  # (4,) q1 of the input bounds [a_x up, low, δ up, low]
+    qu2: FloatArray  # (4,) q2 of the input bounds
+    u_lim: FloatArray  # (4,) c = ±u − lim of the input bounds
+    env: FloatArray  # (V, 5) E_t at grid speeds: v, a_x,acc, a_x,dec, a_y, c
+    z_max: float  # barrier_z_max
+    q1_env: float  # envelope barrier q1
+    q2_env: float  # envelope barrier q2
+    v_thr: float  # [m/s] envelope barrier off below
+    p_env: float  # envelope exponent p; 0: the envelope's own c(v)
+    composite: bool  # envelope_hessian == "composite"
+    barriers: bool  # any barrier at all
+
+
+# ---- single-track model ------------------------------------------------------------------
+@njit(cache=True, error_model="numpy", inline="always")
+def _f_c(
+    psi: float, vx: float, vy: float, r: float, a_x: float, delta: float, th: FloatArray
+) -> tuple[float, float, float, float, float, float]:
+    """f_c of eq. supp_dyn_system at one state (``dynamics.f_c`` per element)."""
+    m, I_z, l_f, l_r, C_f, C_r = th[0], th[1], th[2], th[3], th[4], th[5]
+    vxs = vx if vx > VX_MIN else VX_MIN
+    F_yf = C_f * (delta - math.atan2(vy + l_f * r, vxs))
+    F_yr = -C_r * math.atan2(vy - l_r * r, vxs)
+    c, s, cd = math.cos(psi), math.sin(psi), math.cos(delta)
+    return (
+        vx * c - vy * s,
+        vx * s + vy * c,
+        r,
+        a_x + vy * r,
+        (F_yf * cd + F_yr) / m - vx * r,
+        (l_f * F_yf * cd - l_r * F_yr) / I_z,
+    )
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _euler(x: FloatArray, a_x: float, delta: float, th: FloatArray, h: float, n: int) -> None:
+    """``n`` Euler steps of ``h`` applied to x (6,) in place."""
+    X, Y, psi, vx, vy, r = x[0], x[1], x[2], x[3], x[4], x[5]
+    for _ in range(n):
+        dX, dY, dpsi, dvx, dvy, dr = _f_c(psi, vx, vy, r, a_x, delta, th)
+        X += h * dX
+        Y += h * dY
+        psi += h * dpsi
+        vx += h * dvx
+        vy += h * dvy
+        r += h * dr
+    x[0], x[1], x[2], x[3], x[4], x[5] = X, Y, psi, vx, vy, r
+
+
+@njit(cache=True, error_model="numpy")
+def st_rollout(x0: FloatArray, U: FloatArray, th: FloatArray, h: float, n: int) -> FloatArray:
+    """X (H+1, 6) from x0 (6,) under U (H, 2), ``n`` Euler substeps of ``h`` per step."""
+    H = U.shape[0]
+    X = np.empty((H + 1, 6))
+    x = x0.copy()
+    X[0] = x
+    for k in range(H):
+        _euler(x, U[k, 0], U[k, 1], th, h, n)
+        X[k + 1] = x
+    return X
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _jacobian_c(
+    psi: float,
+    vx: float,
+    vy: float,
+    r: float,
+    delta: float,
+    th: FloatArray,
+    h: float,
+    A_j: FloatArray,
+    Bc: FloatArray,
+) -> None:
+    """A_j = I + h ∂f_c/∂x (6, 6) and Bc = ∂f_c/∂u (6, 2) at one state, per
+    ``dynamics.jacobians_c`` (eqs. supp_A_jacobian, supp_A_pos, supp_B_jacobian)."""
+    m, I_z, l_f, l_r, C_f, C_r = th[0], th[1], th[2], th[3], th[4], th[5]
+    on = vx > VX_MIN
+    vxs = vx if on else VX_MIN
+    num_f = vy + l_f * r
+    num_r = vy - l_r * r
+    D_f = vxs * vxs + num_f * num_f
+    D_r = vxs * vxs + num_r * num_r
+    F_yf = C_f * (delta - math.atan2(num_f, vxs))
+    dFf_dvx = C_f * num_f / D_f if on else 0.0
+    dFf_dvy = -C_f * vxs / D_f
+    dFf_dr = -C_f * l_f * vxs / D_f
+    dFr_dvx = C_r * num_r / D_r if on else 0.0
+    dFr_dvy = -C_r * vxs / D_r
+    dFr_dr = C_r * l_r * vxs / D_r
+    c, s = math.cos(psi), math.sin(psi)
+    cd, sd = math.cos(delta), math.sin(delta)
+    A_j[:] = 0.0
+    for i in range(6):
+        A_j[i, i] = 1.0
+    A_j[0, 2] = h * (-vx * s - vy * c)
+    A_j[0, 3] = h * c
+    A_j[0, 4] = h * -s
+    A_j[1, 2] = h * (vx * c - vy * s)
+    A_j[1, 3] = h * s
+    A_j[1, 4] = h * c
+    A_j[2, 5] = h * 1.0
+    A_j[3, 4] = h * r
+    A_j[3, 5] = h * vy
+    A_j[4, 3] = h * ((cd * dFf_dvx + dFr_dvx) / m - r)
+    A_j[4, 4] = 1.0 + h * ((cd * dFf_dvy + dFr_dvy) / m)
+    A_j[4, 5] = h * ((cd * dFf_dr + dFr_dr) / m - vx)
+    A_j[5, 3] = h * ((l_f * cd * dFf_dvx - l_r * dFr_dvx) / I_z)
+    A_j[5, 4] = h * ((l_f * cd * dFf_dvy - l_r * dFr_dvy) / I_z)
+    A_j[5, 5] = 1.0 + h * ((l_f * cd * dFf_dr - l_r * dFr_dr) / I_z)
+    G = C_f * cd - sd * F_yf
+    Bc[:] = 0.0
+    Bc[3, 0] = 1.0
+    Bc[4, 1] = G / m
+    Bc[5, 1] = l_f * G / I_z
+
+
+@njit(cache=True, error_model="numpy")
+def st_jacobians(
+    X: FloatArray, U: FloatArray, th: FloatArray, h: float, n: int
+) -> tuple[FloatArray, FloatArray]:
+    """A (H, 6, 6), B (H, 6, 2) of ``n`` Euler substeps of ``h`` at X (H, 6), U (H, 2):
+    ``A_k = Π_j (I + h A_c^j)``, ``B_k = Σ_j (Π_{i>j} (I + h A_c^i)) h B_c^j`` over the
+    intermediate states (``dynamics.jacobians_batch``)."""
+    H = X.shape[0]
+    A = np.empty((H, 6, 6))
+    B = np.empty((H, 6, 2))
+    A_j = np.empty((6, 6))
+    Bc = np.empty((6, 2))
+    Ak = np.empty((6, 6))
+    Bk = np.empty((6, 2))
+    x = np.empty(6)
+    for k in range(H):
+        x[:] = X[k]
+        a_x, delta = U[k, 0], U[k, 1]
+        for j in range(n):
+            _jacobian_c(x[2], x[3], x[4], x[5], delta, th, h, A_j, Bc)
+            if j == 0:
+                Ak[:] = A_j
+                for i in range(6):
+                    Bk[i, 0] = h * Bc[i, 0]
+                    Bk[i, 1] = h * Bc[i, 1]
+            else:  # A_k ← A_j A_k, B_k ← A_j B_k + h B_c (the old products are in A[k], B[k])
+                A[k] = Ak
+                B[k] = Bk
+                for i in range(6):
+                    for c in range(6):
+                        acc = 0.0
+                        for m in range(6):
+                            acc += A_j[i, m] * A[k, m, c]
+                        Ak[i, c] = acc
+                    for c in range(2):
+                        acc = h * Bc[i, c]
+                        for m in range(6):
+                            acc += A_j[i, m] * B[k, m, c]
+                        Bk[i, c] = acc
+            if j + 1 < n:
+                _euler(x, a_x, delta, th, h, 1)
+        A[k] = Ak
+        B[k] = Bk
+    return A, B
+
+
+# ---- objective ---------------------------------------------------------------------------
+@njit(cache=True, error_model="numpy", inline="always")
+def exp_barrier(c: float, q1: float, q2: float, z_max: float) -> tuple[float, float, float]:
+    """(B, ∂B/∂c, ∂²B/∂c²) of ``cilqr.exp_barrier`` for one constraint value."""
+    z = q2 * c
+    e = q1 * math.exp(min(z, z_max))
+    dz = max(z - z_max, 0.0)
+    return e * (1.0 + dz * (1.0 + 0.5 * dz)), q2 * e * (1.0 + dz), q2 * q2 * e
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _limits(env: FloatArray, v: float) -> tuple[float, float, float, float]:
+    """E_t at speed v: (a_x,acc, a_x,dec, a_y, c), linear between the grid speeds and held
+    past its ends (``Envelope.limits``, np.interp)."""
+    V = env.shape[0]
+    if not v > env[0, 0]:  # below the grid (NaN: as np.interp would, NaN out)
+        if v != v:
+            return v, v, v, v
+        return env[0, 1], env[0, 2], env[0, 3], env[0, 4]
+    if v >= env[V - 1, 0]:
+        return env[V - 1, 1], env[V - 1, 2], env[V - 1, 3], env[V - 1, 4]
+    lo, hi = 0, V - 1  # env[lo, 0] < v < env[hi, 0]
+    while hi - lo > 1:
+        mid = (lo + hi) // 2
+        if env[mid, 0] <= v:
+            lo = mid
+        else:
+            hi = mid
+    t = (v - env[lo, 0]) / (env[hi, 0] - env[lo, 0])
+    return (
+        env[lo, 1] + t * (env[hi, 1] - env[lo, 1]),
+        env[lo, 2] + t * (env[hi, 2] - env[lo, 2]),
+        env[lo, 3] + t * (env[hi, 3] - env[lo, 3]),
+        env[lo, 4] + t * (env[hi, 4] - env[lo, 4]),
+    )
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _envelope(
+    vx: float, r: float, a_x: float, o: Objective
+) -> tuple[float, float, float, float, float, float]:
+    """c_lim on (x_k, u_{k−1}) and (∂c/∂a_x, ∂c/∂v_x, ∂c/∂r, ∂²c/∂a_x², ∂²c/∂a_y²)
+    (``cilqr._Objective.envelope_constraint``); c = −1, zeros below v_thr."""
+    if abs(vx) < o.v_thr:
+        return -1.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    acc, dec, ay_max, c_grid = _limits(o.env, vx)
+    ax_max = acc if a_x >= 0.0 else dec
+    a_y = vx * r
+    pe = o.p_env if o.p_env > 0.0 else c_grid
+    if o.p_env == 2.0:
+        sx, sy = a_x / ax_max, a_y / ay_max
+        c = sx * sx + sy * sy - 1.0
+        g_ax = 2.0 * sx / ax_max
+        g_ay = 2.0 * sy / ay_max
+        h_ax = 2.0 / (ax_max * ax_max)
+        h_ay = 2.0 / (ay_max * ay_max)
+    else:
+        sx, sy = abs(a_x) / ax_max, abs(a_y) / ay_max
+        c = sx**pe + sy**pe - 1.0
+        g_ax = pe * sx ** (pe - 1.0) * np.sign(a_x) / ax_max
+        g_ay = pe * sy ** (pe - 1.0) * np.sign(a_y) / ay_max
+        h_ax = pe * (pe - 1.0) * max(sx, 1e-3) ** (pe - 2.0) / (ax_max * ax_max)
+        h_ay = pe * (pe - 1.0) * max(sy, 1e-3) ** (pe - 2.0) / (ay_max * ay_max)
+    return c, g_ax, g_ay * r, g_ay * vx, h_ax, h_ay
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True, error_model="numpy")
+def cost(X: FloatArray, U: FloatArray, o: Objective) -> float:
+    """J (eq. supp_control_cost_decomp) of X (H+1, 6), U (H, 2)."""
+    H = U.shape[0]
+    z = o.z_max
+    J = 0.0
+    up0, up1 = o.u_prev[0], o.u_prev[1]
+    for k in range(H):
+        x = X[k + 1]
+        xr = o.x_ref[k]
+        e0, e1 = x[0] - xr[0], x[1] - xr[1]
+        W = o.W[k]
+        J += e0 * (W[0, 0] * e0 + W[0, 1] * e1) + e1 * (W[1, 0] * e0 + W[1, 1] * e1)
+        e2 = _wrap(x[2] - xr[2])
+        J += o.w[k, 2] * e2 * e2
+        for i in range(3, 6):
+            e = x[i] - xr[i]
+            J += o.w[k, i] * e * e
+        u0, u1 = U[k, 0], U[k, 1]
+        r0, r1 = u0 - o.u_ref[k, 0], u1 - o.u_ref[k, 1]
+        d0, d1 = u0 - up0, u1 - up1
+        J += o.R[0] * r0 * r0 + o.R[1] * r1 * r1 + o.P[0] * d0 * d0 + o.P[1] * d1 * d1
+        up0, up1 = u0, u1
+        if o.barriers:
+            for j in range(3):  # v_x, v_y, r bounds
+                v = x[3 + j]
+                J += exp_barrier(v - o.x_lim[2 * j], o.qx1[2 * j], o.qx2[2 * j], z)[0]
+                J += exp_barrier(-v - o.x_lim[2 * j + 1], o.qx1[2 * j + 1], o.qx2[2 * j + 1], z)[0]
+            d = o.n[k, 0] * (x[0] - xr[0]) + o.n[k, 1] * (x[1] - xr[1])
+            J += exp_barrier(d - o.d_max[k], o.qx1[6], o.qx2[6], z)[0]
+            J += exp_barrier(o.d_min[k] - d, o.qx1[7], o.qx2[7], z)[0]
+            J += exp_barrier(u0 - o.u_lim[0], o.qu1[0], o.qu2[0], z)[0]
+            J += exp_barrier(-u0 - o.u_lim[1], o.qu1[1], o.qu2[1], z)[0]
+            J += exp_barrier(u1 - o.u_lim[2], o.qu1[2], o.qu2[2], z)[0]
+            J += exp_barrier(-u1 - o.u_lim[3], o.qu1[3], o.qu2[3], z)[0]
+            c_env = _envelope(x[3], x[5], u0, o)[0]
+            J += exp_barrier(c_env, o.q1_env, o.q2_env, z)[0]
+    return J
+
+
+@njit(cache=True, error_model="numpy")
+def derivatives(
+    X: FloatArray, U: FloatArray, o: Objective
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray]:
+    """l_x (H+1, 8), l_xx (H+1, 8, 8), l_u (H, 2), l_uu (H, 2, 2), l_ux (H, 2, 8) at X, U
+    (``cilqr.CostDerivatives``)."""
+    H = U.shape[0]
+    z = o.z_max
+    l_x = np.zeros((H + 1, _N))
+    l_xx = np.zeros((H + 1, _N, _N))
+    l_u = np.empty((H, 2))
+    l_uu = np.zeros((H, 2, 2))
+    l_ux = np.zeros((H, 2, _N))
+    up0, up1 = o.u_prev[0], o.u_prev[1]
+    for k in range(H):
+        x = X[k + 1]
+        xr = o.x_ref[k]
+        W = o.W[k]
+        gx, gxx = l_x[k + 1], l_xx[k + 1]
+        # tracking on x_{k+1}
+        e0, e1 = x[0] - xr[0], x[1] - xr[1]
+        gx[0] = 2.0 * (W[0, 0] * e0 + W[0, 1] * e1)
+        gx[1] = 2.0 * (W[1, 0] * e0 + W[1, 1] * e1)
+        gx[2] = 2.0 * o.w[k, 2] * _wrap(x[2] - xr[2])
+        for i in range(3, 6):
+            gx[i] = 2.0 * o.w[k, i] * (x[i] - xr[i])
+        for i in range(2):
+            for j in range(2):
+                gxx[i, j] = 2.0 * W[i, j]
+        for i in range(2, 6):
+            gxx[i, i] = 2.0 * o.w[k, i]
+        # R on u_k − u_ref, P on u_k − u_{k−1} (u_{k−1} = x̃_k[6:8])
+        u0, u1 = U[k, 0], U[k, 1]
+        d0, d1 = u0 - up0, u1 - up1
+        up0, up1 = u0, u1
+        l_u[k, 0] = 2.0 * o.R[0] * (u0 - o.u_ref[k, 0]) + 2.0 * o.P[0] * d0
+        l_u[k, 1] = 2.0 * o.R[1] * (u1 - o.u_ref[k, 1]) + 2.0 * o.P[1] * d1
+        l_x[k, 6] -= 2.0 * o.P[0] * d0
+        l_x[k, 7] -= 2.0 * o.P[1] * d1
+        l_xx[k, 6, 6] += 2.0 * o.P[0]
+        l_xx[k, 7, 7] += 2.0 * o.P[1]
+        l_uu[k, 0, 0] = 2.0 * (o.R[0] + o.P[0])
+        l_uu[k, 1, 1] = 2.0 * (o.R[1] + o.P[1])
+        l_ux[k, 0, 6] = -2.0 * o.P[0]
+        l_ux[k, 1, 7] = -2.0 * o.P[1]
+        if not o.barriers:
+            continue
+        # state boxes on x_{k+1}
+        for j in range(3):
+            v = x[3 + j]
+            _, a1, a2 = exp_barrier(v - o.x_lim[2 * j], o.qx1[2 * j], o.qx2[2 * j], z)
+            _, b1, b2 = exp_barrier(-v - o.x_lim[2 * j + 1], o.qx1[2 * j + 1], o.qx2[2 * j + 1], z)
+            gx[3 + j] += a1 - b1
+            gxx[3 + j, 3 + j] += a2 + b2
+        nx, ny = o.n[k, 0], o.n[k, 1]
+        d = nx * e0 + ny * e1
+        _, a1, a2 = exp_barrier(d - o.d_max[k], o.qx1[6], o.qx2[6], z)
+        _, b1, b2 = exp_barrier(o.d_min[k] - d, o.qx1[7], o.qx2[7], z)
+        gx[0] += (a1 - b1) * nx
+        gx[1] += (a1 - b1) * ny
+        s = a2 + b2
+        gxx[0, 0] += s * nx * nx
+        gxx[0, 1] += s * nx * ny
+        gxx[1, 0] += s * ny * nx
+        gxx[1, 1] += s * ny * ny
+        # input boxes on u_k
+        _, a1, a2 = exp_barrier(u0 - o.u_lim[0], o.qu1[0], o.qu2[0], z)
+        _, b1, b2 = exp_barrier(-u0 - o.u_lim[1], o.qu1[1], o.qu2[1], z)
+        l_u[k, 0] += a1 - b1
+        l_uu[k, 0, 0] += a2 + b2
+        _, a1, a2 = exp_barrier(u1 - o.u_lim[2], o.qu1[2], o.qu2[2], z)
+        _, b1, b2 = exp_barrier(-u1 - o.u_lim[3], o.qu1[3], o.qu2[3], z)
+        l_u[k, 1] += a1 - b1
+        l_uu[k, 1, 1] += a2 + b2
+        # envelope on x̃_{k+1} = [x_{k+1}, u_k] over (v_x, r, a_x) = x̃[3, 5, 6]
+        vx, r = x[3], x[5]
+        c, c_ax, c_vx, c_r, h_ax, h_ay = _envelope(vx, r, u0, o)
+        _, s1, s2 = exp_barrier(c, o.q1_env, o.q2_env, z)
+        g = (c_vx, c_r, c_ax)
+        idx = (3, 5, 6)
+        for i in range(3):
+            gx[idx[i]] += s1 * g[i]
+            for j in range(3):
+                gxx[idx[i], idx[j]] += s2 * g[i] * g[j]
+        if o.composite:  # PSD part of q2 B ∇²c: h_ay ∇a_y ∇a_yᵀ, ∇a_y = (r, v_x); h_ax
+            wa = (r, vx)
+            for i in range(2):
+                for j in range(2):
+                    gxx[idx[i], idx[j]] += s1 * h_ay * (wa[i] * wa[j])
+            gxx[6, 6] += s1 * h_ax
+    return l_x, l_xx, l_u, l_uu, l_ux
+
+
+# ---- backward pass and line-search rollout -----------------------------------------------
+@njit(cache=True, error_model="numpy")
+def backward(
+    A: FloatArray,
+    B: FloatArray,
+    l_x: FloatArray,
+    l_xx: FloatArray,
+    l_u: FloatArray,
+    l_uu: FloatArray,
+    l_ux: FloatArray,
+    lam: float,
+) -> tuple[bool, FloatArray, FloatArray, float, float]:
+    """The backward pass of S6.6 on x̃ = [x, u_{k−1}] (``cilqr._backward_numpy``).
+
+    With z = [x̃, u] (10,) and F_k = [Ã_k, B̃_k] (8, 10), Ã_k = [[A_k, 0], [0, 0]],
+    B̃_k = [[B_k], [I]]: Q_z = l_z + F_kᵀ V_x, Q_zz = l_zz + F_kᵀ V_xx F_k; d, K from
+    (Q_uu + λI)⁻¹ (2 × 2, by hand); V_xx = Tᵀ Q_zz T, V_x = Tᵀ (Q_z + Q_zz[:, u] d), T = [I; K].
+
+    Returns (ok, K (H, 2, 8), d (H, 2), Σ dᵀQ_u, Σ dᵀQ_uu d); ok is False when Q_uu + λI is
+    not positive definite at some k.
+    """
+    H = A.shape[0]
+    NZ = _N + 2
+    K = np.zeros((H, 2, _N))
+    d = np.zeros((H, 2))
+    F = np.zeros((_N, NZ))
+    F[6, 8] = 1.0
+    F[7, 9] = 1.0
+    V_x = l_x[H].copy()
+    V_xx = l_xx[H].copy()
+    M = np.empty((_N, NZ))  # V_xx F
+    Q_zz = np.empty((NZ, NZ))
+    Q_z = np.empty(NZ)
+    dJ1 = dJ2 = 0.0
+    for k in range(H - 1, -1, -1):
+        F[0:6, 0:6] = A[k]
+        F[0:6, 8:10] = B[k]
+        for i in range(_N):
+            for j in range(NZ):
+                acc = 0.0
+                for m in range(_N):
+                    acc += V_xx[i, m] * F[m, j]
+                M[i, j] = acc
+        for i in range(NZ):
+            acc = 0.0
+            for m in range(_N):
+                acc += F[m, i] * V_x[m]
+            Q_z[i] = acc
+            for j in range(NZ):
+                acc = 0.0
+                for m in range(_N):
+                    acc += F[m, i] * M[m, j]
+                Q_zz[i, j] = acc
+        for i in range(_N):
+            Q_z[i] += l_x[k, i]
+            for j in range(_N):
+                Q_zz[i, j] += l_xx[k, i, j]
+        for a in range(2):
+            Q_z[8 + a] += l_u[k, a]
+            for j in range(_N):
+                Q_zz[8 + a, j] += l_ux[k, a, j]
+                Q_zz[j, 8 + a] += l_ux[k, a, j]
+            for b in range(2):
+                Q_zz[8 + a, 8 + b] += l_uu[k, a, b]
+        # (Q_uu + λI)⁻¹ of the symmetrised 2 × 2 block
+        q00, q11 = Q_zz[8, 8], Q_zz[9, 9]
+        q01 = 0.5 * (Q_zz[8, 9] + Q_zz[9, 8])
+        a_, c_ = q00 + lam, q11 + lam
+        det = a_ * c_ - q01 * q01
+        if not (a_ > 0.0 and det > 0.0):
+            return False, K, d, 0.0, 0.0
+        g0, g1 = Q_z[8], Q_z[9]
+        d0 = (q01 * g1 - c_ * g0) / det
+        d1 = (q01 * g0 - a_ * g1) / det
+        dJ1 += d0 * g0 + d1 * g1
+        dJ2 += d0 * d0 * q00 + 2.0 * d0 * d1 * q01 + d1 * d1 * q11
+        i00, i01, i11 = -c_ / det, q01 / det, -a_ / det
+        for j in range(_N):
+            K[k, 0, j] = i00 * Q_zz[8, j] + i01 * Q_zz[9, j]
+            K[k, 1, j] = i01 * Q_zz[8, j] + i11 * Q_zz[9, j]
+        d[k, 0], d[k, 1] = d0, d1
+        # V_x = Tᵀ (Q_z + Q_zz[:, u] d); V_xx = Tᵀ Q_zz T with T = [I; K]
+        for i in range(NZ):
+            Q_z[i] += Q_zz[i, 8] * d0 + Q_zz[i, 9] * d1
+        for i in range(_N):
+            V_x[i] = Q_z[i] + K[k, 0, i] * Q_z[8] + K[k, 1, i] * Q_z[9]
+        for i in range(NZ):  # Q_zz[:, :8] ← Q_zz T (10, 8), in place
+            for j in range(_N):
+                Q_zz[i, j] += Q_zz[i, 8] * K[k, 0, j] + Q_zz[i, 9] * K[k, 1, j]
+        for i in range(_N):
+            for j in range(_N):
+                V_xx[i, j] = Q_zz[i, j] + K[k, 0, i] * Q_zz[8, j] + K[k, 1, i] * Q_zz[9, j]
+    return True, K, d, dJ1, dJ2
+
+
+@njit(cache=True, error_model="numpy")
+def st_forward(
+    X: FloatArray,
+    U: FloatArray,
+    K: FloatArray,
+    d: FloatArray,
+    alpha: float,
+    gamma: float,
+    th: FloatArray,
+    h: float,
+    n: int,
+    o: Objective,
+) -> tuple[FloatArray, FloatArray, float]:
+    """u_k^new = u_k + α d_k + γ K_k (x̃_k^new − x̃_k) (eq. supp_cilqr_update) rolled out on
+    the single-track model; returns X_new (H+1, 6), U_new (H, 2), J⁺ (inf if not finite)."""
+    H = U.shape[0]
+    X_new = np.empty_like(X)
+    U_new = np.empty_like(U)
+    x = X[0].copy()
+    X_new[0] = x
+    du0 = du1 = 0.0  # u_{k−1}^new − u_{k−1}
+    for k in range(H):
+        u0 = U[k, 0] + alpha * d[k, 0] + gamma * (K[k, 0, 6] * du0 + K[k, 0, 7] * du1)
+        u1 = U[k, 1] + alpha * d[k, 1] + gamma * (K[k, 1, 6] * du0 + K[k, 1, 7] * du1)
+        for i in range(6):
+            e = x[i] - X[k, i]
+            u0 += gamma * K[k, 0, i] * e
+            u1 += gamma * K[k, 1, i] * e
+        du0, du1 = u0 - U[k, 0], u1 - U[k, 1]
+        U_new[k, 0], U_new[k, 1] = u0, u1
+        _euler(x, u0, u1, th, h, n)
+        X_new[k + 1] = x
+        if not math.isfinite(x[0] + x[1] + x[2] + x[3] + x[4] + x[5] + u0 + u1):
+            U_new[k + 1 :] = np.nan  # a diverging trial
+            X_new[k + 2 :] = np.nan
+            return X_new, U_new, np.inf
+    J = cost(X_new, U_new, o)
+    return X_new, U_new, J if math.isfinite(J) else np.inf
+
+
+_warm = False
+
+
+def warm_up() -> None:
+    """Compile (or load from numba's cache) every kernel of this file once per process, on a
+    2-step problem with the argument types the solver passes, so that the first solve is not
+    the one that pays for it (~0.4 s from the cache, tens of seconds on a first compile)."""
+    global _warm
+    if _warm:
+        return
+    H = 2
+    z = np.zeros
+    o = Objective(
+        x_ref=z((H, 6)), w=z((H, 6)), W=z((H, 2, 2)), u_ref=z((H, 2)), n=z((H, 2)),
+        d_max=np.ones(H), d_min=-np.ones(H), R=z(2), P=z(2), u_prev=z(2),
+        qx1=z(8), qx2=z(8), x_lim=np.ones(6), qu1=z(4), qu2=z(4), u_lim=np.ones(4),
+        env=np.array([[0.0, 1.0, 1.0, 1.0, 2.0], [1.0, 1.0, 1.0, 1.0, 2.0]]),
+        z_max=5.0, q1_env=1.0, q2_env=1.0, v_thr=2.0, p_env=2.0, composite=True, barriers=True,
+    )  # fmt: skip
+    th = np.ones(6)
+    x0, U = np.zeros(6), np.zeros((H, 2))
+    X = st_rollout(x0, U, th, 0.1, 1)
+    A, B = st_jacobians(X[:-1], U, th, 0.1, 1)
+    cost(X, U, o)
+    l_x, l_xx, l_u, l_uu, l_ux = derivatives(X, U, o)
+    _, K, d, _, _ = backward(A, B, l_x, l_xx, l_u, l_uu, l_ux, 1.0)
+    st_forward(X, U, K, d, 1.0, 1.0, th, 0.1, 1, o)
+    _warm = True
