@@ -78,6 +78,7 @@ __all__ = [
     "DynamicsSettings",
     "EgoDynamicsModel",
     "Episodes",
+    "FusedDynamics",
     "LoadedDynamics",
     "ResidualNet",
     "SingleTrackTorch",
@@ -728,6 +729,7 @@ class DynamicsKernel:
         p.update({k: np.asarray(v, dtype=np.float64) for k, v in constants.items()})
         self._p = p
         self._layers = [(np.ascontiguousarray(W), b) for W, b in layers] if layers else None
+        self._fused: FusedDynamics | None = None
 
     def start(self, x_hist: FloatArray, u_hist: FloatArray) -> Carry:
         """Opaque carry from histories x_{t−h+1..t} (B, h, 6) and u_{t−h..t−1} (B, h, 2) [SI],
@@ -751,6 +753,58 @@ class DynamicsKernel:
     def params(self) -> BackboneParams:
         """θ_dyn of the snapshot."""
         return BackboneParams(**self._values)
+
+    def start_arrays(
+        self, x_hist: FloatArray, u_hist: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """:meth:`start` as arrays: x_t (B, 6), actuator state (B, 2), u_{t−1} (B, 2) and the
+        residual's feature rows (B, h, 7) (zeros (B, 1, 7) without a residual)."""
+        x, a, u_prev, f = self.start(x_hist, u_hist)
+        B = x[0].shape[0]
+        return (
+            np.stack(x, axis=-1),
+            np.stack(a, axis=-1),
+            np.stack(u_prev, axis=-1),
+            np.ascontiguousarray(f) if f is not None else np.zeros((B, 1, 7)),
+        )
+
+    def fused(self) -> FusedDynamics:
+        """The snapshot packed for the compiled closed loop (``_jit.closed_loop``)."""
+        if self._fused is None:
+            from racing.world_model._jit import PRM
+
+            p, s = self._p, self.settings
+            prm = np.array([float(p[k]) if k != "vx_min" else VX_MIN for k in PRM])
+            layers = self._layers or [(np.zeros((3, 1)), np.zeros(3))]
+            self._fused = FusedDynamics(
+                prm=prm,
+                w_delay=np.asarray(p["w"], dtype=np.float64),
+                feat_scale=np.asarray(p["feat_scale"], dtype=np.float64),
+                io_scale=np.asarray(p["io_scale"], dtype=np.float64),
+                bound=np.asarray(p["bound"], dtype=np.float64),
+                wts=tuple(np.ascontiguousarray(W.T, dtype=np.float64) for W, _ in layers),
+                bs=tuple(np.ascontiguousarray(b, dtype=np.float64) for _, b in layers),
+                tire_sat=s.tire == "saturating",
+                act_lag=s.actuator == "lag",
+                use_res=self._layers is not None,
+            )
+        return self._fused
+
+
+@dataclass(frozen=True)
+class FusedDynamics:
+    """A :class:`DynamicsKernel` as the arrays of the compiled closed loop (``_jit``)."""
+
+    prm: FloatArray  # (len(_jit.PRM),) backbone values and per-substep constants
+    w_delay: FloatArray  # (substeps,) [-] share of each substep under the previous command
+    feat_scale: FloatArray  # (7,) residual feature scales
+    io_scale: FloatArray  # (4,) command / actuator scales
+    bound: FloatArray  # (3,) [m/s, m/s, rad/s] |f_res|
+    wts: tuple[FloatArray, ...]  # (in, out) per MLP layer (a dummy one without residual)
+    bs: tuple[FloatArray, ...]  # (out,) per layer
+    tire_sat: bool  # "saturating" tire (else "linear")
+    act_lag: bool  # "lag" actuator (else "none")
+    use_res: bool  # the residual f_res is on
 
 
 def _plant_nominal(

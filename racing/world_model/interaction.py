@@ -290,6 +290,7 @@ def _rollout(
     track_length: float,
     dt: float,
     sectors: int,
+    compiled: bool = False,
 ) -> A:
     """The interaction rollout W^H (eq. supp_wm_rollout), written once for numpy and torch.
 
@@ -300,6 +301,7 @@ def _rollout(
         opponents: (B, J, 4) opponent states at t.
         present: (B, J) bool.
         track_length: L [m].
+        compiled: (numpy) run the recursive transition compiled (``_jit.interaction_steps``).
     Returns (B, J, H+1, 4): the predicted opponent states, index 0 the input state, ``s``
     wrapped to [0, L). Rows of absent opponents are their constant-velocity extrapolation.
     """
@@ -424,6 +426,16 @@ def _rollout(
     ego_r = xp.cat([ds_ego[..., None], ego_future[..., 1:3]], -1).swapaxes(0, 1)
     w_f = p["tr.Wf"]  # (2, D)
     w2, b2 = p["tr.W2"], p["tr.b2"]
+    if compiled and not xp.is_torch:
+        from racing.world_model._jit import interaction_steps
+
+        c = np.ascontiguousarray
+        steps = interaction_steps(
+            c(x), c(c1), table, inv_ds, c(s_cell0), c(ego_r), c(keep[:, 0, :]), c(w1x), w_f,
+            w2, b2, c(m), c(wh), c(cn), c(q_pace), c(e_s), _FOLLOW_EVERY, _LANE_M**2,
+            _FOLLOW_M, 1.0 / _T_H, _S_DV,
+        )  # fmt: skip
+        return _finish(xp, steps.transpose(1, 0, 2), opponents, present, e0, track_length, dt)
     states = [x]
     for k_step in range(horizon):
         g = xp.take_rows(table, x[:, 0] * inv_ds + s_cell0)  # (N, D + 2)
@@ -439,7 +451,17 @@ def _rollout(
             + (g[:, d + 1 : d + 2] * (x[:, 1:2] * x[:, 2:3])) * e_s
         )
         states.append(x)
-    out = xp.stack(states, 1).reshape(n_b, n_j, horizon + 1, 4)  # (B, J, H+1, 4)
+    return _finish(xp, xp.stack(states, 1), opponents, present, e0, track_length, dt)
+
+
+def _finish(
+    xp: _Ops, states: A, opponents: A, present: A, e0: A, track_length: float, dt: float
+) -> A:
+    """(B, J, H+1, 4) from the transition's states (N, H+1, 4): s back to absolute and
+    wrapped, absent opponents at constant velocity."""
+    n_b, n_j = opponents.shape[0], opponents.shape[1]
+    horizon = states.shape[1] - 1
+    out = states.reshape(n_b, n_j, horizon + 1, 4)  # (B, J, H+1, 4)
     s_abs = xp.mod(out[..., :1] + e0[:, None, None, 0:1], track_length)
     out = xp.cat([s_abs, out[..., 1:]], -1)
     cv = _constant_velocity(xp, opponents, horizon, dt, track_length)
@@ -689,8 +711,10 @@ class InteractionKernel:
         dt: float,
         sectors: int,
         track: str,
+        compiled: bool = True,
     ) -> None:
         self.weights = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in weights.items()}
+        self.compiled = compiled  # the transition compiled (``_jit``); False: numpy steps
         self.ctx = np.ascontiguousarray(ctx, dtype=np.float64)  # (G, 2) [v_p, κ]
         self.track_length = float(track_length)  # [m] L of the context's track
         self.dt = float(dt)  # [s] step
@@ -712,7 +736,16 @@ class InteractionKernel:
         _check_inputs(e, o, pr, track_length)
         _check_length(track_length, self.track_length, self.track)
         return _rollout(
-            _NP, self.weights, self._table, e, o, pr, float(track_length), self.dt, self.sectors
+            _NP,
+            self.weights,
+            self._table,
+            e,
+            o,
+            pr,
+            float(track_length),
+            self.dt,
+            self.sectors,
+            self.compiled,
         )
 
 

@@ -20,7 +20,10 @@ have H + 1 rows, row 0 = now), J ≤ 4 opponents. Units SI; frames per docs/conv
 
 The kernels are numpy snapshots of the torch models (``EgoDynamicsModel.kernel()``,
 ``InteractionModel.kernel()``): torch's per-operation cost (~5 µs here) is five times
-numpy's, and a rollout is a few thousand tiny operations.
+numpy's, and a rollout is a few thousand tiny operations. With those kernels the two
+recursive loops (closed-loop tracking through f_dyn + f_res, the interaction transition)
+run compiled (``racing.world_model._jit``, numba), per candidate instead of one numpy
+operation per equation; ``compiled=False`` keeps the numpy loops they are tested against.
 """
 
 from __future__ import annotations
@@ -173,6 +176,8 @@ class WorldModel:
         interaction: the interaction kernel; None: constant velocity.
         settings: request limits and the tracking law.
         lf_lr: CG-to-axle distances (l_f, l_r) [m] for the slip angles of η_tire.
+        compiled: run the closed loop of a ``DynamicsKernel`` compiled (``_jit``); False:
+            the numpy kernel step by step (the reference it is tested against).
     """
 
     def __init__(
@@ -183,12 +188,14 @@ class WorldModel:
         settings: RolloutSettings | None = None,
         *,
         lf_lr: tuple[float, float] = (1.65, 1.35),
+        compiled: bool = True,
     ) -> None:
         self.dynamics = dynamics
         self.track = track
         self.interaction = interaction
         self.settings = settings or RolloutSettings()
         self.l_f, self.l_r = float(lf_lr[0]), float(lf_lr[1])
+        self.compiled = compiled
 
     # ---- validation -------------------------------------------------------------------------
     def check_request(self, candidates: npt.ArrayLike, dt: float) -> FloatArray:
@@ -253,27 +260,12 @@ class WorldModel:
         tx, ty = target.x, target.y  # (K, n)
 
         # closed-loop tracking through the learned dynamics
-        xh = np.broadcast_to(w.x_hist, (K, *w.x_hist.shape)).copy()
-        uh = np.broadcast_to(w.u_hist, (K, *w.u_hist.shape)).copy()
-        carry = dyn.start(xh, uh)
-        xs = np.empty((K, n_steps + 1, 6))
-        us = np.empty((K, n_steps, 2))
-        xs[:, 0] = x0
-        x = xs[:, 0]
-        Lw2, K_us, ld2_min = 2.0 * st.wheelbase, st.limits.K, st.preview_min_m**2
         # speed law: feed-forward along the reference plus feedback, precomputed where it can be
         a_ff = np.diff(v_ref, axis=1) / dt_m + st.k_v * v_ref[:, :-1]  # (K, n)
-        for j in range(n_steps):
-            vx = x[:, 3]
-            dx, dy = tx[:, j] - x[:, 0], ty[:, j] - x[:, 1]
-            yb = np.cos(x[:, 2]) * dy - np.sin(x[:, 2]) * dx
-            # arc through the preview point, with the steady-state understeer K v² (S3.2)
-            tan_d = Lw2 * yb / np.maximum(dx * dx + dy * dy, ld2_min) * (1.0 + K_us * vx * vx)
-            u = us[:, j]
-            u[:, 1] = np.minimum(np.maximum(np.arctan(tan_d), -st.delta_max), st.delta_max)
-            u[:, 0] = np.minimum(np.maximum(a_ff[:, j] - st.k_v * vx, st.a_x_min), st.a_x_max)
-            carry, x = dyn.step(carry, u)
-            xs[:, j + 1] = x
+        if self.compiled and hasattr(dyn, "fused"):  # a DynamicsKernel
+            xs, us = self._closed_loop_compiled(dyn, w, tx, ty, a_ff)
+        else:
+            xs, us = self._closed_loop(w, tx, ty, a_ff)
 
         # down to the candidate steps
         ego = xs[:, ::n_sub]  # (K, H+1, 6)
@@ -334,6 +326,79 @@ class WorldModel:
             eta_control=e_ctrl,
             eta_stability=e_stab,
             compute_ms=(time.perf_counter() - t0) * 1e3,
+        )
+
+    def _law(self) -> tuple[float, float, float, float, float, float, float]:
+        """The tracking law's constants (``_jit.LAW``)."""
+        st = self.settings
+        return (
+            2.0 * st.wheelbase,
+            st.limits.K,
+            st.preview_min_m**2,
+            st.delta_max,
+            st.k_v,
+            st.a_x_min,
+            st.a_x_max,
+        )
+
+    def _closed_loop(
+        self, w: WorldState, tx: FloatArray, ty: FloatArray, a_ff: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """Tracking law + ``dynamics.step`` per model step, batched over the K candidates:
+        states xs (K, n+1, 6) and inputs us (K, n, 2) for preview points tx, ty (K, n) and
+        speed feed-forward a_ff (K, n)."""
+        K, n_steps = tx.shape
+        Lw2, K_us, ld2_min, delta_max, k_v, a_x_min, a_x_max = self._law()
+        xh = np.broadcast_to(w.x_hist, (K, *w.x_hist.shape)).copy()
+        uh = np.broadcast_to(w.u_hist, (K, *w.u_hist.shape)).copy()
+        carry = self.dynamics.start(xh, uh)
+        xs = np.empty((K, n_steps + 1, 6))
+        us = np.empty((K, n_steps, 2))
+        xs[:, 0] = np.asarray(w.x, dtype=np.float64)
+        x = xs[:, 0]
+        for j in range(n_steps):
+            vx = x[:, 3]
+            dx, dy = tx[:, j] - x[:, 0], ty[:, j] - x[:, 1]
+            yb = np.cos(x[:, 2]) * dy - np.sin(x[:, 2]) * dx
+            # arc through the preview point, with the steady-state understeer K v² (S3.2)
+            tan_d = Lw2 * yb / np.maximum(dx * dx + dy * dy, ld2_min) * (1.0 + K_us * vx * vx)
+            u = us[:, j]
+            u[:, 1] = np.minimum(np.maximum(np.arctan(tan_d), -delta_max), delta_max)
+            u[:, 0] = np.minimum(np.maximum(a_ff[:, j] - k_v * vx, a_x_min), a_x_max)
+            carry, x = self.dynamics.step(carry, u)
+            xs[:, j + 1] = x
+        return xs, us
+
+    def _closed_loop_compiled(
+        self, dyn: Any, w: WorldState, tx: FloatArray, ty: FloatArray, a_ff: FloatArray
+    ) -> tuple[FloatArray, FloatArray]:
+        """:meth:`_closed_loop` for the numpy kernel, in one compiled loop (``_jit``). The
+        history is the same for every candidate: its carry is computed once."""
+        from racing.world_model._jit import closed_loop
+
+        K = tx.shape[0]
+        fd = dyn.fused()
+        x0, a0, up0, f0 = dyn.start_arrays(w.x_hist[None], w.u_hist[None])
+        rep = (K, 1)
+        return closed_loop(
+            np.tile(x0, rep),
+            np.tile(a0, rep),
+            np.tile(up0, rep),
+            np.tile(f0, (K, 1, 1)),
+            np.ascontiguousarray(tx),
+            np.ascontiguousarray(ty),
+            np.ascontiguousarray(a_ff),
+            np.array(self._law()),
+            fd.prm,
+            fd.w_delay,
+            fd.feat_scale,
+            fd.io_scale,
+            fd.bound,
+            fd.wts,
+            fd.bs,
+            fd.tire_sat,
+            fd.act_lag,
+            fd.use_res,
         )
 
     @property

@@ -336,3 +336,26 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
     torch.save({"format": "something else"}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="not an interaction model"):
         load(tmp_path / "other.pt")
+
+
+def test_compiled_transition_equals_numpy() -> None:
+    """The compiled recursive transition (``_jit``) is the numpy one to round-off, absent
+    opponents, car following and a NaN input included."""
+    k = _perturbed().kernel()
+    for j, seed in ((1, 3), (4, 4)):
+        ego, opp, present = _scene(b=6, j=j, seed=seed)
+        opp[0, :, 0] = ego[0, 0, 0] + 10.0 * np.arange(1, j + 1)  # a queue ahead of the ego
+        opp[0, :, 1] = ego[0, 0, 1]
+        k.compiled = True
+        a = k.rollout(ego, opp, present, L)
+        k.compiled = False
+        b = k.rollout(ego, opp, present, L)
+        np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-9)
+    opp[1, 0, 2] = np.nan
+    k.compiled = True
+    a = k.rollout(ego, opp, present, L)
+    k.compiled = False
+    with np.errstate(invalid="ignore"):
+        b = k.rollout(ego, opp, present, L)
+    assert np.array_equal(np.isnan(a), np.isnan(b))
+    np.testing.assert_allclose(a[2:], b[2:], rtol=0.0, atol=1e-9)

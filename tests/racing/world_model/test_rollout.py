@@ -136,3 +136,42 @@ def test_bad_requests_say_what_is_wrong(
     wm = WorldModel(PhysicsStepper(), TRACK)
     with pytest.raises(error, match=match):
         wm.rollout(_state_on_line(S0, 40.0), candidates, ENV, dt=dt)
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [{}, {"tire": "linear", "actuator": "none", "h": 3}, {"use_residual": False}],
+)
+def test_compiled_closed_loop_equals_the_kernel_stepped(changes: dict[str, object]) -> None:
+    """With a DynamicsKernel the closed loop runs compiled (``_jit``): the same futures as
+    the kernel's ``step`` batched over the candidates, to round-off."""
+    import dataclasses
+
+    import torch
+
+    from racing.world_model.dynamics import DynamicsSettings, EgoDynamicsModel
+
+    model = EgoDynamicsModel(dataclasses.replace(DynamicsSettings(), **changes))  # type: ignore[arg-type]
+    gen = torch.Generator().manual_seed(3)
+    with torch.no_grad():
+        for q in model.parameters():  # a non-zero residual
+            q.add_(0.05 * torch.randn(q.shape, generator=gen, dtype=q.dtype))
+    kernel = model.kernel()
+    rng = np.random.default_rng(4)
+    h = kernel.h
+    base = _state_on_line(S0, 45.0, 0.5)
+    xh = np.repeat(base.x_hist[-1:], h, axis=0) + rng.normal(0.0, 0.05, (h, 6))
+    uh = np.column_stack([rng.normal(0.0, 2.0, h), rng.normal(0.0, 0.02, h)])
+    w = WorldState(xh, uh, base.ego_frenet, base.opponents, base.ids)
+    t = np.arange(1, 31) * 0.1
+    cands = np.stack(
+        [
+            _candidate(S0, 45.0 + dv * t, dl * np.minimum(t, 1.0))
+            for dv in (-8, 0, 4)
+            for dl in (-3, 2)
+        ]
+    )
+    fast = WorldModel(kernel, TRACK).rollout(w, cands, ENV)
+    ref = WorldModel(kernel, TRACK, compiled=False).rollout(w, cands, ENV)
+    for name in ("ego", "u", "a", "eta_env", "eta_lim"):
+        np.testing.assert_allclose(getattr(fast, name), getattr(ref, name), rtol=0, atol=1e-9)
