@@ -194,6 +194,30 @@ def _proc_ticks(pid: int) -> tuple[int, int] | None:
     return int(fields[1]), int(fields[11]) + int(fields[12])
 
 
+#: threads of Zenoh's runtimes ("rx-0", "tx-1", …): in the launcher they are the embedded
+#: router, which compose runs as a service of its own
+_ZENOH_THREAD = re.compile(r"^(app|acc|tx|rx|net)-\d+$")
+
+
+def _router_ticks(pid: int) -> int:
+    """utime + stime [ticks] of the Zenoh runtime threads of process ``pid``."""
+    total = 0
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return 0
+    for tid in tids:
+        try:
+            raw = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
+        except OSError:
+            continue
+        comm = raw[raw.index("(") + 1 : raw.rindex(")")]
+        if _ZENOH_THREAD.match(comm):
+            fields = raw[raw.rindex(")") + 2 :].split()
+            total += int(fields[11]) + int(fields[12])
+    return total
+
+
 def _cmdline(pid: int) -> str:
     try:
         return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode()
@@ -214,7 +238,10 @@ def service_of(cmdline: str) -> str | None:
 
 
 class ProcessCpu:
-    """CPU time of the launcher's process tree and of the browser, sampled from ``/proc``."""
+    """CPU time of the launcher's process tree and of the browser, sampled from ``/proc``.
+
+    The launcher's own CPU is split in two: its Zenoh runtime threads are the embedded router
+    (a service of its own in compose), the rest is the launcher (supervision, log relay)."""
 
     def __init__(self, root: int) -> None:
         self.root = root
@@ -247,9 +274,17 @@ class ProcessCpu:
 
     def sample(self) -> None:
         for pid, t in self._ours().items():
-            if self.started:
-                self.first.setdefault(pid, self.last.get(pid, 0))
-            self.last[pid] = t
+            if self.name[pid] == "launcher":  # split off the embedded router's threads
+                r = _router_ticks(pid)
+                self.name.setdefault(-pid, "router")
+                self._record(-pid, r)
+                t -= r
+            self._record(pid, t)
+
+    def _record(self, pid: int, t: int) -> None:
+        if self.started:
+            self.first.setdefault(pid, self.last.get(pid, 0))
+        self.last[pid] = t
 
     def start(self) -> None:
         self.sample()

@@ -210,6 +210,28 @@ def load_compose(path: str | Path, env: Mapping[str, str] | None = None) -> Flee
     return Fleet(tuple(_order(specs)), router_endpoint, router_service)
 
 
+WARMUP_NICE = 10  # nice value of a swap's new instance until it becomes active
+
+
+def renice(pid: int, nice: int) -> bool:
+    """Set the nice value of every thread of ``pid``; False where not allowed (raising a
+    priority needs root or CAP_SYS_NICE) or the process is gone. Only root renices: elsewhere
+    a lowered priority could not be raised again."""
+    if os.geteuid() != 0:
+        return False
+    try:
+        tids = [int(t) for t in os.listdir(f"/proc/{pid}/task")]
+    except OSError:
+        return False
+    ok = True
+    for tid in tids:
+        try:
+            os.setpriority(os.PRIO_PROCESS, tid, nice)
+        except OSError:
+            ok = False
+    return ok
+
+
 def local_command(spec: ServiceSpec) -> list[str]:
     """The command as a local process: ``limitrace …`` runs this interpreter's CLI."""
     cmd = list(spec.command)
@@ -491,6 +513,10 @@ class Launcher:
                     slot.stopped, slot.restarts = False, 0
                     self._spawn(slot)
                     started = slot.proc  # the supervisor may reap it and clear slot.proc
+                if started is not None:
+                    # the new instance warms up (imports, JIT) on the CPU the racing fleet
+                    # leaves over; it is back at normal priority before it becomes active
+                    renice(started.pid, WARMUP_NICE)
 
                 def exited() -> str:
                     code = started.poll() if started is not None else -1
@@ -512,6 +538,9 @@ class Launcher:
                     )
                 h = watch.health(instance)
                 version = h.version if h is not None else variant
+
+                if started is not None:
+                    renice(started.pid, 0)
 
                 def terminate_old() -> None:
                     for c in running:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import os
 import signal
 import subprocess
 import sys
@@ -206,3 +207,28 @@ def test_the_operator_token_reaches_the_safety_monitor(repo_root: Path) -> None:
     fleet = load_compose(repo_root / "deploy" / "compose.yaml", env=env)
     spec = next(s for s in fleet.services if s.name == "safety_monitor")
     assert local_environment(spec, fleet, env)["LIMITRACE_TOKEN"] == "tok-123"
+
+
+@pytest.mark.skipif(os.geteuid() != 0, reason="raising a priority again needs root")
+def test_renice_sets_every_thread_of_a_process_and_back() -> None:
+    """A swap's new instance warms up at nice 10 and races at 0 (services.launcher.renice)."""
+    from services.launcher import renice
+
+    code = "import threading as th, time; th.Thread(target=time.sleep, args=(5,)).start()"
+    child = subprocess.Popen([sys.executable, "-c", code])
+    try:
+        time.sleep(0.5)
+
+        def nices() -> set[int]:
+            out = set()
+            for tid in os.listdir(f"/proc/{child.pid}/task"):
+                raw = Path(f"/proc/{child.pid}/task/{tid}/stat").read_text()
+                out.add(int(raw[raw.rindex(")") + 2 :].split()[16]))
+            return out
+
+        assert renice(child.pid, 10) and nices() == {10}
+        assert renice(child.pid, 0) and nices() == {0}
+    finally:
+        child.kill()
+        child.wait()
+    assert not renice(child.pid, 0)  # gone
