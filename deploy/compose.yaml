@@ -15,6 +15,12 @@ x-fleet-env: &fleet-env
   LIMITRACE_TOKEN: ${LIMITRACE_TOKEN:-}
   # 1: start in standby, taken by consumers only once `limitrace swap` makes it active
   LIMITRACE_STANDBY: ${LIMITRACE_STANDBY:-}
+  # one compute thread per process: the fleet's small matrices gain nothing from more, and
+  # idle BLAS/OpenMP threads spinning on two cores starve the other services (docs/realtime.md)
+  OMP_NUM_THREADS: "1"
+  OPENBLAS_NUM_THREADS: "1"
+  MKL_NUM_THREADS: "1"
+  NUMBA_NUM_THREADS: "1"
 
 x-service: &service
   image: limitrace:${LIMITRACE_TAG:-latest}
