@@ -66,6 +66,7 @@ that the prediction stays stable at the dt given; any :class:`DynamicsModel` can
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass, field
@@ -307,6 +308,46 @@ class _EnvelopeTerms:
     r: FloatArray  # [rad/s]
 
 
+@dataclass(frozen=True)
+class _Constants:
+    """The arrays of J that depend on the settings and H only (:func:`_constants`)."""
+
+    w: FloatArray  # (H, 6) diag of Q_k (Q_H = scale Q), 0 on X, Y
+    W_xy: FloatArray  # (H, 2, 2) position block for tracking = "xy"
+    R: FloatArray  # (2,)
+    P: FloatArray  # (2,)
+    qx1: FloatArray  # (8,) state-bound barriers [v_x, v_y, r, road] × [up, low]
+    qx2: FloatArray  # (8,)
+    qu1: FloatArray  # (4,) input-bound barriers [a_x, δ] × [up, low]
+    qu2: FloatArray  # (4,)
+    u_lim: FloatArray  # (4,) c = ±u − lim of the input bounds
+
+
+@functools.lru_cache(maxsize=32)
+def _constants(st: CiLQRSettings, H: int) -> _Constants:
+    """Built once per (settings, H): the solver calls it every cycle with the same pair."""
+    w = np.tile(np.asarray(st.Q, dtype=np.float64), (H, 1))
+    w[-1] *= st.Q_terminal_scale
+    W_xy = np.zeros((H, 2, 2))
+    W_xy[:, 0, 0], W_xy[:, 1, 1] = w[:, 0], w[:, 1]
+    w[:, 0:2] = 0.0
+    qx = [st.barrier_speed, st.barrier_vy, st.barrier_yaw, st.barrier_road]
+    qs = np.repeat(np.asarray(qx, dtype=np.float64), 2, axis=0)  # (8, 2)
+    qu = np.repeat(np.asarray([st.barrier_accel, st.barrier_steer], dtype=np.float64), 2, axis=0)
+    out = _Constants(
+        w=w,
+        W_xy=W_xy,
+        R=np.asarray(st.R, dtype=np.float64),
+        P=np.asarray(st.P, dtype=np.float64),
+        qx1=np.ascontiguousarray(qs[:, 0]),
+        qx2=np.ascontiguousarray(qs[:, 1]),
+        qu1=np.ascontiguousarray(qu[:, 0]),
+        qu2=np.ascontiguousarray(qu[:, 1]),
+        u_lim=np.array([st.a_max, -st.a_min, st.delta_max, st.delta_max]),
+    )
+    return out  # shared between problems: not to be written to
+
+
 class _Objective:
     """J of one :class:`ControlProblem` (per-problem constants precomputed).
 
@@ -323,73 +364,52 @@ class _Objective:
         self.st = st
         H = problem.H
         self.H = H
-        # tracking weights of x_1 … x_H: position block W (H, 2, 2) and diag w (H, 6)
-        w = np.tile(np.asarray(st.Q, dtype=np.float64), (H, 1))
-        w[-1] *= st.Q_terminal_scale
+        c = _constants(st, H)
+        # copies: the kernels are compiled for writable C-contiguous arrays
         road = np.array(problem.road[1:], dtype=np.float64)
         n = np.ascontiguousarray(road[:, 0:2])  # (H, 2) unit left normals
         self.n = n
-        if st.tracking == "path":
-            nx, ny = n[:, 0], n[:, 1]
-            W = np.empty((H, 2, 2))  # q_lat n̂ n̂ᵀ + q_lon t̂ t̂ᵀ with t̂ = (n_y, −n_x)
-            W[:, 0, 0] = st.q_lat * nx * nx + st.q_lon * ny * ny
-            W[:, 0, 1] = W[:, 1, 0] = (st.q_lat - st.q_lon) * nx * ny
-            W[:, 1, 1] = st.q_lat * ny * ny + st.q_lon * nx * nx
-            W[-1] *= st.Q_terminal_scale
-        else:
-            W = np.zeros((H, 2, 2))
-            W[:, 0, 0], W[:, 1, 1] = w[:, 0], w[:, 1]
-        w[:, 0:2] = 0.0
-        self.W = W
-        self.w = w
-        # copies: the kernels are compiled for writable C-contiguous arrays
-        self.x_ref = np.array(problem.x_ref[1:], dtype=np.float64)  # (H, 6)
-        self.u_ref = np.array(problem.u_ref, dtype=np.float64)
-        self.u_prev = np.array(problem.u_prev, dtype=np.float64)
-        self.R = np.asarray(st.R, dtype=np.float64)
-        self.P = np.asarray(st.P, dtype=np.float64)
-        # box constraints on x_1..x_H, columns [v_x up, v_x low, v_y up, v_y low, r up, r low,
-        # road up, road low], and on u_0..u_{H−1}, columns [a_x up, a_x low, δ up, δ low]
-        self.on = st.barriers
-        self.p_ref = self.x_ref[:, 0:2]
         self.d_max = np.ascontiguousarray(road[:, 2])
         self.d_min = np.ascontiguousarray(road[:, 3])
-        qx = [st.barrier_speed, st.barrier_vy, st.barrier_yaw, st.barrier_road]
-        qs = np.repeat(np.asarray(qx, dtype=np.float64), 2, axis=0)  # (8, 2)
-        self.qx1, self.qx2 = np.ascontiguousarray(qs[:, 0]), np.ascontiguousarray(qs[:, 1])
-        qu = np.repeat(
-            np.asarray([st.barrier_accel, st.barrier_steer], dtype=np.float64), 2, axis=0
-        )
-        self.qu1, self.qu2 = np.ascontiguousarray(qu[:, 0]), np.ascontiguousarray(qu[:, 1])
+        self.x_ref = np.array(problem.x_ref[1:], dtype=np.float64)  # (H, 6)
+        self.p_ref = self.x_ref[:, 0:2]
+        self.u_ref = np.array(problem.u_ref, dtype=np.float64)
+        self.u_prev = np.array(problem.u_prev, dtype=np.float64)
+        # tracking weights of x_1 … x_H: position block W (H, 2, 2) and diag w (H, 6)
+        if st.tracking == "path":  # q_lat n̂ n̂ᵀ + q_lon t̂ t̂ᵀ with t̂ = (n_y, −n_x)
+            W = kernels.path_weights(n, float(st.q_lat), float(st.q_lon))
+            W[-1] *= st.Q_terminal_scale
+        else:
+            W = c.W_xy
+        self.W, self.w = W, c.w
+        self.R, self.P = c.R, c.P
+        self.on = st.barriers
+        self.qx1, self.qx2, self.qu1, self.qu2 = c.qx1, c.qx2, c.qu1, c.qu2
         # c = sign · x[idx] − lim for the six speed / v_y / r bounds and the four input bounds
-        self._box_idx = np.array([3, 3, 4, 4, 5, 5])
-        self._box_sign = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
         self._box_lim = np.array(
             [problem.v_max, -st.v_min, st.vy_max, st.vy_max, st.r_max, st.r_max]
         )
-        self._u_idx = np.array([0, 0, 1, 1])
-        self._u_sign = self._box_sign[:4]
-        self._u_lim = np.array([st.a_max, -st.a_min, st.delta_max, st.delta_max])
+        self._u_lim = c.u_lim
         self.q_env = st.barrier_envelope
         self.env = problem.envelope
         p_env = st.envelope_exponent
         self.packed = kernels.Objective(
             x_ref=self.x_ref,
-            w=w,
+            w=c.w,
             W=W,
             u_ref=self.u_ref,
             n=n,
             d_max=self.d_max,
             d_min=self.d_min,
-            R=self.R,
-            P=self.P,
+            R=c.R,
+            P=c.P,
             u_prev=self.u_prev,
-            qx1=self.qx1,
-            qx2=self.qx2,
+            qx1=c.qx1,
+            qx2=c.qx2,
             x_lim=self._box_lim,
-            qu1=self.qu1,
-            qu2=self.qu2,
-            u_lim=self._u_lim,
+            qu1=c.qu1,
+            qu2=c.qu2,
+            u_lim=c.u_lim,
             env=envelope_grid(problem.envelope) if env_grid is None else env_grid,
             z_max=float(st.barrier_z_max),
             q1_env=float(self.q_env[0]),
@@ -399,6 +419,13 @@ class _Objective:
             composite=st.envelope_hessian == "composite",
             barriers=bool(st.barriers),
         )
+
+    # box constraints on x_1..x_H, columns [v_x up, v_x low, v_y up, v_y low, r up, r low,
+    # road up, road low], and on u_0..u_{H−1}, columns [a_x up, a_x low, δ up, δ low]
+    _box_idx = np.array([3, 3, 4, 4, 5, 5])
+    _box_sign = np.array([1.0, -1.0, 1.0, -1.0, 1.0, -1.0])
+    _u_idx = np.array([0, 0, 1, 1])
+    _u_sign = _box_sign[:4]
 
     def cost(self, X: FloatArray, U: FloatArray) -> float:
         """J (eq. supp_control_cost_decomp) of X (H+1, 6), U (H, 2) (compiled)."""
@@ -625,7 +652,7 @@ class CiLQR:
         st = self.settings
         H, dt = problem.H, problem.dt
         for name in ("x0", "x_ref", "u_ref", "road", "u_prev"):
-            if not np.all(np.isfinite(getattr(problem, name))):
+            if not kernels.all_finite(_c(getattr(problem, name))):
                 raise ValueError(f"ControlProblem.{name} is not finite")
         model = self.model_for(problem)
         if self._env is None or self._env[0] is not problem.envelope:
@@ -652,7 +679,7 @@ class CiLQR:
             return self._finish(problem, model, obj, U, box_lo, box_hi, 0, False, "diverged", t0)
 
         lam = st.lambda_init
-        alphas = [0.5**i for i in range(st.line_search_steps)]
+        alphas = 0.5 ** np.arange(st.line_search_steps, dtype=np.float64)
         converged, status, iterations = False, "max_iterations", 0
         for _ in range(st.max_iterations):
             iterations += 1
@@ -673,17 +700,12 @@ class CiLQR:
             if -(dJ1 + 0.5 * dJ2) <= st.tolerance * 1e-3 * max(abs(J), 1e-12):
                 converged, status = True, "expected improvement below tolerance"
                 break
-            accepted = False
-            for alpha in alphas:
-                X_new, U_new, J_new = _forward(model, obj, X, U, K, d, alpha, st.gamma, dt)
-                if J_new < J:
-                    accepted = True
-                    break
-            if accepted:
+            i, X_new, U_new, J_new = _line_search(model, obj, X, U, K, d, J, alphas, st.gamma, dt)
+            if i >= 0:
                 rel = (J - J_new) / max(abs(J), 1e-12)
                 X, U, J = X_new, U_new, J_new
                 lam = max(lam * st.lambda_decay, st.lambda_min)
-                if rel < st.tolerance and alpha == 1.0:  # a short step is no convergence
+                if rel < st.tolerance and i == 0:  # a short step (α < 1) is no convergence
                     converged, status = True, "relative improvement below tolerance"
                     break
             else:
@@ -692,7 +714,7 @@ class CiLQR:
                     status = "no descent (λ > λ_max)"
                     break
         return self._finish(
-            problem, model, obj, U, box_lo, box_hi, iterations, converged, status, t0, X
+            problem, model, obj, U, box_lo, box_hi, iterations, converged, status, t0, (X, J)
         )
 
     def _finish(
@@ -707,14 +729,15 @@ class CiLQR:
         converged: bool,
         status: str,
         t0: float,
-        X: FloatArray | None = None,
+        XJ: tuple[FloatArray, float] | None = None,
     ) -> ControlSolution:
-        """Hard clamp (S6.5), re-roll if it changed anything, store the warm start."""
+        """Hard clamp (S6.5), re-roll if it changed anything, store the warm start; ``XJ`` is
+        the states and J of U if known."""
         U_c = np.clip(U, box_lo, box_hi)
-        if X is None or not np.array_equal(U_c, U):
+        if XJ is None or not np.array_equal(U_c, U):
             X, J = _evaluate(model, obj, _c(problem.x0), U_c, problem.dt)
         else:
-            J = obj.cost(X, U_c)
+            X, J = XJ
         self._warm = (U_c.copy(), problem.dt) if math.isfinite(J) else None
         return ControlSolution(
             u=U_c,
@@ -738,6 +761,10 @@ def _evaluate(
     model: DynamicsModel, obj: _Objective, x0: FloatArray, U: FloatArray, dt: float
 ) -> tuple[FloatArray, float]:
     """X (H+1, 6) rolled out from x0 under U (H, 2) and its J; J = inf for a diverging roll."""
+    if isinstance(model, SingleTrackModel):  # compiled rollout and J
+        n = model.substeps
+        X, J = kernels.st_evaluate(x0, U, model.theta, dt / n, n, obj.packed)
+        return X, float(J)
     with np.errstate(all="ignore"):
         try:
             roll = getattr(model, "rollout", None)
@@ -843,6 +870,36 @@ def _backward_numpy(S: _Stacked, lam: float) -> tuple[FloatArray, FloatArray, fl
         V_xx = Tt @ (Q_zz @ T)
         V_x = Tt @ (Q_z + Q_zz[:, 8:] @ d_k)
     return K, d, float(dJ1), float(dJ2)
+
+
+def _line_search(
+    model: DynamicsModel,
+    obj: _Objective,
+    X: FloatArray,
+    U: FloatArray,
+    K: FloatArray,
+    d: FloatArray,
+    J: float,
+    alphas: FloatArray,
+    gamma: float,
+    dt: float,
+) -> tuple[int, FloatArray, FloatArray, float]:
+    """:func:`_forward` for α = alphas[0], alphas[1], … until J⁺ < J.
+
+    Returns the index of the accepted α (−1 when none was) with its X_new, U_new and J⁺.
+    """
+    if isinstance(model, SingleTrackModel):  # the same loop, compiled
+        n = model.substeps
+        i, X_new, U_new, J_new = kernels.st_line_search(
+            X, U, K, d, J, alphas, gamma, model.theta, dt / n, n, obj.packed
+        )
+        return int(i), X_new, U_new, float(J_new)
+    X_new, U_new, J_new = X, U, math.inf
+    for i, alpha in enumerate(alphas.tolist()):
+        X_new, U_new, J_new = _forward(model, obj, X, U, K, d, alpha, gamma, dt)
+        if J_new < J:
+            return i, X_new, U_new, J_new
+    return -1, X_new, U_new, J_new
 
 
 def _forward(

@@ -37,12 +37,16 @@ __all__ = [
     "THETA",
     "VX_MIN",
     "Objective",
+    "all_finite",
     "backward",
     "cost",
     "derivatives",
     "exp_barrier",
+    "path_weights",
+    "st_evaluate",
     "st_forward",
     "st_jacobians",
+    "st_line_search",
     "st_rollout",
     "warm_up",
 ]
@@ -303,6 +307,19 @@ def _envelope(
 @njit(cache=True, error_model="numpy", inline="always")
 def _wrap(a: float) -> float:
     return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+@njit(cache=True, error_model="numpy")
+def path_weights(n: FloatArray, q_lat: float, q_lon: float) -> FloatArray:
+    """W_k = q_lat n̂_k n̂_kᵀ + q_lon t̂_k t̂_kᵀ (H, 2, 2), t̂ = (n_y, −n_x), from n (H, 2)."""
+    H = n.shape[0]
+    W = np.empty((H, 2, 2))
+    for k in range(H):
+        nx, ny = n[k, 0], n[k, 1]
+        W[k, 0, 0] = q_lat * nx * nx + q_lon * ny * ny
+        W[k, 0, 1] = W[k, 1, 0] = q_lat * nx * ny - q_lon * ny * nx
+        W[k, 1, 1] = q_lat * ny * ny + q_lon * nx * nx
+    return W
 
 
 @njit(cache=True, error_model="numpy")
@@ -573,6 +590,51 @@ def st_forward(
     return X_new, U_new, J if math.isfinite(J) else np.inf
 
 
+@njit(cache=True, error_model="numpy")
+def st_evaluate(
+    x0: FloatArray, U: FloatArray, th: FloatArray, h: float, n: int, o: Objective
+) -> tuple[FloatArray, float]:
+    """X (H+1, 6) of :func:`st_rollout` and its J (inf if not finite)."""
+    X = st_rollout(x0, U, th, h, n)
+    if not np.isfinite(X).all():
+        return X, np.inf
+    J = cost(X, U, o)
+    return X, J if math.isfinite(J) else np.inf
+
+
+@njit(cache=True, error_model="numpy")
+def st_line_search(
+    X: FloatArray,
+    U: FloatArray,
+    K: FloatArray,
+    d: FloatArray,
+    J: float,
+    alphas: FloatArray,
+    gamma: float,
+    th: FloatArray,
+    h: float,
+    n: int,
+    o: Objective,
+) -> tuple[int, FloatArray, FloatArray, float]:
+    """:func:`st_forward` for α = alphas[0], alphas[1], … until J⁺ < J; returns the index of
+    the accepted α (−1: none) and its X_new, U_new, J⁺ (the last trial's when none)."""
+    X_new, U_new, J_new = X, U, np.inf
+    for i in range(alphas.shape[0]):
+        X_new, U_new, J_new = st_forward(X, U, K, d, alphas[i], gamma, th, h, n, o)
+        if J_new < J:
+            return i, X_new, U_new, J_new
+    return -1, X_new, U_new, J_new
+
+
+@njit(cache=True)
+def all_finite(a: FloatArray) -> bool:
+    """No NaN or ±inf in ``a`` (any shape)."""
+    for v in a.flat:  # noqa: SIM110 (a compiled loop, no generator)
+        if not math.isfinite(v):
+            return False
+    return True
+
+
 _warm = False
 
 
@@ -600,4 +662,9 @@ def warm_up() -> None:
     l_x, l_xx, l_u, l_uu, l_ux = derivatives(X, U, o)
     _, K, d, _, _ = backward(A, B, l_x, l_xx, l_u, l_uu, l_ux, 1.0)
     st_forward(X, U, K, d, 1.0, 1.0, th, 0.1, 1, o)
+    st_evaluate(x0, U, th, 0.1, 1, o)
+    st_line_search(X, U, K, d, 1.0, np.ones(2), 1.0, th, 0.1, 1, o)
+    for a in (x0, U, A):
+        all_finite(a)
+    path_weights(U, 1.0, 1.0)
     _warm = True
