@@ -50,6 +50,7 @@ class SpeedSettings:
     lateral_iterations: int = 6  # [-] fixed-point steps of the lateral limit
     feasible_tol: float = 1e-3  # [m/s] floor above the ceiling by more than this: infeasible
     t_cap: float = 1e3  # [s] node time where the car has stopped (beyond any horizon)
+    compiled: bool = True  # [-] steps 2–4 in one compiled loop (planning._jit); False: numpy
 
     def __post_init__(self) -> None:
         for name in ("v_max", "eps_kappa", "eps_ds", "feasible_tol", "t_cap"):
@@ -81,6 +82,9 @@ class _EnvelopeTable:
         dT = np.diff(T, axis=0)  # (V, 4)
         self._T = [np.ascontiguousarray(T[:-1, j]) for j in range(4)]
         self._dT = [np.ascontiguousarray(dT[:, j]) for j in range(4)]
+        self.T = np.ascontiguousarray(T[:-1].T)  # (4, V) for the compiled passes
+        self.dT = np.ascontiguousarray(dT.T)  # (4, V)
+        self.grid = np.array([self.v0, self.dv, self.v_hi])  # (3,)
 
     def _index(self, v: FloatArray) -> tuple[npt.NDArray[np.intp], FloatArray]:
         x = (np.minimum(np.maximum(v, self.v0), self.v_hi) - self.v0) / self.dv
@@ -163,7 +167,34 @@ def replan_speed(
         v_lat = np.minimum(v_lat, np.sqrt(env.a_y(v_lat) / k_lat))
     v = np.minimum(np.clip(cap, 0.0, st.v_max), v_lat)
     v[:, 0] = v0
+    if st.compiled:
+        from racing.planning._jit import speed_passes
 
+        speed_passes(v, np.ascontiguousarray(ds_a), k_seg, env.T, env.dT, env.grid)
+    else:
+        _speed_passes(v, ds_a, k_seg, env)
+    feasible = np.all(v <= v_lat + st.feasible_tol, axis=1)
+
+    # 5. accelerations, utilisation, node times
+    a_x = (v[:, 1:] ** 2 - v[:, :-1] ** 2) / (2.0 * ds_a + st.eps_ds)
+    a_y = v * v * kap
+    eta = envelope.eta(a_x, a_y[:, :-1], v[:, :-1])
+    dt_seg = 2.0 * ds_a / np.maximum(v[:, 1:] + v[:, :-1], 1e-9)
+    t = np.concatenate((np.zeros((K, 1)), np.cumsum(np.minimum(dt_seg, st.t_cap), axis=1)), axis=1)
+    return SpeedPlan(
+        v=v,
+        a_x=a_x,
+        a_y=a_y,
+        v_lateral=v_lat,
+        t=np.minimum(t, st.t_cap),
+        eta_env=eta,
+        feasible=feasible,
+    )
+
+
+def _speed_passes(v: FloatArray, ds_a: FloatArray, k_seg: FloatArray, env: _EnvelopeTable) -> None:
+    """Steps 2–4 of :func:`replan_speed` on v (K, N) in place, batched over the paths."""
+    N = v.shape[1]
     # 2. forward (traction) pass: v_h+1 ≤ √(v_h² + 2 Δs_h a_x^+(v_h+1² κ_seg)), implicit in v_h+1
     for h in range(N - 1):
         vh = v[:, h]
@@ -207,23 +238,6 @@ def replan_speed(
         a_dec = np.minimum(a_dec, env.a_x(a_y, floor, braking=True))  # and at the slower end
         floor = np.sqrt(np.maximum(vh * vh - 2.0 * a_dec * ds_a[:, h], 0.0))
         v[:, h + 1] = np.maximum(v[:, h + 1], floor)
-    feasible = np.all(v <= v_lat + st.feasible_tol, axis=1)
-
-    # 5. accelerations, utilisation, node times
-    a_x = (v[:, 1:] ** 2 - v[:, :-1] ** 2) / (2.0 * ds_a + st.eps_ds)
-    a_y = v * v * kap
-    eta = envelope.eta(a_x, a_y[:, :-1], v[:, :-1])
-    dt_seg = 2.0 * ds_a / np.maximum(v[:, 1:] + v[:, :-1], 1e-9)
-    t = np.concatenate((np.zeros((K, 1)), np.cumsum(np.minimum(dt_seg, st.t_cap), axis=1)), axis=1)
-    return SpeedPlan(
-        v=v,
-        a_x=a_x,
-        a_y=a_y,
-        v_lateral=v_lat,
-        t=np.minimum(t, st.t_cap),
-        eta_env=eta,
-        feasible=feasible,
-    )
 
 
 @dataclass(frozen=True)

@@ -56,3 +56,32 @@ def test_a_corner_caps_the_speed_at_the_lateral_limit() -> None:
     a_y_max = float(ENV.limits(v_end).a_y)
     assert 0.98 * a_y_max <= v_end**2 / 50.0 <= a_y_max * (1.0 + 1e-3)  # approached from below
     assert np.all(plan.v[0] ** 2 / 50.0 <= ENV.limits(plan.v[0]).a_y * (1.0 + 1e-3))
+
+
+def test_compiled_passes_equal_the_numpy_passes() -> None:
+    """The compiled sweeps (``planning._jit``) give the numpy sweeps' plan to round-off, on
+    the candidate paths around the lap, under E0 and a contracted E_t."""
+    from dataclasses import replace
+
+    from racing.planning.candidates import path_geometry
+    from racing.planning.speed import SpeedSettings
+
+    delta = make_delta_planner("geometric")
+    for scale in (1.0, 0.6):
+        env = ENV.scaled(rho_a=scale)
+        for i in np.linspace(0, LINE.N, 12, endpoint=False).astype(int):
+            v0 = float(LINE.v[i]) * (1.1 if i % 2 else 0.8)
+            w = on_line(int(i), v=v0)
+            ref = transition(w, Decision(v_d=90.0, l_d=0.0, on_line=True), TRACK, REF)
+            c = build_candidates(ref, delta, TRACK, env, v0)
+            _, _, ds, _, kappa = path_geometry(TRACK, c.s_nodes, c.l_nodes)
+            v_cap = c.modes.speed_factor[:, None] * ref.v_at(c.s_nodes)[None, :]
+            fast = replan_speed(ds, kappa, v_cap, v0, env)
+            ref_plan = replan_speed(
+                ds, kappa, v_cap, v0, env, replace(SpeedSettings(), compiled=False)
+            )
+            for name in ("v", "a_x", "t", "eta_env"):
+                np.testing.assert_allclose(
+                    getattr(fast, name), getattr(ref_plan, name), rtol=1e-12, atol=1e-9
+                )
+            assert np.array_equal(fast.feasible, ref_plan.feasible)
