@@ -300,12 +300,8 @@ class Eskf:
                 t=t,
                 x=x,
                 cov=self._new_cov(s),
-                omega_m=np.zeros(3)
-                if omega_m is None
-                else np.ascontiguousarray(omega_m, np.float64),
-                a_m=np.array([0.0, 0.0, G])
-                if a_m is None
-                else np.ascontiguousarray(a_m, np.float64),
+                omega_m=np.zeros(3) if omega_m is None else np.array(omega_m, dtype=np.float64),
+                a_m=np.array([0.0, 0.0, G]) if a_m is None else np.array(a_m, dtype=np.float64),
             )
         )
 
@@ -337,8 +333,8 @@ class Eskf:
             t=t,
             x=x,
             cov=cov,
-            omega_m=np.ascontiguousarray(omega_m, np.float64),
-            a_m=np.ascontiguousarray(a_m, np.float64),
+            omega_m=np.array(omega_m, dtype=np.float64),
+            a_m=np.array(a_m, dtype=np.float64),
         )
         self.history.appendleft(node)
         if self._next is not None:
