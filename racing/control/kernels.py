@@ -470,7 +470,8 @@ def backward(
     """The backward pass of S6.6 on x̃ = [x, u_{k−1}] (``cilqr._backward_numpy``).
 
     With z = [x̃, u] (10,) and F_k = [Ã_k, B̃_k] (8, 10), Ã_k = [[A_k, 0], [0, 0]],
-    B̃_k = [[B_k], [I]]: Q_z = l_z + F_kᵀ V_x, Q_zz = l_zz + F_kᵀ V_xx F_k; d, K from
+    B̃_k = [[B_k], [I]]: Q_z = l_z + F_kᵀ V_x, Q_zz = l_zz + F_kᵀ V_xx F_k (by blocks, F_k's
+    zeros skipped); d, K from
     (Q_uu + λI)⁻¹ (2 × 2, by hand); V_xx = Tᵀ Q_zz T, V_x = Tᵀ (Q_z + Q_zz[:, u] d), T = [I; K].
 
     Returns (ok, K (H, 2, 8), d (H, 2), Σ dᵀQ_u, Σ dᵀQ_uu d); ok is False when Q_uu + λI is
@@ -480,34 +481,57 @@ def backward(
     NZ = _N + 2
     K = np.zeros((H, 2, _N))
     d = np.zeros((H, 2))
-    F = np.zeros((_N, NZ))
-    F[6, 8] = 1.0
-    F[7, 9] = 1.0
     V_x = l_x[H].copy()
     V_xx = l_xx[H].copy()
-    M = np.empty((_N, NZ))  # V_xx F
+    M = np.empty((6, _N))  # [V_11 A, V_11 B + V_12] with V_xx = [[V_11, V_12], [V_21, V_22]]
     Q_zz = np.empty((NZ, NZ))
     Q_z = np.empty(NZ)
     dJ1 = dJ2 = 0.0
     for k in range(H - 1, -1, -1):
-        F[0:6, 0:6] = A[k]
-        F[0:6, 8:10] = B[k]
-        for i in range(_N):
-            for j in range(NZ):
+        # F_kᵀ V F_k by blocks over z = [x (6), u_{k−1} (2), u (2)]: the u_{k−1} rows and
+        # columns of F_k are zero, so Q_xx[x, x] = Aᵀ V_11 A, Q_zz[x, u] = Aᵀ (V_11 B + V_12),
+        # Q_zz[u, u] = Bᵀ (V_11 B + V_12) + V_21 B + V_22; Q_z[x] = Aᵀ V_x[:6],
+        # Q_z[u] = Bᵀ V_x[:6] + V_x[6:]
+        Ak, Bk = A[k], B[k]
+        for i in range(6):
+            for j in range(6):
                 acc = 0.0
-                for m in range(_N):
-                    acc += V_xx[i, m] * F[m, j]
+                for m in range(6):
+                    acc += V_xx[i, m] * Ak[m, j]
                 M[i, j] = acc
-        for i in range(NZ):
+            for j in range(2):
+                acc = V_xx[i, 6 + j]
+                for m in range(6):
+                    acc += V_xx[i, m] * Bk[m, j]
+                M[i, 6 + j] = acc
+        Q_zz[:] = 0.0
+        for i in range(6):
             acc = 0.0
-            for m in range(_N):
-                acc += F[m, i] * V_x[m]
+            for m in range(6):
+                acc += Ak[m, i] * V_x[m]
             Q_z[i] = acc
-            for j in range(NZ):
+            for j in range(6):
                 acc = 0.0
-                for m in range(_N):
-                    acc += F[m, i] * M[m, j]
+                for m in range(6):
+                    acc += Ak[m, i] * M[m, j]
                 Q_zz[i, j] = acc
+            for j in range(2):
+                acc = 0.0
+                for m in range(6):
+                    acc += Ak[m, i] * M[m, 6 + j]
+                Q_zz[i, 8 + j] = acc
+                Q_zz[8 + j, i] = acc
+        Q_z[6] = Q_z[7] = 0.0
+        for a in range(2):
+            acc = V_x[6 + a]
+            for m in range(6):
+                acc += Bk[m, a] * V_x[m]
+            Q_z[8 + a] = acc
+            for b in range(2):
+                acc = V_xx[6 + a, 6 + b]
+                for m in range(6):
+                    acc += Bk[m, a] * M[m, 6 + b] + V_xx[6 + a, m] * Bk[m, b]
+                Q_zz[8 + a, 8 + b] = acc
         for i in range(_N):
             Q_z[i] += l_x[k, i]
             for j in range(_N):
