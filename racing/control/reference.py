@@ -11,6 +11,8 @@ at the reference point, shrunk by half the car width and a margin.
 
 from __future__ import annotations
 
+import bisect
+import functools
 import math
 from dataclasses import dataclass
 from typing import Protocol
@@ -138,6 +140,22 @@ class Path:
         """Number of points (a closed path's closing point included)."""
         return int(self.sigma.size)
 
+    @functools.cached_property
+    def _sigma_v(self) -> tuple[list[float], list[float]]:
+        return self.sigma.tolist(), self.v.tolist()
+
+    def speed_at(self, sigma: float) -> float:
+        """v [m/s] at one arc length ``sigma`` [m], in Python floats: np.interp of ``v`` over
+        ``sigma`` (modulo ``length`` when closed, held at the ends when open)."""
+        sg, v = self._sigma_v
+        s = sigma % self.length if self.closed else sigma
+        if not s > sg[0]:
+            return v[0]
+        if s >= sg[-1]:
+            return v[-1]
+        i = bisect.bisect_right(sg, s) - 1
+        return (v[i + 1] - v[i]) / (sg[i + 1] - sg[i]) * (s - sg[i]) + v[i]
+
     def _wrap(self, sigma: FloatArray) -> FloatArray:
         if self.closed:
             return np.mod(sigma, self.length)
@@ -217,14 +235,11 @@ def build_problem(
     st = settings or ReferenceSettings()
     x0 = np.asarray(x0, dtype=np.float64)
     proj = path.project(float(x0[0]), float(x0[1]), float(x0[2]), hint, st.window)
-    sig = np.empty(H + 1)
-    sig[0] = proj.sigma
-    for k in range(H):  # σ_{k+1} = σ_k + v(σ_k) Δt
-        v_k = float(
-            np.interp(sig[k], path.sigma, path.v, period=path.length if path.closed else None)
-        )
-        sig[k + 1] = sig[k] + max(min(v_k, v_max), st.v_floor) * dt
-    ref = path.sample(sig)
+    sig = [proj.sigma]
+    for _ in range(H):  # σ_{k+1} = σ_k + v(σ_k) Δt
+        v_k = path.speed_at(sig[-1])
+        sig.append(sig[-1] + max(min(v_k, v_max), st.v_floor) * dt)
+    ref = path.sample(np.array(sig))
     v_ref = np.minimum(ref["v"], v_max)
     psi_ref = ref["psi"] + 2 * math.pi * round(
         (float(x0[2]) - float(ref["psi"][0])) / (2 * math.pi)
@@ -233,14 +248,10 @@ def build_problem(
         (ref["x"], ref["y"], psi_ref, v_ref, np.zeros(H + 1), v_ref * ref["kappa"])
     )
     u_ref = np.column_stack((ref["a_x"][:-1], np.arctan(wheelbase * ref["kappa"][:-1])))
-    w_left = np.empty(H + 1)
-    w_right = np.empty(H + 1)
-    for k, s in enumerate(ref["s_track"]):
-        tp = track.sample_point(float(s))
-        w_left[k], w_right[k] = tp.w_left, tp.w_right
+    edges = track.edge_distances(ref["s_track"], ref["l_track"])  # w_left − l, w_right + l
     shrink = st.half_width + st.margin
-    d_max = w_left - ref["l_track"] - shrink
-    d_min = -w_right - ref["l_track"] + shrink
+    d_max = edges.left - shrink
+    d_min = shrink - edges.right
     road = np.column_stack(
         (-np.sin(psi_ref), np.cos(psi_ref), np.maximum(d_max, 0.0), np.minimum(d_min, 0.0))
     )

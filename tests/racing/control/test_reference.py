@@ -98,3 +98,21 @@ def test_bad_paths_are_refused() -> None:
         Path.from_points(np.zeros((1, 9)), track_length=100.0)
     with pytest.raises(ValueError, match="finite"):
         Path.from_points(np.full((3, 9), np.nan), track_length=100.0)
+
+
+def test_speed_at_is_np_interp_of_the_path_speed() -> None:
+    """Path.speed_at (the reference's σ recursion, in floats) against np.interp, with the
+    period for a closed path and held ends for an open one."""
+    tr = ring()
+    pts = centerline_points(tr, 30.0)
+    pts[:, 4] = 30.0 + 5.0 * np.sin(3.0 * pts[:, 7] / tr.L * 2 * np.pi)  # a varying speed
+    closed = Path.from_points(pts, track_length=tr.L, closed=True)
+    opened = Path.from_points(pts[:200], track_length=tr.L)
+    rng = np.random.default_rng(0)
+    for path, period in ((closed, closed.length), (opened, None)):
+        sig = np.concatenate(
+            [rng.uniform(-2 * path.length, 3 * path.length, 300), path.sigma, [0.0, path.length]]
+        )
+        ref = np.interp(sig, path.sigma, path.v, period=period)
+        got = np.array([path.speed_at(float(s)) for s in sig])
+        np.testing.assert_allclose(got, ref, rtol=1e-12, atol=1e-9)
