@@ -47,6 +47,21 @@ FIELDS = (
 OUTCOMES = ("success", "collision", "boundary", "instability")
 
 
+def _truth_sensors() -> Any:
+    from racing.sim.sensors import SensorSettings
+
+    off = 1e-9  # [Hz] one sample at the start of an episode, then none
+    return SensorSettings(
+        imu_hz=off,
+        gnss_hz=off,
+        heading_hz=off,
+        lidar_pose_hz=off,
+        wheels_hz=off,
+        optical_hz=off,
+        point_clouds=False,
+    )
+
+
 @dataclass(frozen=True)
 class TrialSettings:
     planner: str = "world_model"
@@ -128,6 +143,7 @@ def truth_relay() -> Any:
 def run_trial(seed: int, st: TrialSettings) -> dict[str, Any]:
     """One scenario ``seed`` with the stack in the loop; returns its CSV row."""
     from racing.control.loop import ControlLoopSettings
+    from racing.sim.simulator import SimSettings, Simulator
     from racing.track import load_track
     from schemas import EpisodeStatus
 
@@ -158,6 +174,10 @@ def run_trial(seed: int, st: TrialSettings) -> dict[str, Any]:
         bus.add(LocalizerNode(LocalizerServiceSettings(), LocalizerSettings()))
         bus.add(PerceptionNode(PerceptionServiceSettings(), PerceptionSettings()))
     else:
+        # the truth relay stands in for localizer and perception: of the sensor suite only
+        # the tire temperatures are read (the world model's ψ(T̄)); the IMU, GNSS, heading,
+        # LiDAR-pose, wheel and optical samples nobody subscribes to are not simulated
+        sim.sim = Simulator(sim.track, SimSettings(sensors=_truth_sensors()))
         bus.add(truth_relay())
     bus.add(WorldModelNode(WorldModelServiceSettings(models=st.models, http_port=0), track=track))
     planner = bus.add(PlannerNode(PlannerServiceSettings(planner=st.planner), track=track))
