@@ -19,11 +19,16 @@ class ControlStatus(StrEnum):
 
 
 class ControlCommand(Message):
-    """u_t of eq. supp_control_input."""
+    """u_t of eq. supp_control_input. ``header.stamp`` is the cycle's time t."""
+
+    SCHEMA_VERSION = (1, 1)
 
     a_x: float  # [m/s²] commanded longitudinal acceleration
     delta: float  # [rad] front steering angle, left positive
     status: ControlStatus = ControlStatus.tracking
+    # [s] stamp of the ego state u_t was computed from (0: none): the simulator's lag of the
+    # whole loop, sensors → localizer → controller → actuators, is its time minus this
+    state_stamp: float = 0.0
 
 
 class ControlDiagnostics(Message):

@@ -130,8 +130,8 @@ class SimBridge(Node):
             self._waiting = False
             self._next_episode = self.now()
             self.log.info("a controller is on the bus: starting")
-        if self.governor is not None:
-            self.governor.lag(self.sim.t - msg.header.stamp)  # [s] simulated
+        if self.governor is not None:  # the whole loop's lag [s, simulated], sensors to here
+            self.governor.lag(self.sim.t - (msg.state_stamp or msg.header.stamp))
         try:
             self.sim.set_command(msg.a_x, msg.delta)
         except ValueError as exc:

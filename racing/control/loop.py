@@ -243,7 +243,9 @@ class ControlLoop:
                 )
                 name = self.controller.name
         self.u_prev = np.array([a_x, delta])
-        cmd = ControlCommand(a_x=a_x, delta=delta, status=status)
+        cmd = ControlCommand(
+            a_x=a_x, delta=delta, status=status, state_stamp=self.ego.t if self.ego else 0.0
+        )
         diag = self._diagnostics(ego, proj, sol, name, status, stale, envelope, t0, delta)
         return cmd, diag
 

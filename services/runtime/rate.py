@@ -1,11 +1,12 @@
 """The simulated clock's rate under ``sim_bridge --rate auto`` (DESIGN §5, "Time").
 
 On a machine too small for the fleet, the simulator slows its clock instead of letting the
-car race blind. The signal is the lag of the control loop in simulated time: a
-``control/command`` stamped t (the state it was computed for) that reaches the simulator
-at simulated time t_arr lags by t_arr − t. A fleet that keeps up answers within a cycle or
-so; a starved one lets the lag grow. The simulator's own lag (physics behind its clock)
-counts the same way.
+car race blind. The signal is the lag of the whole control loop in simulated time: a
+``control/command`` computed from the ego state stamped t (``ControlCommand.state_stamp``)
+that reaches the simulator at simulated time t_arr lags by t_arr − t. That spans sensors →
+localizer → controller → actuators, so a starved localizer counts as much as a starved
+controller. A fleet that keeps up answers within a cycle or so; a starved one lets the lag
+grow. The simulator's own lag (physics behind its clock) counts the same way.
 
 The law is multiplicative decrease, slow increase: every ``period_s`` of wall time, if the
 ``quantile`` of the lags seen exceeds ``lag_high_s`` the rate is multiplied by ``down``; if it

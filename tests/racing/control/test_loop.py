@@ -104,6 +104,7 @@ def test_stale_trajectory_brakes_along_it(track) -> None:  # type: ignore[no-unt
     loop.on_state(ego_at(track, 110.0, 30.0, t=1.1))
     fresh, _ = loop.step(1.1)
     assert fresh.status == ControlStatus.tracking
+    assert fresh.state_stamp == 1.1  # the state u_t came from: the simulator's loop lag
     loop.on_state(ego_at(track, 125.0, 30.0, t=1.7))
     stale, diag = loop.step(1.7)  # the trajectory is 0.7 s old
     assert stale.status == ControlStatus.stale_inputs and stale.a_x < -10.0
@@ -113,6 +114,7 @@ def test_stale_trajectory_brakes_along_it(track) -> None:  # type: ignore[no-unt
 def test_no_input_at_all_is_stale_not_a_crash(track) -> None:  # type: ignore[no-untyped-def]
     cmd, diag = ControlLoop(track, car_envelope()).step(0.0)
     assert cmd.status == ControlStatus.stale_inputs and set(diag.stale) == {"state", "trajectory"}
+    assert cmd.state_stamp == 0.0
 
 
 def test_degradation_keeps_to_the_last_trajectory_until_it_runs_out(track) -> None:  # type: ignore[no-untyped-def]
