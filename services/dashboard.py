@@ -36,6 +36,9 @@ from .tracks import track_from_geometry
 __all__ = ["DashboardNode", "DashboardSettings", "main", "parser"]
 
 
+VIEW_HZ = 20.0  # [Hz, wall] the most samples of a fast stream the dashboard takes
+
+
 @dataclass(frozen=True)
 class DashboardSettings:
     http_host: str = "127.0.0.1"  # page and REST API address
@@ -85,15 +88,16 @@ class DashboardNode(Node):
         self.http: Any = None
         self.scene: Any = None
         st = self.store
-        self.subscribe("state/ego", st.on_ego)
-        self.subscribe("sim/clock", st.on_clock)
+        # a person's view: 20 Hz of the fast streams is plenty (Zenoh drops the rest)
+        self.subscribe("state/ego", st.on_ego, max_hz=VIEW_HZ)
+        self.subscribe("sim/clock", st.on_clock, max_hz=5.0)
         self.subscribe("state/objects", st.on_objects)
-        self.subscribe("sim/ground_truth", st.on_truth)
+        self.subscribe("sim/ground_truth", st.on_truth, max_hz=VIEW_HZ)
         self.subscribe("sim/episode", st.on_episode)
         self.subscribe("plan/candidates", st.on_candidates)
         self.subscribe("plan/trajectory", st.on_trajectory)
         self.subscribe("wm/envelope", st.on_envelope)
-        self.subscribe("control/diagnostics", st.on_diagnostics)
+        self.subscribe("control/diagnostics", st.on_diagnostics, max_hz=VIEW_HZ)
         self.subscribe("safety/mode", st.on_mode)
         self.subscribe("fleet/health/*", st.on_health)  # a Zenoh wildcard: every service
         if settings.lidar and settings.viser_port:

@@ -27,6 +27,10 @@ from .settings import add_settings_args, settings_from_args
 __all__ = ["SafetyMonitorNode", "SafetyServiceSettings", "main", "parser"]
 
 SENSORS = ("imu", "gnss", "gnss_heading", "lidar_pose", "wheels", "optical_speed")
+#: [Hz, wall] the most samples the monitor takes of a fast topic (Zenoh drops the rest before
+#: Python): ≥ 3 per dropout timeout (60 ms), ≥ 15 per velocity window (0.3 s)
+SENSOR_MAX_HZ = {"imu": 50.0, "wheels": 50.0, "optical_speed": 50.0}
+OUTPUT_MAX_HZ = 20.0  # [Hz] liveness of a service's output: ≥ 6 per fleet_timeout_s (0.3 s)
 #: a service is seen alive when it publishes its output (fast) or its health (1 Hz)
 OUTPUTS = {"localizer": "state/ego", "controller": "control/command", "planner": "plan/trajectory"}
 
@@ -63,12 +67,12 @@ class SafetyMonitorNode(Node):
             self.log.warning("no LIMITRACE_TOKEN: operator requests will be refused")
         self.out = self.publisher("safety/mode")
         for name in SENSORS:
-            self.subscribe(f"sensors/{name}", self._sensor(name))
+            self.subscribe(f"sensors/{name}", self._sensor(name), max_hz=SENSOR_MAX_HZ.get(name))
         self.subscribe("state/residuals", self.on_residuals)
         watched = (*safety.fleet_critical, *safety.fleet_degrading)
         for service in watched:
             if service in OUTPUTS:
-                self.subscribe(OUTPUTS[service], self._output(service))
+                self.subscribe(OUTPUTS[service], self._output(service), max_hz=OUTPUT_MAX_HZ)
             self.subscribe(f"fleet/health/{service}", self.on_health)
         self.subscribe("safety/request", self.on_request)
         self.subscribe("sim/episode", self.on_episode)

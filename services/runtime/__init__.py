@@ -5,7 +5,14 @@ from .local import LocalBus, TraceEntry
 from .node import Node, Publisher, Queryable, Subscription, Timer, package_version
 from .rate import RateGovernor, RateGovernorSettings
 from .run import add_fleet_args, run_node, setup_logging
-from .zenoh_bus import ScaledWallClock, SimClock, ZenohBus, ZenohSettings, zenoh_config
+from .zenoh_bus import (
+    ScaledWallClock,
+    SimClock,
+    ZenohBus,
+    ZenohSettings,
+    ingress_limits,
+    zenoh_config,
+)
 
 __all__ = [
     "Bus",
@@ -23,6 +30,7 @@ __all__ = [
     "ZenohBus",
     "ZenohSettings",
     "add_fleet_args",
+    "ingress_limits",
     "package_version",
     "run_node",
     "setup_logging",

@@ -73,6 +73,7 @@ class Subscription:
     key: str
     message: type[Message]
     handler: Callable[[Any], None]
+    max_hz: float | None = None  # [Hz, wall] ZenohBus drops faster samples before Python
 
 
 @dataclass
@@ -182,9 +183,17 @@ class Node:
             self.timer(ANNOUNCE_HZ, self._announce_tick, wall=True)
 
     # ---- declarations --------------------------------------------------------------
-    def subscribe(self, name: str, handler: Callable[[Any], None]) -> Subscription:
-        """Call ``handler(msg)`` for every valid message on topic ``name``."""
-        sub = Subscription(name, key(name, self.car), topic(name).message, handler)
+    def subscribe(
+        self, name: str, handler: Callable[[Any], None], *, max_hz: float | None = None
+    ) -> Subscription:
+        """Call ``handler(msg)`` for every valid message on topic ``name``.
+
+        ``max_hz``: the node needs at most this rate [Hz of wall time]; on Zenoh, faster
+        samples are dropped by the session's downsampling before they reach Python (LocalBus
+        delivers every one: it is the deterministic reference)."""
+        if max_hz is not None and not max_hz > 0:
+            raise ValueError(f"max_hz must be > 0, got {max_hz}")
+        sub = Subscription(name, key(name, self.car), topic(name).message, handler, max_hz)
         self.subscriptions.append(sub)
         return sub
 

@@ -12,7 +12,7 @@ from typing import Literal
 from schemas import DEFAULT_CAR
 
 from .node import Node
-from .zenoh_bus import ZenohBus, ZenohSettings
+from .zenoh_bus import ZenohBus, ZenohSettings, ingress_limits
 
 __all__ = ["add_fleet_args", "run_node", "setup_logging"]
 
@@ -78,7 +78,7 @@ def run_node(
     signal.signal(signal.SIGTERM, on_signal)
     signal.signal(signal.SIGINT, on_signal)
     node.standby = bool(getattr(args, "standby", False))
-    bus = ZenohBus(settings_from_args(args), clock=clock, rate=rate)
+    bus = ZenohBus(settings_from_args(args), clock=clock, rate=rate, max_hz=ingress_limits(node))
     try:
         bus.run(node, stop)
     finally:

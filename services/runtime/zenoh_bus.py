@@ -27,7 +27,14 @@ from schemas.topics import alive_key
 
 from .node import Node, Queryable, Subscription, Timer
 
-__all__ = ["ScaledWallClock", "SimClock", "ZenohBus", "ZenohSettings", "zenoh_config"]
+__all__ = [
+    "ScaledWallClock",
+    "SimClock",
+    "ZenohBus",
+    "ZenohSettings",
+    "ingress_limits",
+    "zenoh_config",
+]
 
 log = logging.getLogger("limitrace.zenoh")
 
@@ -63,8 +70,13 @@ class ZenohSettings:
         return cls(**values)
 
 
-def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
-    """A Zenoh config with multicast scouting off (containers carry no multicast)."""
+def zenoh_config(
+    settings: ZenohSettings, *, max_hz: dict[str, float] | None = None
+) -> zenoh.Config:
+    """A Zenoh config with multicast scouting off (containers carry no multicast).
+
+    ``max_hz``: key expression → the most samples per second this session takes (ingress
+    downsampling, in Zenoh's own threads: a dropped sample never reaches Python)."""
     conf = zenoh.Config()
     conf.insert_json5("mode", json.dumps(settings.mode))
     if settings.connect and settings.mode != "router":
@@ -72,6 +84,12 @@ def zenoh_config(settings: ZenohSettings) -> zenoh.Config:
     if settings.listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    if max_hz:
+        rules = [{"key_expr": k, "freq": hz} for k, hz in sorted(max_hz.items())]
+        conf.insert_json5(
+            "downsampling",
+            json.dumps([{"messages": ["put"], "flows": ["ingress"], "rules": rules}]),
+        )
     return conf
 
 
@@ -158,6 +176,17 @@ class SimClock:
         return 0.0 if dt <= 0 else dt / self._rate
 
 
+def ingress_limits(node: Node) -> dict[str, float]:
+    """Key → max rate [Hz] of a node's rate-capped subscriptions; a key that any subscription
+    wants at full rate is not capped."""
+    out: dict[str, float] = {}
+    full = {s.key for s in node.subscriptions if s.max_hz is None}
+    for s in node.subscriptions:
+        if s.max_hz is not None and s.key not in full:
+            out[s.key] = max(out.get(s.key, 0.0), s.max_hz)
+    return out
+
+
 _DELIVER, _FIRE, _SERVE, _CLOCK = 0, 1, 2, 3
 
 
@@ -169,6 +198,8 @@ class ZenohBus:
         clock: ``"sim"`` to follow ``sim/clock``; ``"wall"`` for a scaled wall clock
             (the simulator's), at ``rate``.
         session: an already open session to reuse (tests, the launcher's router).
+        max_hz: key expression → samples per second the session takes at most
+            (:func:`ingress_limits` of the node it will host).
     """
 
     def __init__(
@@ -178,10 +209,11 @@ class ZenohBus:
         clock: Literal["sim", "wall"] = "sim",
         rate: float = 1.0,
         session: zenoh.Session | None = None,
+        max_hz: dict[str, float] | None = None,
     ) -> None:
         self.settings = settings or ZenohSettings.from_env()
         self._own_session = session is None
-        self.session = session or zenoh.open(zenoh_config(self.settings))
+        self.session = session or zenoh.open(zenoh_config(self.settings, max_hz=max_hz))
         self.clock: ScaledWallClock | SimClock = (
             ScaledWallClock(rate) if clock == "wall" else SimClock()
         )

@@ -154,3 +154,46 @@ def test_sim_clock_extrapolates_at_the_clock_rate_and_never_goes_back() -> None:
     msg.header.stamp = 0.0  # a reset goes back
     clock.update(msg)
     assert clock.now() < 1.0
+
+
+def test_a_rate_capped_subscription_takes_at_most_its_rate(
+    router_endpoint: str, client_session: Any
+) -> None:
+    """``subscribe(..., max_hz=20)``: Zenoh's ingress downsampling drops the faster samples
+    before Python; another topic of the same node still gets every one."""
+    from services.runtime import ingress_limits
+
+    class Two(Node):
+        name = "two"
+        exclusive = False
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.capped: list[float] = []
+            self.full: list[float] = []
+            self.subscribe("sensors/imu", lambda m: self.capped.append(m.t_meas), max_hz=20.0)
+            self.subscribe("sensors/optical_speed", lambda m: self.full.append(m.t_meas))
+
+    node = Two()
+    assert ingress_limits(node) == {key("sensors/imu"): 20.0}
+    bus = ZenohBus(ZenohSettings(connect=(router_endpoint,)), max_hz=ingress_limits(node))
+    stop = threading.Event()
+    th = threading.Thread(target=bus.run, args=(node, stop), daemon=True)
+    th.start()
+    try:
+        wait_for(lambda: alive(client_session, "two"), 10, "the node's liveliness token")
+        time.sleep(0.3)
+        for i in range(200):  # 1 s at 200 Hz on both topics
+            imu = Imu(t_meas=i, acc=np.zeros(3), gyro=np.zeros(3))
+            client_session.put(key("sensors/imu"), encode(imu))
+            optical = OpticalSpeed(t_meas=i, vx=1.0, vy=0.0)
+            client_session.put(key("sensors/optical_speed"), encode(optical))
+            time.sleep(0.005)
+        wait_for(lambda: len(node.full) == 200, 10, "every uncapped sample")
+        assert 5 <= len(node.capped) <= 30  # ~20 Hz over ~1 s of wall time
+    finally:
+        stop.set()
+        th.join(timeout=5)
+        bus.close()
+    with pytest.raises(ValueError, match="max_hz"):
+        Two().subscribe("sensors/gnss", lambda m: None, max_hz=0.0)
