@@ -21,6 +21,9 @@ x-fleet-env: &fleet-env
   OPENBLAS_NUM_THREADS: "1"
   MKL_NUM_THREADS: "1"
   NUMBA_NUM_THREADS: "1"
+  # every Zenoh runtime (rx, tx, accept, net) handed over to one worker thread: half the
+  # thread wake-ups of the default pools, and a wake-up costs ~50 µs here (docs/realtime.md)
+  ZENOH_RUNTIME: "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))"
 
 x-service: &service
   image: limitrace:${LIMITRACE_TAG:-latest}
@@ -47,7 +50,8 @@ services:
   sim_bridge:
     <<: *service
     command: ["limitrace", "run", "sim_bridge", "--rate", "${LIMITRACE_SIM_RATE:-auto}",
-              "--track", "${LIMITRACE_TRACK:-yas_north}", "--wait-for-driver"]
+              "--track", "${LIMITRACE_TRACK:-yas_north}", "--wait-for-driver",
+              "--tick-hz", "100", "--truth-hz", "20"]
     healthcheck:
       test: ["CMD", "limitrace", "health", "sim_bridge"]
       interval: 5s
@@ -89,7 +93,8 @@ services:
     <<: *service
     # tracks the planner's trajectory on the localizer's estimate
     command: ["limitrace", "run", "controller", "--controller", "${LIMITRACE_CONTROLLER:-cilqr}",
-              "--reference", "trajectory", "--state-source", "estimate"]
+              "--reference", "trajectory", "--state-source", "estimate",
+              "--diagnostics-every", "5"]
     depends_on: &controller-deps
       router:
         condition: service_started
@@ -111,7 +116,8 @@ services:
     profiles: ["swap"]
     command: ["limitrace", "run", "controller", "--controller",
               "${LIMITRACE_CONTROLLER_B:-osqp_mpc}",
-              "--reference", "trajectory", "--state-source", "estimate"]
+              "--reference", "trajectory", "--state-source", "estimate",
+              "--diagnostics-every", "5"]
     environment:
       <<: *fleet-env
       LIMITRACE_STANDBY: "1"

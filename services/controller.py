@@ -33,6 +33,7 @@ __all__ = ["ControllerNode", "ControllerSettings", "main", "parser"]
 @dataclass(frozen=True)
 class ControllerSettings:
     rate_hz: float = 50.0  # [Hz] control/command rate (50–100)
+    diagnostics_every: int = 1  # [-] control/diagnostics every N cycles (and at a change)
     reference: Literal["trajectory", "raceline"] = "trajectory"  # what to track
     state_source: Literal["estimate", "ground_truth"] = "estimate"  # state/ego or sim truth
     track_timeout_s: float = 0.5  # [s] wait per sim/track query
@@ -48,6 +49,8 @@ class ControllerSettings:
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 500.0:
             raise ValueError(f"rate_hz must be in [1, 500], got {self.rate_hz}")
+        if self.diagnostics_every < 1:
+            raise ValueError(f"diagnostics_every must be >= 1, got {self.diagnostics_every}")
 
 
 class ControllerNode(Node):
@@ -61,6 +64,8 @@ class ControllerNode(Node):
         self._last_xy: tuple[float, float] | None = None
         self.cmd_out = self.publisher("control/command")
         self.diag_out = self.publisher("control/diagnostics")
+        self._cycle = 0
+        self._last_diag: tuple[str, str, tuple[str, ...]] | None = None
         if settings.state_source == "ground_truth":
             self.subscribe("sim/ground_truth", self.on_truth)
         else:
@@ -145,7 +150,12 @@ class ControllerNode(Node):
         cmd, diag = loop.step(t)
         self.record_loop("solve", diag.solve_ms)
         self.cmd_out.put(cmd, stamp=t)
-        self.diag_out.put(diag, stamp=t)
+        # every N-th cycle's figures, and any cycle whose status or stale inputs changed
+        what = (diag.controller, diag.status.value, tuple(diag.stale))
+        if self._cycle % self.settings.diagnostics_every == 0 or what != self._last_diag:
+            self.diag_out.put(diag, stamp=t)
+        self._cycle += 1
+        self._last_diag = what
 
 
 def parser() -> argparse.ArgumentParser:

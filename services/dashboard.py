@@ -101,7 +101,7 @@ class DashboardNode(Node):
         self.subscribe("safety/mode", st.on_mode)
         self.subscribe("fleet/health/*", st.on_health)  # a Zenoh wildcard: every service
         if settings.lidar and settings.viser_port:
-            self.subscribe("sensors/lidar", st.on_lidar)
+            self.subscribe("sensors/lidar", st.on_lidar, max_hz=5.0)
 
     def _swap(self, service: str, to: str, timeout_s: float) -> SwapReply | None:
         """Ask the launcher for a hot swap (signed with the operator token); None if no

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import math
 import os
 import time
 from collections.abc import Sequence
@@ -37,12 +38,15 @@ OUTPUTS = {"localizer": "state/ego", "controller": "control/command", "planner":
 
 @dataclass(frozen=True)
 class SafetyServiceSettings:
-    rate_hz: float = 50.0  # [Hz] safety/mode rate (S9: the monitor's cycle)
+    rate_hz: float = 50.0  # [Hz] the monitor's cycle (S9); a changed decision goes out at once
+    heartbeat_hz: float = 10.0  # [Hz] an unchanged decision is repeated on safety/mode this often
     expect_planner: bool = False  # the fleet runs a planner: its absence → Degradation
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 500.0:
             raise ValueError(f"rate_hz must be in [1, 500], got {self.rate_hz}")
+        if not 0.0 < self.heartbeat_hz <= self.rate_hz:
+            raise ValueError(f"heartbeat_hz must be in (0, rate_hz], got {self.heartbeat_hz}")
 
 
 class SafetyMonitorNode(Node):
@@ -77,6 +81,8 @@ class SafetyMonitorNode(Node):
         self.subscribe("safety/request", self.on_request)
         self.subscribe("sim/episode", self.on_episode)
         self._episode: int | None = None
+        self._last: tuple[Any, ...] | None = None  # the last decision published
+        self._last_t = -math.inf
         self.timer(settings.rate_hz, self.tick, main=True)
 
     def _sensor(self, name: str) -> Any:
@@ -96,7 +102,7 @@ class SafetyMonitorNode(Node):
         monitor starts again, armed once the stack has caught up with the new world."""
         if self._episode is not None and msg.episode_id != self._episode:
             self.log.info("episode %d: the monitor starts again", msg.episode_id)
-            self.monitor = SafetyMonitor(self.monitor.settings)
+            self.monitor = self.monitor.restarted()
         self._episode = msg.episode_id
 
     def on_residuals(self, msg: Residuals) -> None:
@@ -113,9 +119,12 @@ class SafetyMonitorNode(Node):
         self.monitor.on_request(self.now(), req, check.ok)
 
     def tick(self) -> None:
-        t0 = time.perf_counter()
-        decision = self.monitor.evaluate(self.now())
-        self.out.put(decision.to_message())
+        t0, now = time.perf_counter(), self.now()
+        msg = self.monitor.evaluate(now).to_message()
+        what = (msg.mode, msg.automatic, msg.operator, msg.source, tuple(msg.reasons))
+        if what != self._last or now - self._last_t >= 1.0 / self.settings.heartbeat_hz - 1e-6:
+            self.out.put(msg)
+            self._last, self._last_t = what, now
         self.record_loop("cycle", (time.perf_counter() - t0) * 1e3)
 
 

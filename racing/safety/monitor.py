@@ -196,6 +196,22 @@ class SafetyMonitor:
         )
         self._t = -math.inf
 
+    def restarted(self) -> SafetyMonitor:
+        """A monitor for a new simulated episode (the car teleported to a new grid).
+
+        What the teleport changes starts again: the velocity and residual windows, the
+        estimate's speed and the arbiter, which arms anew (S9.4 start-up). What it does not
+        change is kept: when each sensor and service was last seen alive (a sensor does not
+        go silent because the car moved), the newest residuals' stamp, and a standing
+        operator request (an operator's Emergency stop outlives the episode)."""
+        new = SafetyMonitor(self.settings)
+        new._t_valid = dict(self._t_valid)
+        new._services = dict(self._services)
+        new._t_residuals = self._t_residuals
+        new._request = self._request
+        new.requests_refused = self.requests_refused
+        return new
+
     def _window(self, delta: float, W_s: float, rho: float) -> WindowedExceedance:
         return WindowedExceedance(delta, W_s=W_s, rho=rho, min_samples=self.settings.min_samples)
 

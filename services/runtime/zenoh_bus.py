@@ -6,6 +6,11 @@ single-threaded. Timers read the bus clock: in the fleet that is the
 simulator's ``sim/clock`` (like ROS ``use_sim_time``); the simulator itself runs
 on a scaled wall clock. A timer that falls behind skips the missed ticks rather
 than bursting.
+
+Every thread wake-up costs tens of µs on a small virtual machine, so a sample costs
+exactly one hand-over: Zenoh calls the bus on its receiving thread (``indirect=False``: no
+per-subscription Python thread in between), the bus puts the payload in the queue, and the
+executor, which also fires the timers (no ticker thread), takes it.
 """
 
 from __future__ import annotations
@@ -25,7 +30,7 @@ import zenoh
 from schemas import Clock, DecodeError, decode, key
 from schemas.topics import alive_key
 
-from .node import Node, Queryable, Subscription, Timer
+from .node import Node, Queryable, Subscription
 
 __all__ = [
     "ScaledWallClock",
@@ -187,7 +192,8 @@ def ingress_limits(node: Node) -> dict[str, float]:
     return out
 
 
-_DELIVER, _FIRE, _SERVE, _CLOCK = 0, 1, 2, 3
+_DELIVER, _SERVE, _CLOCK = 0, 2, 3
+MAX_WAIT_S = 0.05  # [s] wall: the executor looks at its timers at least this often
 
 
 class ZenohBus:
@@ -218,11 +224,8 @@ class ZenohBus:
             ScaledWallClock(rate) if clock == "wall" else SimClock()
         )
         self._queue: queue.SimpleQueue[tuple[int, Any, Any]] = queue.SimpleQueue()
-        self._wake = threading.Event()
         self._pubs: dict[str, Any] = {}
         self._declared: list[Any] = []
-        self._pending: set[int] = set()
-        self._pending_lock = threading.Lock()
 
     # ---- Bus protocol -------------------------------------------------------------------
     def now(self) -> float:
@@ -245,7 +248,6 @@ class ZenohBus:
         """Set the rate of a scaled wall clock (``clock="wall"``); False on a sim clock."""
         if isinstance(self.clock, ScaledWallClock):
             self.clock.set_rate(rate)
-            self._wake.set()
             return True
         return False
 
@@ -255,10 +257,14 @@ class ZenohBus:
         node.bind(self)
         if isinstance(self.clock, SimClock):
             self._declared.append(
-                self.session.declare_subscriber(key("sim/clock", node.car), self._on_clock)
+                self.session.declare_subscriber(
+                    key("sim/clock", node.car),
+                    zenoh.handlers.Callback(self._on_clock, indirect=False),
+                )
             )
         for sub in node.subscriptions:
-            self._declared.append(self.session.declare_subscriber(sub.key, self._sample_cb(sub)))
+            cb = zenoh.handlers.Callback(self._sample_cb(sub), indirect=False)
+            self._declared.append(self.session.declare_subscriber(sub.key, cb))
         for q in node.queryables:
             self._declared.append(self.session.declare_queryable(q.key, self._query_cb(q)))
         for pub_key in (p.key for p in node.publishers.values()):
@@ -268,15 +274,11 @@ class ZenohBus:
         )
         node.on_start_role()
         node.on_start()
-        ticker = threading.Thread(target=self._tick_loop, args=(node, stop), daemon=True)
-        ticker.start()
         log.info("%s %s (%s) up", node.name, node.version, node.instance)
         try:
             self._executor(node, stop)
         finally:
             stop.set()
-            self._wake.set()
-            ticker.join(timeout=1.0)
             try:
                 node.on_stop()
             finally:
@@ -305,7 +307,6 @@ class ZenohBus:
             return
         assert isinstance(self.clock, SimClock)
         self.clock.update(msg)
-        self._wake.set()
 
     def _sample_cb(self, sub: Subscription) -> Any:
         put = self._queue.put
@@ -324,20 +325,31 @@ class ZenohBus:
         return cb
 
     def _executor(self, node: Node, stop: threading.Event) -> None:
+        """Serve the queue in order and fire the timers that are due between items."""
         get = self._queue.get
+        wall = ScaledWallClock(1.0)
+        timers = [(t, wall if t.wall else self.clock) for t in node.timers]
+        for t, clk in timers:
+            t.next_due = clk.now() + t.period
         while not stop.is_set() and not node.stop_requested:
+            wait = MAX_WAIT_S
+            for t, clk in timers:
+                now = clk.now()
+                if now >= t.next_due:
+                    node.fire(t)
+                    missed = math.floor((now - t.next_due) / t.period)
+                    t.next_due += (missed + 1) * t.period  # skip missed ticks, no burst
+                elif now < t.next_due - 2.0 * t.period - 1.0:
+                    t.next_due = now + t.period  # the clock went back (a reset)
+                wait = min(wait, clk.wall_delay(t.next_due))
             try:
-                kind, what, data = get(timeout=0.1)
+                kind, what, data = get(timeout=wait) if wait > 0 else get(block=False)
             except queue.Empty:
                 continue
             if kind == _DELIVER:
                 node.deliver(what, data)
             elif kind == _CLOCK:
                 self._update_clock(data)
-            elif kind == _FIRE:
-                with self._pending_lock:
-                    self._pending.discard(id(what))
-                node.fire(what)
             else:
                 self._answer(node, what, data)
 
@@ -354,32 +366,6 @@ class ZenohBus:
             # finalise now: a querier that waits for the end of the replies would otherwise
             # wait until this object is garbage (the executor's next queue item)
             query.drop()
-
-    def _tick_loop(self, node: Node, stop: threading.Event) -> None:
-        wall = ScaledWallClock(1.0)
-        for t in node.timers:
-            t.next_due = (wall.now() if t.wall else self.clock.now()) + t.period
-        while not stop.is_set():
-            wait = 0.05
-            for t in node.timers:
-                clk = wall if t.wall else self.clock
-                now = clk.now()
-                if now >= t.next_due:
-                    self._enqueue_fire(t)
-                    missed = math.floor((now - t.next_due) / t.period)
-                    t.next_due += (missed + 1) * t.period
-                elif now < t.next_due - 2.0 * t.period - 1.0:
-                    t.next_due = now + t.period  # the clock went back (a reset)
-                wait = min(wait, clk.wall_delay(t.next_due))
-            self._wake.wait(max(wait, 0.0))
-            self._wake.clear()
-
-    def _enqueue_fire(self, t: Timer) -> None:
-        with self._pending_lock:
-            if id(t) in self._pending:
-                return  # the executor has not run the last tick yet: skip, do not burst
-            self._pending.add(id(t))
-        self._queue.put((_FIRE, t, None))
 
 
 def _err_text(reply: zenoh.Reply) -> str:

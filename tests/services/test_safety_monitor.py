@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 import pytest
 
 from racing.control.loop import ControlLoopSettings
@@ -91,7 +92,9 @@ def test_starts_in_emergency_stop_then_arms(armed: Fleet) -> None:
     assert first.mode == Mode.emergency_stop and "waiting for sensors" in first.reasons
     assert armed.mode_at(3.0).mode == Mode.normal
     assert armed.first(Mode.normal, 0.0).header.stamp < 1.0
-    assert 145 <= len(armed.modes) <= 151  # 50 Hz
+    # a changed decision at once, an unchanged one at the 10 Hz heartbeat
+    gaps = np.diff([m.header.stamp for m in armed.modes])
+    assert 28 <= len(armed.modes) <= 150 and gaps.max() <= 0.1 + 1e-6
 
 
 def test_imu_dropout_stops_the_car_within_100_ms() -> None:

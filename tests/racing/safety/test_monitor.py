@@ -64,6 +64,21 @@ def test_start_up_arms_once_everything_is_seen_then_races() -> None:
     assert out[-1].reasons == () and out[-1].source == "none"
 
 
+def test_a_new_episode_rearms_at_once_and_keeps_sensors_services_and_the_operator() -> None:
+    """After a teleport the windows and the arbiter start again, but nothing went silent:
+    the restarted monitor arms after arm_hold_s alone, not after every sensor's first
+    sample; an operator's standing request survives."""
+    drive = racing()
+    assert drive.monitor.on_request(drive.t, request(D, drive.t, "n1"), verified=True)
+    drive.monitor = drive.monitor.restarted()
+    out = drive.run(1.0)
+    assert out[0].mode == E and not out[0].armed  # it arms anew
+    assert all("never seen" not in r for d in out for r in d.reasons)
+    armed = next(d for d in out if d.armed)
+    assert armed.t - out[0].t <= drive.monitor.settings.arm_hold_s + 0.03
+    assert out[-1].mode == D and out[-1].source == "operator"  # the request still stands
+
+
 def test_decision_becomes_a_safety_mode_message() -> None:
     d = racing().run(0.02)[-1]
     msg = d.to_message()
