@@ -9,7 +9,8 @@ From the bus (an observer on the router):
 
 * the share of wall time in each safety mode, and the time per reason (``safety/mode``);
   a silence of the monitor longer than ``SILENT_S`` counts as "no mode";
-* entries into Emergency stop whose reasons name a sensor dropout;
+* entries into Emergency stop whose reasons name a sensor dropout, once the monitor is armed
+  (its start-up E-stop at each new episode, "waiting for sensors", is not one);
 * control and plan cycles missed: consecutive ``control/command`` (``plan/trajectory``)
   stamps more than 1.5 periods apart in simulated time, within one episode;
 * the loop timings every node reports in its health (``Health.loops``, every duration since
@@ -73,6 +74,7 @@ __all__ = [
 
 PERIODS = {"control/command": 0.02, "plan/trajectory": 0.1}  # [s] simulated
 SILENT_S = 0.5  # [s] wall: no safety/mode for this long counts as "no mode"
+ARMING = "waiting for sensors"  # the reason of the monitor's start-up E-stop (S9.4)
 #: (service, loop in Health.loops) → the row of the report, with the budget p95 [ms]
 LOOPS = {
     ("controller", "solve"): ("controller solve (CiLQR)", 5.0),
@@ -338,6 +340,7 @@ def analyse(rec: FleetRecord, t0: float, t1: float) -> dict[str, Any]:
             and prev_mode != Mode.emergency_stop
             and w >= t0
             and any(r.startswith("dropout") for r in why)
+            and ARMING not in why  # the start-up E-stop of a (re)started monitor
         ):
             estops_dropout += 1
         prev_mode = mode

@@ -18,14 +18,21 @@ def test_mode_shares_reasons_and_dropout_estops_from_a_known_record() -> None:
     velocity = ("velocity: e_kw 8.1 m/s > 7",)
     rec.modes += [(0.1 * k, Mode.normal, ()) for k in range(40)]
     rec.modes += [(4.0 + 0.1 * k, Mode.emergency_stop, dropout) for k in range(10)]
-    rec.modes += [(6.0 + 0.1 * k, Mode.degradation, velocity) for k in range(41)]
+    rec.modes += [(6.0 + 0.1 * k, Mode.degradation, velocity) for k in range(40)]
+    # a new episode: the monitor arms anew, with the localizer's sensors not yet up
+    rec.modes += [(10.0, Mode.emergency_stop, ("waiting for sensors", "dropout: imu (x)"))]
     out = analyse(rec, 0.0, 10.0)
     assert out["normal_frac"] == pytest.approx(0.4, abs=1e-6)
     assert out["estop_frac"] == pytest.approx(0.14, abs=1e-6)  # 0.9 s + 0.5 s held
     assert out["degradation_frac"] == pytest.approx(0.4, abs=1e-6)
     assert out["nomode_frac"] == pytest.approx(0.06, abs=1e-6)
     assert out["estops_dropout"] == 1
-    assert set(out["reasons_s"]) == {"estop: dropout: imu", "degradation: velocity: e_kw"}
+    assert out["estops_dropout"] == 1  # the arming E-stop at 10 s is not a dropout's
+    assert set(out["reasons_s"]) == {
+        "estop: dropout: imu",
+        "degradation: velocity: e_kw",
+        "estop: waiting for sensors",
+    }
 
 
 def test_missed_cycles_count_gaps_over_one_and_a_half_periods_within_an_episode() -> None:
