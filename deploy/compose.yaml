@@ -58,6 +58,8 @@ services:
       timeout: 4s
       retries: 3
       start_period: 10s
+    x-limitrace:
+      nice: -5   # the control path (sim, localizer, controller, monitor) before the rest
 
   localizer:
     <<: *service
@@ -73,6 +75,8 @@ services:
       timeout: 4s
       retries: 3
       start_period: 10s
+    x-limitrace:
+      nice: -5
 
   perception:
     <<: *service
@@ -108,6 +112,7 @@ services:
       start_period: 20s
     x-limitrace:
       variant_env: LIMITRACE_CONTROLLER   # what `limitrace swap controller --to V` sets
+      nice: -5
 
   # the controller's second slot for a hot swap (README "Hot swap"): starts in standby, takes
   # over when `limitrace swap` switches fleet/active/controller to it
@@ -126,6 +131,7 @@ services:
     x-limitrace:
       slot_of: controller
       variant_env: LIMITRACE_CONTROLLER_B
+      nice: -5
 
   world_model:
     <<: *service
@@ -192,6 +198,8 @@ services:
       timeout: 4s
       retries: 3
       start_period: 10s
+    x-limitrace:
+      nice: -5
 
   dashboard:
     <<: *service
@@ -208,3 +216,5 @@ services:
       timeout: 4s
       retries: 3
       start_period: 10s
+    x-limitrace:
+      nice: 5    # a person's view may lag a frame; the car may not

@@ -70,6 +70,7 @@ class ServiceSpec:
     raw_command: tuple[str, ...] = ()  # before ${VAR} interpolation (a swap re-interpolates)
     slot_of: str = ""  # the swappable service this is the second slot of
     variant_env: str = ""  # the variable in the command that picks the variant
+    nice: int = 0  # CPU priority (x-limitrace: {nice: N}): the control path before the rest
 
     @property
     def swaps(self) -> str:
@@ -122,6 +123,14 @@ def _as_env(raw: Any, where: str, env: Mapping[str, str]) -> dict[str, str]:
     if isinstance(raw, dict):
         return {str(k): _interpolate(str(v), env) for k, v in raw.items()}
     raise ComposeError(f"{where}: environment must be a map or a list")
+
+
+def _as_nice(raw: Any, where: str) -> int:
+    if isinstance(raw, bool) or not isinstance(raw, int) or not -20 <= raw <= 19:
+        raise ComposeError(
+            f"{where}: x-limitrace nice must be an integer in [-20, 19], got {raw!r}"
+        )
+    return raw
 
 
 def _order(specs: dict[str, ServiceSpec]) -> list[ServiceSpec]:
@@ -194,6 +203,7 @@ def load_compose(path: str | Path, env: Mapping[str, str] | None = None) -> Flee
             raw_command=_split_command(body["command"], where),
             slot_of=str(ext.get("slot_of", "")),
             variant_env=str(ext.get("variant_env", "")),
+            nice=_as_nice(ext.get("nice", 0), where),
         )
     known = set(specs) | ({router_service} if router_service else set())
     for s in specs.values():
@@ -370,6 +380,8 @@ class Launcher:
             child.proc = None
             child.next_start = time.monotonic() + self._backoff(child)
             return
+        if spec.nice:
+            renice(child.proc.pid, spec.nice)
         self._emit(child.spec.name, f"started pid {child.proc.pid}: {shlex.join(spec.command)}")
         threading.Thread(target=self._pump, args=(child, child.proc), daemon=True).start()
 
@@ -540,7 +552,7 @@ class Launcher:
                 version = h.version if h is not None else variant
 
                 if started is not None:
-                    renice(started.pid, 0)
+                    renice(started.pid, slot.spec.nice)
 
                 def terminate_old() -> None:
                     for c in running:

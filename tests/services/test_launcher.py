@@ -232,3 +232,14 @@ def test_renice_sets_every_thread_of_a_process_and_back() -> None:
         child.kill()
         child.wait()
     assert not renice(child.pid, 0)  # gone
+
+
+def test_compose_priorities_put_the_control_path_first(repo_root: Path, tmp_path: Path) -> None:
+    fleet = load_compose(repo_root / "deploy" / "compose.yaml", env={"LIMITRACE_TOKEN": "t"})
+    nice = {s.name: s.nice for s in fleet.services}
+    assert nice["controller"] < 0 and nice["sim_bridge"] < 0 and nice["localizer"] < 0
+    assert nice["safety_monitor"] < 0 and nice["dashboard"] > 0 and nice["planner"] == 0
+    bad = tmp_path / "compose.yaml"
+    bad.write_text("services:\n  a:\n    command: [x]\n    x-limitrace: {nice: -40}\n")
+    with pytest.raises(ComposeError, match="nice"):
+        load_compose(bad)
