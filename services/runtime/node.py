@@ -54,7 +54,7 @@ M = TypeVar("M", bound=Message)
 
 HEALTH_HZ = 1.0  # [Hz] health publication rate (DESIGN §5: 1–2 Hz)
 ANNOUNCE_HZ = 2.0  # [Hz] claim / retire checks of the hot swap
-REPEAT_EVERY = 2  # [-] the active instance repeats its fleet/active announcement every N checks
+REPEAT_EVERY = 1  # [-] the active instance repeats its fleet/active announcement every N checks
 CLAIM_AFTER_S = 3.0  # [s] wall time without any active instance before a standby claims
 RETIRE_AFTER_S = 0.5  # [s] a replaced instance keeps running this long, then stops
 
@@ -345,9 +345,15 @@ class Node:
         elif self._retire_at is not None:
             if now >= self._retire_at:
                 self.request_stop()
-        elif self.standby and now - self._own_seen > CLAIM_AFTER_S:
+        elif self.standby and now - self._own_seen > CLAIM_AFTER_S and not self._backlogged():
             self.log.warning("no active %s for %.0f s: claiming", self.name, CLAIM_AFTER_S)
             self._become_active(self._epoch_now())
+
+    def _backlogged(self) -> bool:
+        """Messages wait in this node's queue: an announcement may be among them (a node
+        starved while it starts must not claim on the strength of its own backlog)."""
+        backlog = getattr(self._bus, "backlog", None)
+        return bool(backlog is not None and backlog() > 0)
 
     def fire(self, timer: Timer) -> None:
         timer.fired += 1

@@ -244,6 +244,10 @@ class ZenohBus:
             log.warning("query %s answered with an error: %s", key_expr, _err_text(reply))
         return None
 
+    def backlog(self) -> int:
+        """Items waiting for the executor (samples, clock updates, queries)."""
+        return self._queue.qsize()
+
     def set_rate(self, rate: float) -> bool:
         """Set the rate of a scaled wall clock (``clock="wall"``); False on a sim clock."""
         if isinstance(self.clock, ScaledWallClock):
