@@ -39,7 +39,9 @@ bench: setup
 	$(PY) benchmarks/sim_speed.py
 	$(PY) benchmarks/world_model.py --plots docs/img
 	$(PY) benchmarks/scenarios.py --plots docs/img
-	$(PY) benchmarks/hot_swap.py --sim-rate 0.5 --only sim_bridge,localizer,world_model,planner,controller,safety_monitor
+	$(PY) benchmarks/hot_swap.py
+	$(PY) benchmarks/fleet.py
+	$(PY) benchmarks/fleet.py --browser
 	$(PY) benchmarks/dashboard.py
 	$(PY) benchmarks/dashboard.py --lidar
 
