@@ -29,7 +29,6 @@ import math
 import os
 import re
 import secrets
-import signal
 import subprocess
 import sys
 import tempfile
@@ -58,7 +57,7 @@ from schemas import (
     key,
 )
 
-from .fleet import free_port
+from .fleet import free_port, stop_process
 from .report import format_table, progress_bar, update_doc_section, write_json
 from .runtime import ZenohSettings, zenoh_config
 
@@ -436,12 +435,7 @@ def measure_fleet(
         finally:
             if obs is not None:
                 obs.close()
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+            stop_process(proc)
     assert obs is not None
     with obs.record.lock:
         res = analyse(obs.record, t0, t1)

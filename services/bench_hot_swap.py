@@ -26,7 +26,6 @@ import itertools
 import math
 import os
 import secrets
-import signal
 import subprocess
 import sys
 import tempfile
@@ -40,7 +39,7 @@ import numpy as np
 
 from schemas import ActiveInstance, ControlCommand, DecodeError, Trajectory, decode, key
 
-from .fleet import free_port
+from .fleet import free_port, stop_process
 from .report import format_table, progress_bar, update_doc_section, write_json
 from .runtime import ZenohSettings, zenoh_config
 from .swap import ask_launcher, signed_request
@@ -242,11 +241,7 @@ def main(args: argparse.Namespace) -> int:
     finally:
         if obs is not None:
             obs.close()
-        proc.send_signal(signal.SIGTERM)
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        stop_process(proc)
         log.close()
     stats = analyse(obs.record.events if obs is not None else [], t_measure)
     return _report(args, stats, replies)

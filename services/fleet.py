@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import signal
 import socket
+import subprocess
 import threading
 import time
 from dataclasses import dataclass
@@ -13,7 +15,17 @@ from schemas import DEFAULT_CAR, PREFIX, DecodeError, Health, decode
 
 from .runtime.zenoh_bus import ZenohSettings, zenoh_config
 
-__all__ = ["AliveService", "FleetView", "free_port", "observe_fleet"]
+__all__ = ["AliveService", "FleetView", "free_port", "observe_fleet", "stop_process"]
+
+
+def stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 30.0) -> None:
+    """SIGTERM, then SIGKILL after ``timeout_s``: how a bench ends the fleet it started."""
+    proc.send_signal(signal.SIGTERM)
+    try:
+        proc.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 def free_port() -> int:
