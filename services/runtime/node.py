@@ -53,8 +53,7 @@ __all__ = ["Node", "Publisher", "Queryable", "Subscription", "Timer", "package_v
 M = TypeVar("M", bound=Message)
 
 HEALTH_HZ = 1.0  # [Hz] health publication rate (DESIGN §5: 1–2 Hz)
-ANNOUNCE_HZ = 2.0  # [Hz] claim / retire checks of the hot swap
-REPEAT_EVERY = 1  # [-] the active instance repeats its fleet/active announcement every N checks
+ANNOUNCE_HZ = 2.0  # [Hz] the active instance repeats its fleet/active announcement
 CLAIM_AFTER_S = 3.0  # [s] wall time without any active instance before a standby claims
 RETIRE_AFTER_S = 0.5  # [s] a replaced instance keeps running this long, then stops
 
@@ -178,7 +177,6 @@ class Node:
         self._epoch_now = time.time  # [s] epochs of announcements (LocalBus: its own time)
         self._own_seen = time.monotonic()  # last announcement of any instance of this service
         self._retire_at: float | None = None
-        self._ticks = 0
         self._announce = self.publisher(f"fleet/active/{self.name}")
         self.subscribe("fleet/active/*", self._on_active)
         if self.exclusive:  # only an exclusive service announces, claims or retires
@@ -338,10 +336,8 @@ class Node:
 
     def _announce_tick(self) -> None:
         now = self._wall()
-        self._ticks += 1
         if self.active is not None:
-            if self._ticks % REPEAT_EVERY == 0:  # for consumers that join later (1 Hz)
-                self._announce.put(self.active)
+            self._announce.put(self.active)
         elif self._retire_at is not None:
             if now >= self._retire_at:
                 self.request_stop()

@@ -192,7 +192,7 @@ def ingress_limits(node: Node) -> dict[str, float]:
     return out
 
 
-_DELIVER, _SERVE, _CLOCK = 0, 2, 3
+_DELIVER, _SERVE, _CLOCK = 0, 1, 2
 MAX_WAIT_S = 0.05  # [s] wall: the executor looks at its timers at least this often
 
 
