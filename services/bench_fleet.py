@@ -185,14 +185,24 @@ class Observer:
 _TCK = os.sysconf("SC_CLK_TCK")
 
 
-def _proc_ticks(pid: int) -> tuple[int, int] | None:
-    """(ppid, utime + stime [ticks]) of a process, or None if it is gone."""
+def _stat(path: str) -> tuple[str, int, int] | None:
+    """(comm, ppid, utime + stime [ticks]) from a ``/proc/…/stat`` file; None if it is gone."""
     try:
-        raw = Path(f"/proc/{pid}/stat").read_text()
+        raw = Path(path).read_text()
     except OSError:
         return None
     fields = raw[raw.rindex(")") + 2 :].split()
-    return int(fields[1]), int(fields[11]) + int(fields[12])
+    return (
+        raw[raw.index("(") + 1 : raw.rindex(")")],
+        int(fields[1]),
+        int(fields[11]) + int(fields[12]),
+    )
+
+
+def _proc_ticks(pid: int) -> tuple[int, int] | None:
+    """(ppid, utime + stime [ticks]) of a process, or None if it is gone."""
+    got = _stat(f"/proc/{pid}/stat")
+    return None if got is None else (got[1], got[2])
 
 
 #: threads of Zenoh's runtimes ("rx-0", "tx-1", …): in the launcher they are the embedded
@@ -202,21 +212,12 @@ _ZENOH_THREAD = re.compile(r"^(app|acc|tx|rx|net)-\d+$")
 
 def _router_ticks(pid: int) -> int:
     """utime + stime [ticks] of the Zenoh runtime threads of process ``pid``."""
-    total = 0
     try:
         tids = os.listdir(f"/proc/{pid}/task")
     except OSError:
         return 0
-    for tid in tids:
-        try:
-            raw = Path(f"/proc/{pid}/task/{tid}/stat").read_text()
-        except OSError:
-            continue
-        comm = raw[raw.index("(") + 1 : raw.rindex(")")]
-        if _ZENOH_THREAD.match(comm):
-            fields = raw[raw.rindex(")") + 2 :].split()
-            total += int(fields[11]) + int(fields[12])
-    return total
+    stats = (_stat(f"/proc/{pid}/task/{tid}/stat") for tid in tids)
+    return sum(t for comm, _pp, t in filter(None, stats) if _ZENOH_THREAD.match(comm))
 
 
 def _cmdline(pid: int) -> str:
@@ -249,6 +250,7 @@ class ProcessCpu:
         self.first: dict[int, int] = {}  # pid → ticks when first seen while measuring
         self.last: dict[int, int] = {}
         self.name: dict[int, str] = {}
+        self.foreign: set[int] = set()  # processes seen not to be ours (read their name once)
         self.started = False
 
     def _ours(self) -> dict[int, int]:
@@ -261,6 +263,8 @@ class ProcessCpu:
                     parents[int(entry)], ticks[int(entry)] = got
         keep: dict[int, int] = {}
         for pid, t in ticks.items():
+            if pid in self.foreign:
+                continue
             p, depth = pid, 0
             while p not in (0, 1, self.root) and depth < 32:
                 p, depth = parents.get(p, 0), depth + 1
@@ -268,6 +272,7 @@ class ProcessCpu:
             if pid not in self.name:
                 name = service_of(_cmdline(pid))
                 if name is None or (not in_tree and name != "browser"):
+                    self.foreign.add(pid)
                     continue
                 self.name[pid] = name
             keep[pid] = t
