@@ -31,7 +31,7 @@ SENSORS = ("imu", "gnss", "gnss_heading", "lidar_pose", "wheels", "optical_speed
 #: [Hz, wall] the most samples the monitor takes of a fast topic (Zenoh drops the rest before
 #: Python): ≥ 3 per dropout timeout (60 ms), ≥ 15 per velocity window (0.3 s)
 SENSOR_MAX_HZ = {"imu": 50.0, "wheels": 50.0, "optical_speed": 50.0}
-OUTPUT_MAX_HZ = 20.0  # [Hz] liveness of a service's output: ≥ 6 per fleet_timeout_s (0.3 s)
+
 #: a service is seen alive when it publishes its output (fast) or its health (1 Hz)
 OUTPUTS = {"localizer": "state/ego", "controller": "control/command", "planner": "plan/trajectory"}
 
@@ -76,7 +76,9 @@ class SafetyMonitorNode(Node):
         watched = (*safety.fleet_critical, *safety.fleet_degrading)
         for service in watched:
             if service in OUTPUTS:
-                self.subscribe(OUTPUTS[service], self._output(service), max_hz=OUTPUT_MAX_HZ)
+                # every sample: during a hot swap two instances share the key, and a rate cap
+                # (before the active-instance filter) could pass only the standby's
+                self.subscribe(OUTPUTS[service], self._output(service))
             self.subscribe(f"fleet/health/{service}", self.on_health)
         self.subscribe("safety/request", self.on_request)
         self.subscribe("sim/episode", self.on_episode)

@@ -14,6 +14,26 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
 
 
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Compile the numba kernels (or load them from numba's cache) once, before any test.
+
+    On a fresh clone the first compile takes tens of seconds, and numba's compiler, run
+    inside a test, lets an unclosed-file ResourceWarning surface as an unraisable exception
+    (warnings are errors in this suite). A one-second scenario trial (world model, planner,
+    CiLQR) and the estimation kernels, compiled here with warnings ignored, take that out
+    of the tests."""
+    import gc
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        import racing.estimation  # noqa: F401 - its kernels compile at import
+        from services.bench_scenarios import TrialSettings, run_trial
+
+        run_trial(0, TrialSettings(planner="world_model", max_sim_s=1.0))
+        gc.collect()
+
+
 @pytest.fixture(scope="session")
 def repo_root() -> Path:
     return REPO

@@ -7,10 +7,11 @@ simulator's ``sim/clock`` (like ROS ``use_sim_time``); the simulator itself runs
 on a scaled wall clock. A timer that falls behind skips the missed ticks rather
 than bursting.
 
-Every thread wake-up costs tens of µs on a small virtual machine, so a sample costs
-exactly one hand-over: Zenoh calls the bus on its receiving thread (``indirect=False``: no
-per-subscription Python thread in between), the bus puts the payload in the queue, and the
-executor, which also fires the timers (no ticker thread), takes it.
+Every thread wake-up costs tens of µs on a small virtual machine, so the executor also
+fires the timers (no ticker thread). Samples still reach the queue through zenoh-python's
+own callback thread per subscription: a callback run directly on Zenoh's receiving thread
+(``indirect=False``) can deadlock the session's shutdown, which holds the GIL while it
+waits for that thread.
 """
 
 from __future__ import annotations
@@ -261,14 +262,10 @@ class ZenohBus:
         node.bind(self)
         if isinstance(self.clock, SimClock):
             self._declared.append(
-                self.session.declare_subscriber(
-                    key("sim/clock", node.car),
-                    zenoh.handlers.Callback(self._on_clock, indirect=False),
-                )
+                self.session.declare_subscriber(key("sim/clock", node.car), self._on_clock)
             )
         for sub in node.subscriptions:
-            cb = zenoh.handlers.Callback(self._sample_cb(sub), indirect=False)
-            self._declared.append(self.session.declare_subscriber(sub.key, cb))
+            self._declared.append(self.session.declare_subscriber(sub.key, self._sample_cb(sub)))
         for q in node.queryables:
             self._declared.append(self.session.declare_queryable(q.key, self._query_cb(q)))
         for pub_key in (p.key for p in node.publishers.values()):

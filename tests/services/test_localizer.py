@@ -110,7 +110,7 @@ def test_localizer_and_perception_over_zenoh(router_endpoint: str, client_sessio
     ]
     try:
         wait_for(lambda: alive(client_session, "localizer"), 30, "the localizer's token")
-        wait_for(lambda: len(settled()) > 300, 40, "1.5 s of settled estimates")
+        wait_for(lambda: len(settled()) > 150, 40, "1.5 s of settled estimates (100 Hz)")
         est = settled()[-200:]
         with lock:
             tru = sorted(truths, key=lambda m: m.header.stamp)
