@@ -52,6 +52,7 @@ from schemas import (
     topic,
 )
 
+from .fleet import stop_process
 from .report import format_table, update_doc_section, write_json
 from .runtime import ZenohSettings, zenoh_config
 
@@ -198,10 +199,7 @@ class _Fleet:
             if p.poll() is None:
                 p.send_signal(signal.SIGTERM)
         for p in self.procs.values():
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
+            stop_process(p, timeout_s=10.0)  # a second SIGTERM is harmless; killed, reaped
         for log in self.logs:
             log.close()
         for s in self.subs:
