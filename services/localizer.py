@@ -31,7 +31,7 @@ __all__ = ["LocalizerNode", "LocalizerServiceSettings", "main", "parser"]
 
 @dataclass(frozen=True)
 class LocalizerServiceSettings:
-    ego_hz: float = 100.0  # [Hz] state/ego rate, simulated time (every IMU sample at ≥ 200)
+    ego_hz: float = 100.0  # [Hz] state/ego rate, simulated time (every IMU sample at 100)
     residuals_hz: float = 50.0  # [Hz] state/residuals rate (the safety monitor's rate)
     track_timeout_s: float = 0.5  # [s] wait per sim/track query (Frenet s, l)
     keep_timings: int = 20000  # [-] update times kept for benchmarks

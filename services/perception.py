@@ -26,6 +26,9 @@ from .tracks import query_track
 
 __all__ = ["PerceptionNode", "PerceptionServiceSettings", "main", "parser"]
 
+#: [Hz, wall] the most state/ego samples taken (every second one of the localizer's 100 Hz)
+EGO_MAX_HZ = 60.0
+
 
 @dataclass(frozen=True)
 class PerceptionServiceSettings:
@@ -57,7 +60,8 @@ class PerceptionNode(Node):
         if settings.pose_source == "ground_truth":
             self.subscribe("sim/ground_truth", self.on_truth)
         else:
-            self.subscribe("state/ego", self.on_ego)
+            # interpolated at each scan's instant (pose_at): 50 Hz places it as well as 100
+            self.subscribe("state/ego", self.on_ego, max_hz=EGO_MAX_HZ)
         self.subscribe("sensors/lidar", self.on_lidar)
         self.subscribe("sensors/radar", self.on_radar)
 
@@ -78,11 +82,14 @@ class PerceptionNode(Node):
         self._pose(EgoPose(msg.header.stamp, e.x, e.y, e.psi, e.vx, e.vy, e.r, e.s))
 
     def pose_at(self, t: float) -> EgoPose | None:
-        """The newest pose at or before ``t`` (or the oldest after it), if close enough."""
+        """The pose at ``t``: interpolated between the estimates around it, else the nearest
+        one if close enough (a scan older than the buffer, or newer than the last estimate)."""
         if not self.poses:
             return None
         times = [p.t for p in self.poses]
         i = bisect.bisect_right(times, t + 1e-9) - 1
+        if 0 <= i < len(self.poses) - 1:
+            return EgoPose.between(self.poses[i], self.poses[i + 1], t)
         pose = self.poses[max(i, 0)]
         return pose if abs(pose.t - t) <= self.settings.pose_max_age_s else None
 

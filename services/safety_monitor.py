@@ -29,11 +29,15 @@ __all__ = ["SafetyMonitorNode", "SafetyServiceSettings", "main", "parser"]
 
 SENSORS = ("imu", "gnss", "gnss_heading", "lidar_pose", "wheels", "optical_speed")
 #: [Hz, wall] the most samples the monitor takes of a fast topic (Zenoh drops the rest before
-#: Python): ≥ 3 per dropout timeout (60 ms), ≥ 15 per velocity window (0.3 s)
-SENSOR_MAX_HZ = {"imu": 50.0, "wheels": 50.0, "optical_speed": 50.0}
+#: Python): ≥ 3 per dropout timeout (60 ms); wheels and optical speed come at 50 Hz, all of
+#: them for the velocity checks' pairs
+SENSOR_MAX_HZ = {"imu": 60.0}
 
 #: a service is seen alive when it publishes its output (fast) or its health (1 Hz)
 OUTPUTS = {"localizer": "state/ego", "controller": "control/command", "planner": "plan/trajectory"}
+#: [Hz, wall] the most output samples taken for that: ≥ 7 per fleet timeout (0.3 s). A rate cap
+#: is safe here because a standby publishes on its standby keys (docs/hot_swap.md)
+OUTPUT_MAX_HZ = {"state/ego": 25.0, "control/command": 25.0}
 
 
 @dataclass(frozen=True)
@@ -76,9 +80,8 @@ class SafetyMonitorNode(Node):
         watched = (*safety.fleet_critical, *safety.fleet_degrading)
         for service in watched:
             if service in OUTPUTS:
-                # every sample: during a hot swap two instances share the key, and a rate cap
-                # (before the active-instance filter) could pass only the standby's
-                self.subscribe(OUTPUTS[service], self._output(service))
+                out = OUTPUTS[service]
+                self.subscribe(out, self._output(service), max_hz=OUTPUT_MAX_HZ.get(out))
             self.subscribe(f"fleet/health/{service}", self.on_health)
         self.subscribe("safety/request", self.on_request)
         self.subscribe("sim/episode", self.on_episode)

@@ -20,15 +20,20 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     On a fresh clone the first compile takes tens of seconds, and numba's compiler, run
     inside a test, lets an unclosed-file ResourceWarning surface as an unraisable exception
     (warnings are errors in this suite). A one-second scenario trial (world model, planner,
-    CiLQR) and the estimation kernels, compiled here with warnings ignored, take that out
-    of the tests."""
+    CiLQR), the estimation kernels and the ground walk of perception, compiled here with
+    warnings ignored, take that out of the tests."""
     import gc
     import warnings
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
+        import numpy as np
+
         import racing.estimation  # noqa: F401 - its kernels compile at import
+        from racing.perception.kernels import ground_walk
         from services.bench_scenarios import TrialSettings, run_trial
+
+        ground_walk(np.zeros((1, 2)), 0, 1.0, 0.1, 0.1)
 
         run_trial(0, TrialSettings(planner="world_model", max_sim_s=1.0))
         gc.collect()

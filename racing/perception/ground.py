@@ -37,6 +37,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from .kernels import ground_walk
+
 __all__ = ["GroundModel", "GroundSettings", "remove_ground", "sensor_to_body"]
 
 FloatArray = NDArray[np.float64]
@@ -161,20 +163,8 @@ def remove_ground(
 
     # outward walk per sector on h: eq. Δz_max = min(Δr tan(slope_max), h_th − ε)
     h_min = cell_min(h)
-    h_prev = np.zeros(st.n_sectors)
-    r_prev = np.full(st.n_sectors, float(k_near) * st.dr)
     tan_s = math.tan(math.radians(st.slope_max_deg))
-    cap = st.h_th - st.epsilon
-    h_g = np.zeros_like(h_min)  # the near field: the plane itself
-    h_g[:, n_bins] = -np.inf  # beyond r_max: never ground
-    for kb in range(k_near, n_bins):
-        r_k = (kb + 0.5) * st.dr
-        dz_max = np.minimum((r_k - r_prev) * tan_s, cap)
-        hk = h_min[:, kb]
-        ok = hk - h_prev <= dz_max  # inf (empty cell) is never accepted
-        h_prev = np.where(ok, hk, h_prev)
-        r_prev = np.where(ok, r_k, r_prev)
-        h_g[:, kb] = h_prev
+    h_g = ground_walk(h_min, k_near, st.dr, tan_s, st.h_th - st.epsilon)
     h_local = h_g.ravel()[cell]
     ground = h - h_local < st.h_th
     return GroundModel(ground=ground.reshape(n), plane=plane, z_ground=z_plane + h_local)

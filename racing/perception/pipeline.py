@@ -78,6 +78,22 @@ class EgoPose(NamedTuple):
         """From the localizer's :class:`schemas.EgoState` (its header stamp is ``t``)."""
         return cls(msg.header.stamp, msg.x, msg.y, msg.psi, msg.vx, msg.vy, msg.r, msg.s)
 
+    @classmethod
+    def between(cls, a: EgoPose, b: EgoPose, t: float) -> EgoPose:
+        """The pose at ``t`` [s], ``a.t ≤ t ≤ b.t``, linear in every field (ψ along the
+        shorter arc): a scan stamped between two estimates is placed at its own instant."""
+        span = b.t - a.t
+        w = 0.0 if span <= 0.0 else min(max((t - a.t) / span, 0.0), 1.0)
+
+        def mix(u: float, v: float) -> float:
+            return u + w * (v - u)
+
+        psi = a.psi + w * math.remainder(b.psi - a.psi, math.tau)
+        return cls(
+            t, mix(a.x, b.x), mix(a.y, b.y), psi,
+            mix(a.vx, b.vx), mix(a.vy, b.vy), mix(a.r, b.r), mix(a.s, b.s),
+        )  # fmt: skip
+
     def to_world(self, xb: FloatArray, yb: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Body-frame points (any shape) [m] → world frame."""
         c, s = math.cos(self.psi), math.sin(self.psi)

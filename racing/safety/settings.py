@@ -2,8 +2,8 @@
 
 The paper leaves them "platform-dependent ... configured according to sensor
 characteristics" (S9). The defaults are for the project's A2RL-class car (≈ 71 m/s top
-speed, 3 g braking) with the simulator's sensor suite: IMU 200 Hz, GNSS 20 Hz (60 ms
-latency), LiDAR pose 10 Hz (100 ms latency), wheel speeds and optical speed 100 Hz.
+speed, 3 g braking) with the simulator's sensor suite: IMU 100 Hz, GNSS 20 Hz (60 ms
+latency), LiDAR pose 10 Hz (100 ms latency), wheel speeds and optical speed 50 Hz.
 
 Windows are time-based: ``W_*_s`` seconds of samples, however many arrived
 (:mod:`racing.safety.window`). Thresholds on residual channels are keyed by the channel
@@ -64,18 +64,18 @@ class SafetySettings:
 
     # S9.1 sensor dropout: s = 0 when the newest valid measurement is older than this
     # (age = now − t_meas, so a late message counts as silent too)
-    timeout_imu_s: float = 0.06  # [s] IMU silent this long → s_IMU = 0 (12 samples)
+    timeout_imu_s: float = 0.06  # [s] IMU silent this long → s_IMU = 0 (6 samples)
     timeout_gnss_s: float = 0.15  # [s] GNSS position → s_GNSS = 0 (60 ms latency + 2 periods)
     timeout_lidar_s: float = 0.25  # [s] LiDAR pose → s_LiDAR = 0 (100 ms latency + 1.5 periods)
-    timeout_wheels_s: float = 0.06  # [s] wheel speeds → s_whl = 0 (6 samples)
-    timeout_kis_s: float = 0.06  # [s] optical speed → s_Kis = 0 (6 samples)
+    timeout_wheels_s: float = 0.06  # [s] wheel speeds → s_whl = 0 (3 samples)
+    timeout_kis_s: float = 0.06  # [s] optical speed → s_Kis = 0 (3 samples)
     lidar_min_fitness: float = 0.2  # [-] LiDAR poses with a worse match are not valid
     use_localizer_availability: bool = True  # also AND in the localizer's own flags
 
     # S9.2 velocity consistency, eq. supp_speed_consistency_emergency
     delta_kw: float = 7.0  # [m/s] δ_kw on e_kw = |v_x^Kis − v^whl| (ABS braking slip ≈ 5)
     delta_ke: float = 2.0  # [m/s] δ_ke on e_ke = |v_x^Kis − v^est| (trips in slides past ~20°)
-    W_vel_s: float = 0.3  # [s] window W of the velocity checks (30 samples at 100 Hz)
+    W_vel_s: float = 0.3  # [s] window W of the velocity checks (15 samples at 50 Hz)
     rho_vel: float = 0.5  # [-] ratio ρ: true when more than this share of W exceeds δ
     pair_max_dt_s: float = 0.02  # [s] largest t_meas gap between two paired speeds
 

@@ -122,7 +122,7 @@ class RadarSettings:
 class SensorSettings:
     """Rates, noise and latencies of the whole suite (S1.1, S2.2)."""
 
-    imu_hz: float = 200.0  # [Hz]
+    imu_hz: float = 100.0  # [Hz] (DESIGN: 100–200 Hz; 100 halves the fleet's busiest stream)
     imu_sigma_acc: float = 0.05  # [m/s²] white noise per sample
     imu_sigma_gyro: float = 0.002  # [rad/s]
     imu_bias_rw_acc: float = 0.002  # [m/s²/√s] bias random walk
@@ -143,9 +143,9 @@ class SensorSettings:
     lidar_pose_delay: float = 0.1  # [s] scan + matching time
     degraded_factor: float = 6.0  # [-] noise factor inside degraded stretches
     degraded: tuple[tuple[float, float], ...] = ()  # [m] (s_start, s_end) stretches
-    wheels_hz: float = 100.0  # [Hz]
+    wheels_hz: float = 50.0  # [Hz]
     wheels_sigma_rel: float = 0.003  # [-] relative noise
-    optical_hz: float = 100.0  # [Hz]
+    optical_hz: float = 50.0  # [Hz]
     optical_sigma: float = 0.03  # [m/s]
     tires_hz: float = 10.0  # [Hz]
     tires_sigma: float = 0.5  # [°C]

@@ -138,7 +138,7 @@ def test_localizer_and_perception_over_zenoh(router_endpoint: str, client_sessio
 
 
 def test_state_ego_goes_out_at_ego_hz_on_the_imu_grid() -> None:
-    """Every IMU sample is fused; state/ego goes out at ``ego_hz`` (100 Hz of 200 Hz IMU)."""
+    """Every IMU sample is fused; state/ego goes out at ``ego_hz`` (50 Hz of 100 Hz IMU)."""
     from racing.estimation.localizer import LocalizerSettings
     from services.localizer import LocalizerNode, LocalizerServiceSettings
     from services.runtime import LocalBus, Node
@@ -155,11 +155,11 @@ def test_state_ego_goes_out_at_ego_hz_on_the_imu_grid() -> None:
 
     bus = LocalBus(seed=1)
     bus.add(SimBridge(SimBridgeSettings(mode="practice", point_clouds=False)))
-    loc = bus.add(LocalizerNode(LocalizerServiceSettings(ego_hz=100.0), LocalizerSettings()))
+    loc = bus.add(LocalizerNode(LocalizerServiceSettings(ego_hz=50.0), LocalizerSettings()))
     rec = bus.add(Stamps())
     bus.run_until(4.0)
     gaps = np.diff(rec.t)
-    assert len(rec.t) > 250 and np.allclose(gaps, 0.01, atol=1e-6)
+    assert len(rec.t) > 125 and np.allclose(gaps, 0.02, atol=1e-6)
     assert len(loc.update_ms) > 1.9 * len(rec.t)  # each IMU sample fused, every 2nd sent
     with pytest.raises(ValueError, match="ego_hz"):
         LocalizerServiceSettings(ego_hz=1.0)

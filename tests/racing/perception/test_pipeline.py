@@ -159,3 +159,14 @@ def test_a_track_set_later_takes_effect() -> None:
     assert per.tracker.turn_rate is not None and per.region is not None
     per.track = None
     assert per.tracker.turn_rate is None and per.region is None
+
+
+def test_a_pose_between_two_estimates_is_interpolated_along_the_shorter_arc() -> None:
+    from racing.perception import EgoPose
+
+    a = EgoPose(1.0, 0.0, 0.0, math.pi - 0.1, 10.0, 0.0, 0.2, 100.0)
+    b = EgoPose(1.02, 0.2, 0.0, -math.pi + 0.1, 12.0, 0.0, 0.4, 100.2)
+    mid = EgoPose.between(a, b, 1.01)
+    assert mid.t == 1.01 and mid.x == 0.1 and mid.vx == 11.0 and abs(mid.s - 100.1) < 1e-12
+    assert abs(math.remainder(mid.psi - math.pi, math.tau)) < 1e-12  # across ±π, not through 0
+    assert EgoPose.between(a, b, 5.0).x == b.x  # clamped to the interval

@@ -50,15 +50,15 @@ def test_rates_and_latencies() -> None:
     st = SensorSettings()
     out = collect(SensorSuite(st, np.random.default_rng(0)), 2.0)
     expect = {
-        "imu": 200,
-        "gnss": 20,
-        "gnss_heading": 20,
-        "lidar_pose": 10,
-        "wheels": 100,
-        "optical_speed": 100,
-        "tires": 10,
-        "lidar": 10,
-        "radar": 20,
+        "imu": st.imu_hz,
+        "gnss": st.gnss_hz,
+        "gnss_heading": st.heading_hz,
+        "lidar_pose": st.lidar_pose_hz,
+        "wheels": st.wheels_hz,
+        "optical_speed": st.optical_hz,
+        "tires": st.tires_hz,
+        "lidar": st.lidar.rate_hz,
+        "radar": st.radar.rate_hz,
     }
     for name, hz in expect.items():
         got = out[f"sensors/{name}"]
