@@ -28,11 +28,6 @@ from .settings import add_settings_args, settings_from_args
 __all__ = ["SafetyMonitorNode", "SafetyServiceSettings", "main", "parser"]
 
 SENSORS = ("imu", "gnss", "gnss_heading", "lidar_pose", "wheels", "optical_speed")
-#: [Hz, wall] the most samples the monitor takes of a fast topic (Zenoh drops the rest before
-#: Python): ≥ 3 per dropout timeout (60 ms); wheels and optical speed come at 50 Hz, all of
-#: them for the velocity checks' pairs
-SENSOR_MAX_HZ = {"imu": 60.0}
-
 #: a service is seen alive when it publishes its output (fast) or its health (1 Hz)
 OUTPUTS = {"localizer": "state/ego", "controller": "control/command", "planner": "plan/trajectory"}
 #: [Hz, wall] the most output samples taken for that: ≥ 7 per fleet timeout (0.3 s). A rate cap
@@ -75,7 +70,9 @@ class SafetyMonitorNode(Node):
             self.log.warning("no LIMITRACE_TOKEN: operator requests will be refused")
         self.out = self.publisher("safety/mode")
         for name in SENSORS:
-            self.subscribe(f"sensors/{name}", self._sensor(name), max_hz=SENSOR_MAX_HZ.get(name))
+            # every sample, uncapped: a rate cap passes what comes first, and a flood of
+            # garbage on a sensor's key would then starve its real samples (bench faults)
+            self.subscribe(f"sensors/{name}", self._sensor(name))
         self.subscribe("state/residuals", self.on_residuals)
         watched = (*safety.fleet_critical, *safety.fleet_degrading)
         for service in watched:
