@@ -43,7 +43,7 @@ from .state import (
     TrackedObject,
     TrackedObjects,
 )
-from .topics import DEFAULT_CAR, PREFIX, TOPICS, Topic, alive_key, key, standby_key, topic
+from .topics import DEFAULT_CAR, PREFIX, TOPICS, Topic, alive_key, key, topic
 from .world_model import Envelope, Prediction, RolloutReply, RolloutRequest
 
 
@@ -120,6 +120,5 @@ __all__ = [
     "encode",
     "key",
     "peek_schema",
-    "standby_key",
     "topic",
 ]

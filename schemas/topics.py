@@ -14,17 +14,7 @@ from typing import Literal
 from . import control, fleet, plan, safety, sensors, sim, state, world_model
 from .base import Message
 
-__all__ = [
-    "DEFAULT_CAR",
-    "PREFIX",
-    "TOPICS",
-    "Topic",
-    "alive_key",
-    "key",
-    "readme_table",
-    "standby_key",
-    "topic",
-]
+__all__ = ["DEFAULT_CAR", "PREFIX", "TOPICS", "Topic", "alive_key", "key", "readme_table", "topic"]
 
 PREFIX = "limitrace"
 DEFAULT_CAR = "ego"
@@ -124,14 +114,6 @@ def topic(name: str) -> Topic:
 def key(name: str, car: str = DEFAULT_CAR) -> str:
     """Key expression of a relative topic: ``limitrace/{car}/{name}``."""
     return f"{PREFIX}/{car}/{name}"
-
-
-def standby_key(name: str, car: str = DEFAULT_CAR) -> str:
-    """Where a standby instance publishes topic ``name``: ``limitrace/{car}/standby/{name}``.
-
-    Consumers subscribe to :func:`key` only, so a standby's outputs never reach them (nor
-    their rate caps); the hot-swap watch counts them here (DESIGN §5, docs/hot_swap.md)."""
-    return f"{PREFIX}/{car}/standby/{name}"
 
 
 def alive_key(service: str, version: str, instance: str, car: str = DEFAULT_CAR) -> str:

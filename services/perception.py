@@ -26,9 +26,6 @@ from .tracks import query_track
 
 __all__ = ["PerceptionNode", "PerceptionServiceSettings", "main", "parser"]
 
-#: [Hz, wall] the most state/ego samples taken (every second one of the localizer's 100 Hz)
-EGO_MAX_HZ = 60.0
-
 
 @dataclass(frozen=True)
 class PerceptionServiceSettings:
@@ -60,8 +57,7 @@ class PerceptionNode(Node):
         if settings.pose_source == "ground_truth":
             self.subscribe("sim/ground_truth", self.on_truth)
         else:
-            # interpolated at each scan's instant (pose_at): 50 Hz places it as well as 100
-            self.subscribe("state/ego", self.on_ego, max_hz=EGO_MAX_HZ)
+            self.subscribe("state/ego", self.on_ego)
         self.subscribe("sensors/lidar", self.on_lidar)
         self.subscribe("sensors/radar", self.on_radar)
 

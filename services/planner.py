@@ -80,8 +80,7 @@ class PlannerNode(Node):
         self.ready = False
         self.traj_out = self.publisher("plan/trajectory")
         self.cand_out = self.publisher("plan/candidates")
-        # the newest estimate at each 10 Hz cycle: every second one of the localizer's 100 Hz
-        self.subscribe("state/ego", self.on_ego, max_hz=60.0)
+        self.subscribe("state/ego", self.on_ego)
         self.subscribe("state/objects", self.on_objects)
         self.subscribe("wm/envelope", self.on_envelope)
         self.subscribe("safety/mode", self.on_mode)

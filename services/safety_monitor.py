@@ -30,9 +30,6 @@ __all__ = ["SafetyMonitorNode", "SafetyServiceSettings", "main", "parser"]
 SENSORS = ("imu", "gnss", "gnss_heading", "lidar_pose", "wheels", "optical_speed")
 #: a service is seen alive when it publishes its output (fast) or its health (1 Hz)
 OUTPUTS = {"localizer": "state/ego", "controller": "control/command", "planner": "plan/trajectory"}
-#: [Hz, wall] the most output samples taken for that: ≥ 7 per fleet timeout (0.3 s). A rate cap
-#: is safe here because a standby publishes on its standby keys (docs/hot_swap.md)
-OUTPUT_MAX_HZ = {"state/ego": 25.0, "control/command": 25.0}
 
 
 @dataclass(frozen=True)
@@ -77,8 +74,9 @@ class SafetyMonitorNode(Node):
         watched = (*safety.fleet_critical, *safety.fleet_degrading)
         for service in watched:
             if service in OUTPUTS:
-                out = OUTPUTS[service]
-                self.subscribe(out, self._output(service), max_hz=OUTPUT_MAX_HZ.get(out))
+                # every sample: during a hot swap two instances share the key, and a rate cap
+                # (before the active-instance filter) could pass only the standby's
+                self.subscribe(OUTPUTS[service], self._output(service))
             self.subscribe(f"fleet/health/{service}", self.on_health)
         self.subscribe("safety/request", self.on_request)
         self.subscribe("sim/episode", self.on_episode)

@@ -1,8 +1,8 @@
 """Hot swap, make-before-break (DESIGN §5): the one procedure behind ``limitrace swap``, the
 launcher's ``fleet/swap`` queryable and the dashboard's fleet panel.
 
-1. The new instance runs beside the old one in standby: it computes and publishes, on its
-   standby keys (:func:`schemas.standby_key`), where no consumer listens.
+1. The new instance runs beside the old one in standby: it computes and publishes, but every
+   consumer skips its messages (:meth:`services.runtime.Node.from_active`).
 2. Wait until it is healthy (``fleet/health``: ready, status ok, role standby) and producing
    (``min_messages`` on each topic its service publishes), within ``timeout_s``.
 3. Announce it on ``fleet/active/{service}`` with a newer epoch: each consumer switches at
@@ -44,7 +44,6 @@ from schemas import (
     decode,
     encode,
     key,
-    standby_key,
 )
 
 from .fleet import parse_alive_key
@@ -159,11 +158,9 @@ class FleetWatch:
         self._subs = [
             session.declare_subscriber(key(f"fleet/health/{service}", car), self._on_health),
             session.declare_subscriber(key(f"fleet/active/{service}", car), self._on_active),
-            # a standby produces on its standby keys, the active instance on the topics
             *(
-                session.declare_subscriber(k(t, car), self._counter(t))
+                session.declare_subscriber(key(t, car), self._counter(t))
                 for t in output_topics(service)
-                for k in (key, standby_key)
             ),
         ]
 

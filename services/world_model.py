@@ -200,9 +200,8 @@ class WorldModelNode(Node):
         self._episode: int | None = None
         self.env_out = self.publisher("wm/envelope")
         self.pred_out = self.publisher("wm/prediction")
-        # sampled every model step Δt = 0.1 s (OnlineState.on_ego): 50 of the 100 Hz suffice
-        self.subscribe("state/ego", self.on_ego, max_hz=60.0)
-        self.subscribe("control/command", self.on_command, max_hz=30.0)
+        self.subscribe("state/ego", self.on_ego)
+        self.subscribe("control/command", self.on_command)
         self.subscribe("state/objects", self.on_objects)
         self.subscribe("sensors/tires", self.on_tires)
         self.subscribe("sim/episode", self.on_episode)

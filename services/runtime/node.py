@@ -40,7 +40,6 @@ from schemas import (
     decode,
     encode,
     key,
-    standby_key,
     topic,
 )
 
@@ -102,17 +101,12 @@ class Queryable:
 
 @dataclass
 class Publisher(Generic[M]):
-    """Handle returned by :meth:`Node.publisher`; ``put`` stamps and sends.
-
-    An exclusive node that is not active (a standby, or a replaced instance retiring) sends
-    its outputs to ``standby_key``, where no consumer listens: they cost its consumers
-    nothing and cannot fill a rate-capped subscription (DESIGN §5, docs/hot_swap.md)."""
+    """Handle returned by :meth:`Node.publisher`; ``put`` stamps and sends."""
 
     node: Node
     topic: str
     key: str
     message: type[M]
-    standby_key: str = ""
     seq: int = field(default=0)
 
     def put(self, msg: M, *, stamp: float | None = None) -> None:
@@ -128,9 +122,7 @@ class Publisher(Generic[M]):
         self.seq += 1
         payload = encode(msg)
         self.node.counters.get(self.topic).published += 1
-        node = self.node
-        shadow = self.standby_key and node.exclusive and node.active is None
-        node._bus_required().publish(self.standby_key if shadow else self.key, payload)
+        self.node._bus_required().publish(self.key, payload)
 
 
 class Node:
@@ -211,10 +203,7 @@ class Node:
             t = topic(name)
             if t.kind != "pub":
                 raise ValueError(f"{name} is a queryable, not a published topic")
-            shadow = "" if name.startswith("fleet/") else standby_key(name, self.car)
-            self.publishers[name] = Publisher(
-                self, name, key(name, self.car), t.message, standby_key=shadow
-            )
+            self.publishers[name] = Publisher(self, name, key(name, self.car), t.message)
         return self.publishers[name]
 
     def timer(

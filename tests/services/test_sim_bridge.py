@@ -11,6 +11,7 @@ from typing import Any
 
 import pytest
 
+from racing.sim.sensors import SensorSettings
 from schemas import (
     Episode,
     GroundTruth,
@@ -29,16 +30,17 @@ from services.sim_bridge import SimBridge, SimBridgeSettings
 
 from .runtime.test_zenoh_bus import alive, wait_for
 
+_S = SensorSettings()
 RATES = {  # [Hz] in simulated time
-    "sensors/imu": 200,
-    "sensors/gnss": 20,
-    "sensors/gnss_heading": 20,
-    "sensors/lidar_pose": 10,
-    "sensors/wheels": 100,
-    "sensors/optical_speed": 100,
-    "sensors/tires": 10,
-    "sensors/lidar": 10,
-    "sensors/radar": 20,
+    "sensors/imu": _S.imu_hz,
+    "sensors/gnss": _S.gnss_hz,
+    "sensors/gnss_heading": _S.heading_hz,
+    "sensors/lidar_pose": _S.lidar_pose_hz,
+    "sensors/wheels": _S.wheels_hz,
+    "sensors/optical_speed": _S.optical_hz,
+    "sensors/tires": _S.tires_hz,
+    "sensors/lidar": _S.lidar.rate_hz,
+    "sensors/radar": _S.radar.rate_hz,
     "sim/clock": 50,
     "sim/ground_truth": 50,
 }

@@ -56,9 +56,7 @@ def test_a_standby_instance_produces_but_is_not_taken() -> None:
     bus.run_until(1.0)
     assert a.active is not None and b.active is None
     assert {i for _, i in sim.got} == {"a"}
-    assert b.counters.get("control/command").published >= 40  # b's 50 Hz …
-    got = sim.counters.get("control/command")
-    assert got.inactive == 0 and got.received == len(sim.got)  # … never reaches a consumer
+    assert sim.counters.get("control/command").inactive >= 40  # b's 50 Hz, skipped
     assert b.health().role == "standby" and a.health().role == "active"
 
 
