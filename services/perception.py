@@ -78,16 +78,18 @@ class PerceptionNode(Node):
         self._pose(EgoPose(msg.header.stamp, e.x, e.y, e.psi, e.vx, e.vy, e.r, e.s))
 
     def pose_at(self, t: float) -> EgoPose | None:
-        """The pose at ``t``: interpolated between the estimates around it, else the nearest
-        one if close enough (a scan older than the buffer, or newer than the last estimate)."""
+        """The pose at ``t``, if the newest estimate at or before it (or the oldest after it)
+        is close enough: interpolated towards the next estimate where there is one."""
         if not self.poses:
             return None
         times = [p.t for p in self.poses]
         i = bisect.bisect_right(times, t + 1e-9) - 1
-        if 0 <= i < len(self.poses) - 1:
-            return EgoPose.between(self.poses[i], self.poses[i + 1], t)
         pose = self.poses[max(i, 0)]
-        return pose if abs(pose.t - t) <= self.settings.pose_max_age_s else None
+        if abs(pose.t - t) > self.settings.pose_max_age_s:
+            return None
+        if 0 <= i < len(self.poses) - 1:
+            return EgoPose.between(pose, self.poses[i + 1], t)
+        return pose
 
     def _ensure_track(self) -> None:
         if self.perception.track is not None or self._track_asked:

@@ -7,7 +7,7 @@ import math
 import pytest
 
 from racing.control.loop import ControlLoopSettings
-from racing.perception import PerceptionSettings
+from racing.perception import EgoPose, PerceptionSettings
 from schemas import GroundTruth, SimCommand, SimControlRequest, TrackedObjects
 from services.controller import ControllerNode, ControllerSettings
 from services.perception import PerceptionNode, PerceptionServiceSettings, parser
@@ -61,3 +61,16 @@ def test_settings_and_pose_lookup() -> None:
     assert args.pose_source == "ground_truth" and args.pose_max_age_s == 0.05
     with pytest.raises(ValueError, match="pose_buffer_s"):
         PerceptionServiceSettings(pose_buffer_s=0.05, pose_max_age_s=0.1)
+
+
+def test_a_scan_is_placed_between_the_estimates_around_it_unless_they_are_too_old() -> None:
+    node = PerceptionNode(PerceptionServiceSettings(pose_max_age_s=0.1), PerceptionSettings())
+    node._pose(EgoPose(1.0, 0.0, 0.0, 0.0, 20.0, 0.0, 0.0, 0.0))
+    node._pose(EgoPose(1.02, 0.4, 0.0, 0.0, 20.0, 0.0, 0.0, 0.4))
+    node._pose(EgoPose(1.5, 10.0, 0.0, 0.0, 20.0, 0.0, 0.0, 10.0))  # after a 0.48 s hole
+    mid = node.pose_at(1.01)
+    assert mid is not None and abs(mid.x - 0.2) < 1e-12 and mid.t == 1.01
+    assert node.pose_at(1.3) is None  # the newest estimate before it is 0.28 s old
+    late = node.pose_at(1.55)
+    assert late is not None and late.x == 10.0  # newer than the last one, but close
+    assert node.pose_at(0.95) is not None and node.pose_at(0.8) is None  # before the first
