@@ -10,8 +10,9 @@ from collections import defaultdict
 from typing import Any
 
 import pytest
+from numpy.random import default_rng
 
-from racing.sim.sensors import SensorSettings
+from racing.sim.sensors import SensorSettings, SensorSuite
 from schemas import (
     Episode,
     GroundTruth,
@@ -30,17 +31,8 @@ from services.sim_bridge import SimBridge, SimBridgeSettings
 
 from .runtime.test_zenoh_bus import alive, wait_for
 
-_S = SensorSettings()
 RATES = {  # [Hz] in simulated time
-    "sensors/imu": _S.imu_hz,
-    "sensors/gnss": _S.gnss_hz,
-    "sensors/gnss_heading": _S.heading_hz,
-    "sensors/lidar_pose": _S.lidar_pose_hz,
-    "sensors/wheels": _S.wheels_hz,
-    "sensors/optical_speed": _S.optical_hz,
-    "sensors/tires": _S.tires_hz,
-    "sensors/lidar": _S.lidar.rate_hz,
-    "sensors/radar": _S.radar.rate_hz,
+    **{f"sensors/{k}": hz for k, hz in SensorSuite(SensorSettings(), default_rng(0)).rates.items()},
     "sim/clock": 50,
     "sim/ground_truth": 50,
 }

@@ -1,4 +1,4 @@
-"""The ground model's compiled outward walk against the walk written out in plain Python."""
+"""The ground model's compiled outward walk against the numpy walk it replaced."""
 
 from __future__ import annotations
 
@@ -12,16 +12,18 @@ from racing.perception.kernels import ground_walk
 
 
 def _walk(h_min: np.ndarray, k_near: int, dr: float, tan_s: float, cap: float) -> np.ndarray:
-    n_sec, n_cols = h_min.shape
-    out = np.zeros((n_sec, n_cols))
-    out[:, -1] = -math.inf
-    for i in range(n_sec):
-        h_prev, r_prev = 0.0, k_near * dr
-        for kb in range(k_near, n_cols - 1):
-            r_k = (kb + 0.5) * dr
-            if h_min[i, kb] - h_prev <= min((r_k - r_prev) * tan_s, cap):
-                h_prev, r_prev = h_min[i, kb], r_k
-            out[i, kb] = h_prev
+    """The walk as remove_ground did it before the kernel: vectorised over the sectors."""
+    n_bins = h_min.shape[1] - 1
+    h_prev = np.zeros(h_min.shape[0])
+    r_prev = np.full(h_min.shape[0], float(k_near) * dr)
+    out = np.zeros_like(h_min)
+    out[:, n_bins] = -np.inf
+    for kb in range(k_near, n_bins):
+        r_k = (kb + 0.5) * dr
+        ok = h_min[:, kb] - h_prev <= np.minimum((r_k - r_prev) * tan_s, cap)
+        h_prev = np.where(ok, h_min[:, kb], h_prev)
+        r_prev = np.where(ok, r_k, r_prev)
+        out[:, kb] = h_prev
     return out
 
 
@@ -32,7 +34,7 @@ def _walk(h_min: np.ndarray, k_near: int, dr: float, tan_s: float, cap: float) -
     n_bins=st.integers(2, 40),
     empty=st.floats(0.0, 0.6),
 )
-def test_the_walk_matches_the_plain_loop(seed: int, n_sec: int, n_bins: int, empty: float) -> None:
+def test_the_walk_matches_the_numpy_walk(seed: int, n_sec: int, n_bins: int, empty: float) -> None:
     rng = np.random.default_rng(seed)
     h = rng.normal(0.0, 0.2, (n_sec, n_bins + 1)).cumsum(axis=1) * 0.3
     h[rng.random(h.shape) < empty] = np.inf  # empty cells
