@@ -48,6 +48,24 @@ ERR = {  # slices of the error state
 }
 
 
+class _Part:
+    """One field of :class:`NavState`: reads a view of ``buf[i : j]`` in its shape;
+    assigning it replaces the buffer (:meth:`NavState._set`)."""
+
+    __slots__ = ("i", "j", "shape")
+
+    def __init__(self, i: int, shape: tuple[int, ...]) -> None:
+        self.i, self.j = i, i + int(np.prod(shape))
+        self.shape = shape if len(shape) > 1 else None  # a vector is the slice itself
+
+    def __get__(self, x: NavState, owner: type | None = None) -> FloatArray:
+        part = x.buf[self.i : self.j]
+        return part if self.shape is None else part.reshape(self.shape)
+
+    def __set__(self, x: NavState, value: FloatArray) -> None:
+        x._set(self.i, self.j - self.i, value)
+
+
 class NavState:
     """The nominal state of eq. supp_state_def; world frame, SI units.
 
@@ -84,53 +102,12 @@ class NavState:
         buf[i : i + n] = np.ravel(value)
         self.buf = buf
 
-    @property
-    def R(self) -> FloatArray:
-        return self.buf[0:9].reshape(3, 3)
-
-    @R.setter
-    def R(self, value: FloatArray) -> None:
-        self._set(0, 9, value)
-
-    @property
-    def p(self) -> FloatArray:
-        return self.buf[9:12]
-
-    @p.setter
-    def p(self, value: FloatArray) -> None:
-        self._set(9, 3, value)
-
-    @property
-    def v(self) -> FloatArray:
-        return self.buf[12:15]
-
-    @v.setter
-    def v(self, value: FloatArray) -> None:
-        self._set(12, 3, value)
-
-    @property
-    def b_g(self) -> FloatArray:
-        return self.buf[15:18]
-
-    @b_g.setter
-    def b_g(self, value: FloatArray) -> None:
-        self._set(15, 3, value)
-
-    @property
-    def b_a(self) -> FloatArray:
-        return self.buf[18:21]
-
-    @b_a.setter
-    def b_a(self, value: FloatArray) -> None:
-        self._set(18, 3, value)
-
-    @property
-    def g(self) -> FloatArray:
-        return self.buf[21:24]
-
-    @g.setter
-    def g(self, value: FloatArray) -> None:
-        self._set(21, 3, value)
+    R = _Part(0, (3, 3))  # (3, 3) body → world
+    p = _Part(9, (3,))  # [m]
+    v = _Part(12, (3,))  # [m/s] world frame
+    b_g = _Part(15, (3,))  # [rad/s]
+    b_a = _Part(18, (3,))  # [m/s²]
+    g = _Part(21, (3,))  # [m/s²]
 
     def copy(self) -> NavState:
         return NavState.from_buf(self.buf.copy())
