@@ -14,7 +14,7 @@ from schemas import DEFAULT_CAR
 from .node import Node
 from .zenoh_bus import ZenohBus, ZenohSettings, ingress_limits
 
-__all__ = ["add_fleet_args", "run_node", "setup_logging"]
+__all__ = ["add_fleet_args", "run_node", "setup_logging", "stop_on_signals"]
 
 LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 
@@ -61,6 +61,20 @@ def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
     return ZenohSettings.from_env(connect=connect, mode=args.zenoh_mode)
 
 
+def stop_on_signals(bus: ZenohBus, log: logging.Logger) -> threading.Event:
+    """An event that SIGTERM and SIGINT set, waking ``bus``'s executor to see it."""
+    stop = threading.Event()
+
+    def on_signal(signum: int, _frame: object) -> None:
+        stop.set()
+        bus.wake()  # before anything that takes time (ZenohBus.wake says why)
+        log.info("signal %d: stopping", signum)
+
+    signal.signal(signal.SIGTERM, on_signal)
+    signal.signal(signal.SIGINT, on_signal)
+    return stop
+
+
 def run_node(
     node: Node,
     args: argparse.Namespace,
@@ -69,16 +83,9 @@ def run_node(
     rate: float = 1.0,
 ) -> int:
     """Host ``node`` on a ZenohBus until SIGTERM or SIGINT; returns the exit code."""
-    stop = threading.Event()
-
-    def on_signal(signum: int, _frame: object) -> None:
-        logging.getLogger(node.name).info("signal %d: stopping", signum)
-        stop.set()
-
-    signal.signal(signal.SIGTERM, on_signal)
-    signal.signal(signal.SIGINT, on_signal)
     node.standby = bool(getattr(args, "standby", False))
     bus = ZenohBus(settings_from_args(args), clock=clock, rate=rate, max_hz=ingress_limits(node))
+    stop = stop_on_signals(bus, logging.getLogger(node.name))
     try:
         bus.run(node, stop)
     finally:

@@ -193,7 +193,7 @@ def ingress_limits(node: Node) -> dict[str, float]:
     return out
 
 
-_DELIVER, _SERVE, _CLOCK = 0, 1, 2
+_DELIVER, _SERVE, _CLOCK, _WAKE = 0, 1, 2, 3
 MAX_WAIT_S = 0.05  # [s] wall: the executor looks at its timers at least this often
 
 
@@ -244,6 +244,15 @@ class ZenohBus:
                 return bytes(reply.ok.payload.to_bytes())
             log.warning("query %s answered with an error: %s", key_expr, _err_text(reply))
         return None
+
+    def wake(self) -> None:
+        """Wake the executor, which then looks at its stop event; safe in a signal handler.
+
+        Set the stop event, then call this: in CPython 3.11 a signal that interrupts
+        ``SimpleQueue.get(timeout=…)`` and whose handler outlasts the timeout leaves the
+        wait unbounded (the timeout it recomputes is negative), so a node with no input
+        would never see the event. ``SimpleQueue.put`` is reentrant and ends that wait."""
+        self._queue.put((_WAKE, None, None))
 
     def backlog(self) -> int:
         """Items waiting for the executor (samples, clock updates, queries)."""
@@ -351,8 +360,9 @@ class ZenohBus:
                 node.deliver(what, data)
             elif kind == _CLOCK:
                 self._update_clock(data)
-            else:
+            elif kind == _SERVE:
                 self._answer(node, what, data)
+            # _WAKE: nothing to do but look at the stop event again
 
     def _answer(self, node: Node, q: Queryable, query: zenoh.Query) -> None:
         payload = bytes(query.payload.to_bytes()) if query.payload is not None else b""

@@ -15,6 +15,7 @@ import pytest
 
 from schemas import Clock, Health, Imu, OpticalSpeed, decode, encode, key
 from services.runtime import Node, SimClock, ZenohBus, ZenohSettings
+from tests.conftest import REPO
 
 pytestmark = pytest.mark.fleet
 
@@ -197,3 +198,45 @@ def test_a_rate_capped_subscription_takes_at_most_its_rate(
         bus.close()
     with pytest.raises(ValueError, match="max_hz"):
         Two().subscribe("sensors/gnss", lambda m: None, max_hz=0.0)
+
+
+_SIGNALLED_EXECUTOR = """
+import logging, signal, sys, threading, time
+from services.runtime import ZenohBus, ZenohSettings
+from services.runtime.run import stop_on_signals
+from tests.services.runtime.test_zenoh_bus import Ticker
+
+class SlowLog(logging.Handler):  # a loaded machine's stderr: the handler outlasts the wait
+    def emit(self, record):
+        time.sleep(0.05)
+
+log = logging.getLogger("ticker")
+log.addHandler(SlowLog())
+log.setLevel(logging.INFO)
+bus = ZenohBus(ZenohSettings(connect=(sys.argv[1],)), clock="wall")
+node = Ticker()  # no subscriptions: nothing but its 50 Hz timer wakes the executor
+stop = stop_on_signals(bus, log)
+main = threading.get_ident()
+threading.Timer(1.0, lambda: signal.pthread_kill(main, signal.SIGTERM)).start()
+bus.run(node, stop)  # on the main thread, where Python runs signal handlers (as run_node)
+bus.close()
+print("stopped after", len(node.stamps), "ticks", flush=True)
+"""
+
+
+def test_sigterm_while_the_executor_waits_stops_it_even_if_the_handler_is_slow(
+    router_endpoint: str,
+) -> None:
+    """run_node's SIGTERM handler interrupts the executor's timed wait; when the handler
+    outlasts that wait (its log line on a loaded machine), CPython 3.11's
+    ``SimpleQueue.get(timeout=…)`` goes on waiting without a bound, and a node with no input
+    never stopped (a sim_bridge left running after SIGTERM). The handler wakes the bus."""
+    proc = subprocess.run(
+        [sys.executable, "-c", _SIGNALLED_EXECUTOR, router_endpoint],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        cwd=REPO,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert "stopped after" in proc.stdout
