@@ -306,7 +306,9 @@ class Launcher:
         self._control_objs: list[Any] = []
         self._nonces: Any = None
         self._stop = threading.Event()
-        self._out_lock = threading.Lock()
+        # reentrant: the signal handler writes a line, and may run while the main thread is
+        # inside a write
+        self._out_lock = threading.RLock()
         self._router: Any = None
         width = max((len(n) for n in self.children), default=6)
         self._width = max(width, len("router"))
@@ -340,8 +342,8 @@ class Launcher:
 
     # ---- internals ----------------------------------------------------------------------
     def _on_signal(self, signum: int, _frame: object) -> None:
-        self._emit("launcher", f"signal {signum}: stopping the fleet")
         self._stop.set()
+        self._emit("launcher", f"signal {signum}: stopping the fleet")
 
     def _emit(self, name: str, line: str) -> None:
         with self._out_lock:
