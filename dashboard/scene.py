@@ -105,14 +105,12 @@ class Scene:
         host: str = "127.0.0.1",
         port: int = 8081,
         hz: float = 10.0,
-        unwatched: bool = False,
     ) -> None:
         import viser
 
         self.store = store
         self.info = info
         self.hz = hz
-        self.unwatched = unwatched  # True: draw with no browser connected too (benchmarks)
         self.server = viser.ViserServer(host=host, port=port, label="limitrace", verbose=False)
         self.info.port = self.server.get_port()
         self.track: Track | None = None
@@ -157,17 +155,13 @@ class Scene:
         self.server.stop()
 
     def _loop(self) -> None:
-        """Redraw on a fixed schedule of ``hz``; a late frame moves the schedule, no burst.
-        With no browser connected nothing is drawn (a client that connects gets the next
-        frame, at most one period later)."""
+        """Redraw on a fixed schedule of ``hz``; a late frame moves the schedule, no burst."""
         period = 1.0 / self.hz
         due = time.monotonic()
         while True:
             due += period
             if self._stop.wait(max(0.0, due - time.monotonic())):
                 return
-            if not (self.unwatched or self.server.get_clients()):
-                continue
             try:
                 self.update()
             except Exception:  # a bad frame must not end the scene

@@ -189,8 +189,7 @@ def main(args: argparse.Namespace) -> int:
     race = _Race()
     store = Store()
     info = SceneInfo()
-    # without a browser the dashboard draws nothing; the bench draws anyway to time a frame
-    scene = Scene(store, info, port=free_port(), hz=args.scene_hz, unwatched=args.no_browser)
+    scene = Scene(store, info, port=free_port(), hz=args.scene_hz)
     scene.set_track(race.track, None)
     if args.lidar:
         scene.show_lidar.value = True

@@ -90,20 +90,3 @@ def test_the_scene_draws_what_the_store_holds() -> None:
         assert not scene._lidar.visible
     finally:
         scene.stop()
-
-
-def test_nothing_is_drawn_while_no_browser_watches() -> None:
-    import threading
-
-    from tests.conftest import free_port
-
-    for unwatched in (False, True):
-        scene = Scene(Store(), SceneInfo(), port=free_port(), hz=50.0, unwatched=unwatched)
-        drawn = threading.Event()
-        scene.update = drawn.set  # type: ignore[method-assign]
-        scene.start()
-        try:
-            # 0.5 s is 25 frames at 50 Hz: with no client none of them is drawn
-            assert drawn.wait(5.0 if unwatched else 0.5) is unwatched
-        finally:
-            scene.stop()
