@@ -57,7 +57,7 @@ from schemas import (
     key,
 )
 
-from .fleet import free_port, stop_process
+from .fleet import free_port, stop_process, wait_listening
 from .report import format_table, progress_bar, update_doc_section, write_json
 from .runtime import ZenohSettings, zenoh_config
 
@@ -424,7 +424,7 @@ def measure_fleet(
         t0 = t1 = time.monotonic()
         try:
             with ExitStack() as stack:
-                time.sleep(3.0)  # the router
+                wait_listening(port, proc)  # the router
                 obs = Observer(f"tcp/127.0.0.1:{port}")
                 if browser:
                     from .browser import chromium_page

@@ -39,7 +39,7 @@ import numpy as np
 
 from schemas import ActiveInstance, ControlCommand, DecodeError, Trajectory, decode, key
 
-from .fleet import free_port, stop_process
+from .fleet import free_port, stop_process, wait_listening
 from .report import format_table, progress_bar, update_doc_section, write_json
 from .runtime import ZenohSettings, zenoh_config
 from .swap import ask_launcher, signed_request
@@ -216,7 +216,7 @@ def main(args: argparse.Namespace) -> int:
     t_measure = math.inf
     replies: list[Any] = []
     try:
-        time.sleep(3.0)  # the router
+        wait_listening(port, proc)  # the router
         obs = Observer(endpoint)
         time.sleep(max(args.warmup_s - args.baseline_s, 0.0))
         t_measure = time.monotonic()

@@ -15,7 +15,14 @@ from schemas import DEFAULT_CAR, PREFIX, DecodeError, Health, decode
 
 from .runtime.zenoh_bus import ZenohSettings, zenoh_config
 
-__all__ = ["AliveService", "FleetView", "free_port", "observe_fleet", "stop_process"]
+__all__ = [
+    "AliveService",
+    "FleetView",
+    "free_port",
+    "observe_fleet",
+    "stop_process",
+    "wait_listening",
+]
 
 
 def stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 30.0) -> None:
@@ -26,6 +33,26 @@ def stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 30.0) -> None
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait()
+
+
+def wait_listening(port: int, proc: subprocess.Popen[bytes], timeout_s: float = 60.0) -> None:
+    """Until something accepts TCP on 127.0.0.1:``port``: the embedded router of the launcher
+    ``proc`` just started (its start takes from under a second to several on a busy
+    machine). Raises ``RuntimeError`` if ``proc`` exits first, ``TimeoutError`` after
+    ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        if proc.poll() is not None:
+            raise RuntimeError(f"the launcher exited with code {proc.returncode}")
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=1.0):
+                return
+        except OSError:
+            if time.monotonic() > deadline:
+                raise TimeoutError(
+                    f"nothing listens on port {port} after {timeout_s:g} s"
+                ) from None
+            time.sleep(0.1)
 
 
 def free_port() -> int:

@@ -19,6 +19,7 @@ import pytest
 
 from schemas import ActiveInstance, Mode, SafetyMode, SwapRequest, decode, key
 from services.bench_hot_swap import Observer, Sample, analyse
+from services.fleet import wait_listening
 from services.swap import (
     FleetWatch,
     _Nonces,
@@ -210,7 +211,7 @@ def fleet(tmp_path_factory: pytest.TempPathFactory) -> Iterator[dict[str, Any]]:
         env=env,
         cwd=REPO,
     )
-    time.sleep(2.0)
+    wait_listening(port, proc)  # the launcher's router
     obs = _Obs(endpoint)
     try:
         _wait(lambda: (m := obs.mode()) is not None and m.mode == Mode.normal, 90, "Normal")
