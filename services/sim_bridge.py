@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -31,12 +32,15 @@ from schemas import (
     SimControlRequest,
     TrackGeometry,
     TrackRequest,
+    Trajectory,
 )
 
 from .runtime import Node, RateGovernor, add_fleet_args, run_node, setup_logging
 from .settings import add_settings_args, settings_from_args
 
 __all__ = ["SimBridge", "SimBridgeSettings", "main", "parser", "track_geometry"]
+
+REALTIME_POLICIES = (os.SCHED_RR, os.SCHED_FIFO)
 
 
 @dataclass(frozen=True)
@@ -114,6 +118,8 @@ class SimBridge(Node):
             name: self.publisher(name) for name in ("sim/clock", "sim/ground_truth", "sim/episode")
         }
         self.subscribe("control/command", self.on_command)
+        if self.governor is not None:
+            self.subscribe("plan/trajectory", self.on_trajectory)
         self.queryable("sim/track", self.on_track)
         self.queryable("sim/control", self.on_control)
         self.timer(st.tick_hz, self.tick, main=True)
@@ -136,6 +142,13 @@ class SimBridge(Node):
             self.sim.set_command(msg.a_x, msg.delta)
         except ValueError as exc:
             self.log.warning("ignored command: %s", exc)
+
+    def on_trajectory(self, msg: Trajectory) -> None:
+        """The planning loop's lag [s, simulated], now minus the state it planned from, while
+        this process runs in the real-time class: the control loop's lag then no longer shows
+        a starved planner (docs/realtime.md). In the normal class it does."""
+        if self.governor is not None and os.sched_getscheduler(0) in REALTIME_POLICIES:
+            self.governor.lag(self.sim.t - msg.header.stamp, "plan")
 
     def on_track(self, req: TrackRequest) -> TrackGeometry:
         if req.name and req.name != self.track.name:

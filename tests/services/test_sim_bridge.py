@@ -155,3 +155,30 @@ def test_with_wait_for_driver_the_first_episode_starts_at_the_first_command() ->
     driver.publisher("control/command").put(ControlCommand(a_x=0.0, delta=0.0))
     bus.run_until(3.0)
     assert sim.sim.episode_id == 1 and 0.9 < sim.sim.episode_t <= 1.0
+
+
+@pytest.mark.parametrize("realtime", [False, True])
+def test_rate_auto_watches_the_plan_loop_only_in_the_real_time_class(realtime: bool) -> None:
+    """In the normal class the control loop's lag shows a starved planner; in the real-time
+    class it does not, so plan/trajectory lags feed the rate governor (docs/realtime.md)."""
+    import os
+
+    import numpy as np
+
+    from schemas import Trajectory
+
+    if realtime and os.geteuid() != 0:
+        pytest.skip("the real-time class needs root")
+    bus = LocalBus()
+    sim = bus.add(SimBridge(SimBridgeSettings(mode="practice", rate="auto", point_clouds=False)))
+    msg = Trajectory(points=np.zeros((2, 9)))
+    msg.header.stamp = sim.sim.t - 0.3  # planned from a state 0.3 s old
+    tid = threading.get_native_id()
+    try:
+        if realtime:
+            os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(1))
+        sim.on_trajectory(msg)
+    finally:
+        os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+    assert sim.governor is not None
+    assert sim.governor._lags["plan"] == ([pytest.approx(0.3)] if realtime else [])

@@ -1,4 +1,5 @@
-"""RateGovernor: slows the clock when the control loop lags, speeds up when it keeps up."""
+"""RateGovernor: slows the clock when the control or the plan loop lags, speeds up when both
+keep up."""
 
 from __future__ import annotations
 
@@ -7,13 +8,23 @@ import pytest
 from services.runtime import RateGovernor, RateGovernorSettings
 
 
-def run(gov: RateGovernor, lag_s: float, seconds: float, t0: float = 0.0) -> float:
-    """Feed ``lag_s`` at 50 Hz for ``seconds`` of wall time; the wall time at the end."""
-    t = t0
+def run(
+    gov: RateGovernor,
+    lag_s: float,
+    seconds: float,
+    t0: float = 0.0,
+    plan_lag_s: float | None = None,
+) -> float:
+    """Feed ``lag_s`` at 50 Hz (and ``plan_lag_s`` at 10 Hz) for ``seconds`` of wall time; the
+    wall time at the end."""
+    t, k = t0, 0
     while t < t0 + seconds:
         gov.lag(lag_s)
+        if plan_lag_s is not None and k % 5 == 0:
+            gov.lag(plan_lag_s, "plan")
         gov.update(t)
         t += 0.02
+        k += 1
     return t
 
 
@@ -37,6 +48,41 @@ def test_lags_between_the_thresholds_hold_the_rate() -> None:
     gov = RateGovernor(rate=0.5)
     run(gov, 0.03, 20.0)
     assert gov.rate == pytest.approx(0.5)
+
+
+def test_a_lagging_planner_slows_the_clock_though_the_control_loop_keeps_up() -> None:
+    """The control path may run at a real-time priority while the planner starves; the plan
+    loop counts after its warm-up (the world model's first compiles)."""
+    gov = RateGovernor()
+    t = run(gov, 0.01, gov.settings.plan_warmup_s - 1.0, plan_lag_s=0.35)
+    assert gov.rate == pytest.approx(1.0)  # warming up
+    run(gov, 0.01, 3.0, t, plan_lag_s=0.35)
+    assert gov.rate < 0.6
+
+
+def test_one_slow_plan_cycle_a_period_does_not_slow_the_clock() -> None:
+    """A garbage collection or a timed-out query is one late plan, not a starved planner."""
+    gov = RateGovernor()
+    t = 0.0
+    gov.update(t)
+    for _ in range(20):
+        for k in range(25):
+            gov.lag(0.01)
+            if k % 5 == 0:
+                gov.lag(0.5 if k == 0 else 0.05, "plan")
+        t += 0.5
+        gov.update(t)
+    assert gov.rate == pytest.approx(1.0)
+
+
+def test_a_fleet_speeds_up_only_when_both_loops_keep_up() -> None:
+    gov = RateGovernor(rate=0.3)
+    t = run(gov, 0.01, gov.settings.plan_warmup_s + 1.0, plan_lag_s=0.15)
+    held = gov.rate
+    t = run(gov, 0.01, 60.0, t, plan_lag_s=0.15)  # the planner between its marks: held
+    assert gov.rate == pytest.approx(held)
+    run(gov, 0.01, 60.0, t, plan_lag_s=0.05)
+    assert gov.rate > 1.5 * held
 
 
 def test_no_samples_no_change() -> None:
@@ -64,9 +110,11 @@ def test_the_decision_uses_a_high_quantile_not_the_mean() -> None:
         {"min_rate": 0.0},
         {"min_rate": 2.0},
         {"lag_low_s": 0.05, "lag_high_s": 0.04},
+        {"plan_lag_low_s": 0.3, "plan_lag_high_s": 0.2},
         {"down": 1.2},
         {"up": 0.9},
         {"quantile": 0.0},
+        {"plan_quantile": 1.5},
     ],
 )
 def test_bad_settings_fail_loudly(bad: dict[str, float]) -> None:
