@@ -46,6 +46,7 @@ services:
     x-limitrace:
       role: router   # `limitrace up` embeds this router instead of running the image
       port: 7447
+      rt_priority: 10   # it carries the control path's messages (docs/realtime.md)
 
   sim_bridge:
     <<: *service
@@ -59,7 +60,10 @@ services:
       retries: 3
       start_period: 10s
     x-limitrace:
-      nice: -5   # the control path (sim, localizer, controller, monitor) before the rest
+      # the control path (sim, localizer, controller, monitor) before the rest: SCHED_RR at
+      # 10 and nice -5 under `limitrace up` as root (docs/realtime.md)
+      nice: -5
+      rt_priority: 10
 
   localizer:
     <<: *service
@@ -77,6 +81,7 @@ services:
       start_period: 10s
     x-limitrace:
       nice: -5
+      rt_priority: 10
 
   perception:
     <<: *service
@@ -113,6 +118,7 @@ services:
     x-limitrace:
       variant_env: LIMITRACE_CONTROLLER   # what `limitrace swap controller --to V` sets
       nice: -5
+      rt_priority: 10
 
   # the controller's second slot for a hot swap (README "Hot swap"): starts in standby, takes
   # over when `limitrace swap` switches fleet/active/controller to it
@@ -132,6 +138,7 @@ services:
       slot_of: controller
       variant_env: LIMITRACE_CONTROLLER_B
       nice: -5
+      rt_priority: 10
 
   world_model:
     <<: *service
@@ -200,6 +207,7 @@ services:
       start_period: 10s
     x-limitrace:
       nice: -5
+      rt_priority: 10
 
   dashboard:
     <<: *service

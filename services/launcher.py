@@ -71,6 +71,7 @@ class ServiceSpec:
     slot_of: str = ""  # the swappable service this is the second slot of
     variant_env: str = ""  # the variable in the command that picks the variant
     nice: int = 0  # CPU priority (x-limitrace: {nice: N}): the control path before the rest
+    rt_priority: int = 0  # x-limitrace: {rt_priority: N}: SCHED_RR at N (1–99); 0: none
 
     @property
     def swaps(self) -> str:
@@ -83,6 +84,7 @@ class Fleet:
     services: tuple[ServiceSpec, ...]  # in start order (dependencies first)
     router_endpoint: str  # where the embedded router listens, e.g. tcp/127.0.0.1:7447
     router_service: str  # the compose service the embedded router replaces
+    router_rt_priority: int = 0  # the embedded router's threads: SCHED_RR at this priority
 
     def names(self) -> list[str]:
         return [s.name for s in self.services]
@@ -133,6 +135,14 @@ def _as_nice(raw: Any, where: str) -> int:
     return raw
 
 
+def _as_rt(raw: Any, where: str) -> int:
+    if isinstance(raw, bool) or not isinstance(raw, int) or not 0 <= raw <= 99:
+        raise ComposeError(
+            f"{where}: x-limitrace rt_priority must be an integer in [0, 99], got {raw!r}"
+        )
+    return raw
+
+
 def _order(specs: dict[str, ServiceSpec]) -> list[ServiceSpec]:
     done: list[str] = []
     visiting: set[str] = set()
@@ -168,7 +178,7 @@ def load_compose(path: str | Path, env: Mapping[str, str] | None = None) -> Flee
         raise ComposeError(f"cannot read {path}: {exc}") from None
     if not isinstance(doc, dict) or not isinstance(doc.get("services"), dict):
         raise ComposeError(f"{path}: no 'services' map")
-    router_service, router_endpoint = "", "tcp/127.0.0.1:7447"
+    router_service, router_endpoint, router_rt = "", "tcp/127.0.0.1:7447", 0
     specs: dict[str, ServiceSpec] = {}
     for name, body in doc["services"].items():
         where = f"{path.name}: service {name!r}"
@@ -179,6 +189,7 @@ def load_compose(path: str | Path, env: Mapping[str, str] | None = None) -> Flee
             router_service = name
             port = int(ext.get("port", 7447))
             router_endpoint = f"tcp/127.0.0.1:{port}"
+            router_rt = _as_rt(ext.get("rt_priority", 0), where)
             continue
         if "command" not in body:
             raise ComposeError(f"{where}: has no command")
@@ -204,6 +215,7 @@ def load_compose(path: str | Path, env: Mapping[str, str] | None = None) -> Flee
             slot_of=str(ext.get("slot_of", "")),
             variant_env=str(ext.get("variant_env", "")),
             nice=_as_nice(ext.get("nice", 0), where),
+            rt_priority=_as_rt(ext.get("rt_priority", 0), where),
         )
     known = set(specs) | ({router_service} if router_service else set())
     for s in specs.values():
@@ -217,16 +229,33 @@ def load_compose(path: str | Path, env: Mapping[str, str] | None = None) -> Flee
         for dep in s.depends_on:
             if dep not in known:
                 raise ComposeError(f"service {s.name!r} depends on unknown service {dep!r}")
-    return Fleet(tuple(_order(specs)), router_endpoint, router_service)
+    return Fleet(tuple(_order(specs)), router_endpoint, router_service, router_rt)
 
 
 WARMUP_NICE = 10  # nice value of a swap's new instance until it becomes active
 
 
-def renice(pid: int, nice: int) -> bool:
-    """Set the nice value of every thread of ``pid``; False where not allowed (raising a
-    priority needs root or CAP_SYS_NICE) or the process is gone. Only root renices: elsewhere
-    a lowered priority could not be raised again."""
+def _schedule(tid: int, rt_priority: int) -> None:
+    """SCHED_RR at ``rt_priority`` for one thread (0: back to the normal SCHED_OTHER)."""
+    if rt_priority > 0:
+        os.sched_setscheduler(tid, os.SCHED_RR, os.sched_param(rt_priority))
+    else:
+        os.sched_setscheduler(tid, os.SCHED_OTHER, os.sched_param(0))
+
+
+def realtime_allowed() -> bool:
+    """Whether the real-time class may be used here: as root, with two CPUs or more to run on.
+    On one CPU a real-time control path would leave the rest of the fleet only what it does
+    not use, at any clock rate; the normal class shares that CPU by weight."""
+    return os.geteuid() == 0 and len(os.sched_getaffinity(0)) >= 2
+
+
+def set_priority(pid: int, nice: int, rt_priority: int = 0) -> bool:
+    """Set the nice value and the scheduling class of every thread of ``pid``: SCHED_RR at
+    ``rt_priority`` (1–99), or the normal class for 0. Threads the process starts later
+    inherit both from the thread that starts them. False where not allowed (raising a
+    priority needs root or CAP_SYS_NICE) or the process is gone. Only root does this:
+    elsewhere a lowered priority could not be raised again."""
     if os.geteuid() != 0:
         return False
     try:
@@ -236,6 +265,7 @@ def renice(pid: int, nice: int) -> bool:
     ok = True
     for tid in tids:
         try:
+            _schedule(tid, rt_priority)
             os.setpriority(os.PRIO_PROCESS, tid, nice)
         except OSError:
             ok = False
@@ -317,6 +347,11 @@ class Launcher:
     def run(self) -> int:
         prev = {s: signal.signal(s, self._on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
+            wants_rt = self.fleet.router_rt_priority or any(
+                s.rt_priority for s in self.fleet.services
+            )
+            if wants_rt and os.geteuid() == 0 and not realtime_allowed():
+                self._emit("launcher", "one CPU: the control path stays in the normal class")
             if self.embedded_router:
                 self._start_router()
             for child in self.children.values():
@@ -356,7 +391,18 @@ class Launcher:
         from .runtime.zenoh_bus import ZenohSettings, zenoh_config
 
         conf = zenoh_config(ZenohSettings(mode="router", listen=(self.fleet.router_endpoint,)))
-        self._router = zenoh.open(conf)
+        rt = self.fleet.router_rt_priority if realtime_allowed() else 0
+        if rt:
+            try:  # the router's threads inherit the class of the thread that opens it
+                _schedule(threading.get_native_id(), rt)
+            except OSError as exc:
+                self._emit("router", f"no real-time priority ({exc}); normal scheduling")
+                rt = 0
+        try:
+            self._router = zenoh.open(conf)
+        finally:
+            if rt:
+                _schedule(threading.get_native_id(), 0)  # the supervisor stays normal
         self._emit("router", f"embedded Zenoh router listening on {self.fleet.router_endpoint}")
 
     def _spawn(self, child: _Child) -> None:
@@ -382,8 +428,11 @@ class Launcher:
             child.proc = None
             child.next_start = time.monotonic() + self._backoff(child)
             return
-        if spec.nice:
-            renice(child.proc.pid, spec.nice)
+        # only root sets priorities (set_priority): a failure elsewhere is the normal case
+        wanted = (spec.nice or spec.rt_priority) and os.geteuid() == 0
+        rt = spec.rt_priority if realtime_allowed() else 0
+        if wanted and not set_priority(child.proc.pid, spec.nice, rt):
+            self._emit(child.spec.name, "could not set its priority; normal scheduling")
         self._emit(child.spec.name, f"started pid {child.proc.pid}: {shlex.join(spec.command)}")
         threading.Thread(target=self._pump, args=(child, child.proc), daemon=True).start()
 
@@ -529,8 +578,9 @@ class Launcher:
                     started = slot.proc  # the supervisor may reap it and clear slot.proc
                 if started is not None:
                     # the new instance warms up (imports, JIT) on the CPU the racing fleet
-                    # leaves over; it is back at normal priority before it becomes active
-                    renice(started.pid, WARMUP_NICE)
+                    # leaves over; it takes its slot's priority (nice, real-time class)
+                    # before it becomes active
+                    set_priority(started.pid, WARMUP_NICE)
 
                 def exited() -> str:
                     code = started.poll() if started is not None else -1
@@ -554,7 +604,8 @@ class Launcher:
                 version = h.version if h is not None else variant
 
                 if started is not None:
-                    renice(started.pid, slot.spec.nice)
+                    rt = slot.spec.rt_priority if realtime_allowed() else 0
+                    set_priority(started.pid, slot.spec.nice, rt)
 
                 def terminate_old() -> None:
                     for c in running:

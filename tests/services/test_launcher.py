@@ -210,28 +210,33 @@ def test_the_operator_token_reaches_the_safety_monitor(repo_root: Path) -> None:
 
 
 @pytest.mark.skipif(os.geteuid() != 0, reason="raising a priority again needs root")
-def test_renice_sets_every_thread_of_a_process_and_back() -> None:
-    """A swap's new instance warms up at nice 10 and races at 0 (services.launcher.renice)."""
-    from services.launcher import renice
+def test_set_priority_sets_every_thread_of_a_process_and_back() -> None:
+    """A swap's new instance warms up at nice 10 in the normal class and races at its slot's
+    priority: SCHED_RR for the control path (services.launcher.set_priority)."""
+    from services.launcher import set_priority
 
     code = "import threading as th, time; th.Thread(target=time.sleep, args=(5,)).start()"
     child = subprocess.Popen([sys.executable, "-c", code])
     try:
         time.sleep(0.5)
 
-        def nices() -> set[int]:
+        def threads() -> set[tuple[int, int, int]]:
+            """(nice, policy, real-time priority) of each thread."""
             out = set()
             for tid in os.listdir(f"/proc/{child.pid}/task"):
                 raw = Path(f"/proc/{child.pid}/task/{tid}/stat").read_text()
-                out.add(int(raw[raw.rindex(")") + 2 :].split()[16]))
+                f = raw[raw.rindex(")") + 2 :].split()
+                out.add((int(f[16]), int(f[38]), int(f[37])))
             return out
 
-        assert renice(child.pid, 10) and nices() == {10}
-        assert renice(child.pid, 0) and nices() == {0}
+        assert len(os.listdir(f"/proc/{child.pid}/task")) == 2
+        assert set_priority(child.pid, 10) and threads() == {(10, os.SCHED_OTHER, 0)}
+        assert set_priority(child.pid, -5, 10) and threads() == {(-5, os.SCHED_RR, 10)}
+        assert set_priority(child.pid, 0) and threads() == {(0, os.SCHED_OTHER, 0)}
     finally:
         child.kill()
         child.wait()
-    assert not renice(child.pid, 0)  # gone
+    assert not set_priority(child.pid, 0)  # gone
 
 
 def test_compose_priorities_put_the_control_path_first(repo_root: Path, tmp_path: Path) -> None:
@@ -239,7 +244,14 @@ def test_compose_priorities_put_the_control_path_first(repo_root: Path, tmp_path
     nice = {s.name: s.nice for s in fleet.services}
     assert nice["controller"] < 0 and nice["sim_bridge"] < 0 and nice["localizer"] < 0
     assert nice["safety_monitor"] < 0 and nice["dashboard"] > 0 and nice["planner"] == 0
+    rt = {s.name: s.rt_priority for s in fleet.services}
+    control_path = {"sim_bridge", "localizer", "controller", "controller_b", "safety_monitor"}
+    assert {n for n, p in rt.items() if p > 0} == control_path
+    assert fleet.router_rt_priority > 0  # the router carries the control path's messages
     bad = tmp_path / "compose.yaml"
     bad.write_text("services:\n  a:\n    command: [x]\n    x-limitrace: {nice: -40}\n")
     with pytest.raises(ComposeError, match="nice"):
+        load_compose(bad)
+    bad.write_text("services:\n  a:\n    command: [x]\n    x-limitrace: {rt_priority: 120}\n")
+    with pytest.raises(ComposeError, match="rt_priority"):
         load_compose(bad)
