@@ -340,6 +340,7 @@ class Launcher:
         # inside a write
         self._out_lock = threading.RLock()
         self._router: Any = None
+        self._realtime = realtime_allowed()  # the compose rt_priority applies (root, ≥ 2 CPUs)
         width = max((len(n) for n in self.children), default=6)
         self._width = max(width, len("router"))
 
@@ -350,7 +351,7 @@ class Launcher:
             wants_rt = self.fleet.router_rt_priority or any(
                 s.rt_priority for s in self.fleet.services
             )
-            if wants_rt and os.geteuid() == 0 and not realtime_allowed():
+            if wants_rt and os.geteuid() == 0 and not self._realtime:
                 self._emit("launcher", "one CPU: the control path stays in the normal class")
             if self.embedded_router:
                 self._start_router()
@@ -391,7 +392,7 @@ class Launcher:
         from .runtime.zenoh_bus import ZenohSettings, zenoh_config
 
         conf = zenoh_config(ZenohSettings(mode="router", listen=(self.fleet.router_endpoint,)))
-        rt = self.fleet.router_rt_priority if realtime_allowed() else 0
+        rt = self.fleet.router_rt_priority if self._realtime else 0
         if rt:
             try:  # the router's threads inherit the class of the thread that opens it
                 _schedule(threading.get_native_id(), rt)
@@ -404,6 +405,10 @@ class Launcher:
             if rt:
                 _schedule(threading.get_native_id(), 0)  # the supervisor stays normal
         self._emit("router", f"embedded Zenoh router listening on {self.fleet.router_endpoint}")
+
+    def _take_priority(self, pid: int, spec: ServiceSpec) -> bool:
+        """``spec``'s nice value and, where allowed here, its real-time class for ``pid``."""
+        return set_priority(pid, spec.nice, spec.rt_priority if self._realtime else 0)
 
     def _spawn(self, child: _Child) -> None:
         spec = child.spec
@@ -430,8 +435,7 @@ class Launcher:
             return
         # only root sets priorities (set_priority): a failure elsewhere is the normal case
         wanted = (spec.nice or spec.rt_priority) and os.geteuid() == 0
-        rt = spec.rt_priority if realtime_allowed() else 0
-        if wanted and not set_priority(child.proc.pid, spec.nice, rt):
+        if wanted and not self._take_priority(child.proc.pid, spec):
             self._emit(child.spec.name, "could not set its priority; normal scheduling")
         self._emit(child.spec.name, f"started pid {child.proc.pid}: {shlex.join(spec.command)}")
         threading.Thread(target=self._pump, args=(child, child.proc), daemon=True).start()
@@ -604,8 +608,7 @@ class Launcher:
                 version = h.version if h is not None else variant
 
                 if started is not None:
-                    rt = slot.spec.rt_priority if realtime_allowed() else 0
-                    set_priority(started.pid, slot.spec.nice, rt)
+                    self._take_priority(started.pid, slot.spec)
 
                 def terminate_old() -> None:
                     for c in running:

@@ -18,8 +18,7 @@ is multiplicative decrease, slow increase: every ``period_s`` of wall time, if t
 ``quantile`` of the control loop's lags (the median of the plan loop's) exceeds its high mark
 (two periods of that loop) the rate is multiplied by ``down``; if every loop that reported
 stays below its low mark (one period) for ``calm_s`` the rate is multiplied by ``up``, never
-above ``max_rate``. No lag sample (no
-controller yet, a pause) leaves the rate alone.
+above ``max_rate``. No lag sample (no controller yet, a pause) leaves the rate alone.
 """
 
 from __future__ import annotations
