@@ -8,7 +8,9 @@ The fleet of ``deploy/compose.yaml`` runs through ``limitrace up`` at the rate c
 From the bus (an observer on the router):
 
 * the share of wall time in each safety mode, and the time per reason (``safety/mode``);
-  a silence of the monitor longer than ``SILENT_S`` counts as "no mode";
+  a silence of the monitor longer than ``SILENT_S`` of simulated time counts as "no mode"
+  (its heartbeat runs on the simulated clock, so a clock slowed to 0.1 spaces it 1 s apart
+  in wall time), and so does any silence longer than ``SILENT_S / min_rate`` of wall time;
 * entries into Emergency stop whose reasons name a sensor dropout, once the monitor is armed
   (its start-up E-stop at each new episode, "waiting for sensors", is not one);
 * control and plan cycles missed: consecutive ``control/command`` (``plan/trajectory``)
@@ -35,6 +37,7 @@ import tempfile
 import threading
 import time
 from collections import Counter, defaultdict
+from collections.abc import Callable
 from contextlib import ExitStack
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,7 +62,7 @@ from schemas import (
 
 from .fleet import free_port, stop_process, wait_listening
 from .report import format_table, progress_bar, update_doc_section, write_json
-from .runtime import ZenohSettings, zenoh_config
+from .runtime import RateGovernorSettings, ZenohSettings, zenoh_config
 
 __all__ = [
     "FleetRecord",
@@ -72,7 +75,9 @@ __all__ = [
 ]
 
 PERIODS = {"control/command": 0.02, "plan/trajectory": 0.1}  # [s] simulated
-SILENT_S = 0.5  # [s] wall: no safety/mode for this long counts as "no mode"
+SILENT_S = 0.5  # [s] simulated: no safety/mode for this long counts as "no mode"
+#: [s] wall: no safety/mode for this long is "no mode" whatever the clock did (a hung fleet)
+SILENT_WALL_S = SILENT_S / RateGovernorSettings().min_rate
 ARMING = "waiting for sensors"  # the reason of the monitor's start-up E-stop (S9.4)
 #: (service, loop in Health.loops) → the row of the report, with the budget p95 [ms]
 LOOPS = {
@@ -317,6 +322,27 @@ def _window(xs: list[tuple[float, Any]], t0: float, t1: float) -> list[tuple[flo
     return [x for x in xs if t0 <= x[0] <= t1]
 
 
+def _sim_elapsed(clock: list[tuple[float, float]]) -> Callable[[float], float]:
+    """Simulated seconds run since the record began, at a wall time, from ``sim/clock``
+    arrivals: the sum of its forward steps (an episode's reset sends the clock back), linear
+    between arrivals. With no clock recorded, simulated time is wall time."""
+    if len(clock) < 2:
+        return lambda wall: wall
+    walls, sims = np.asarray(clock, dtype=float).T
+    run = np.concatenate([[0.0], np.cumsum(np.clip(np.diff(sims), 0.0, None))])
+    return lambda wall: float(np.interp(wall, walls, run))
+
+
+def _held(w: float, w_next: float, sim_elapsed: Callable[[float], float]) -> float:
+    """[s] wall: how long a mode that arrived at ``w`` holds before the next at ``w_next``.
+    All of the gap while the monitor is silent for less than ``SILENT_S`` simulated and
+    ``SILENT_WALL_S`` wall; otherwise the wall time it took the clock to run ``SILENT_S``."""
+    gap = w_next - w
+    dsim = sim_elapsed(w_next) - sim_elapsed(w)
+    held = gap if dsim <= SILENT_S else gap * SILENT_S / dsim
+    return min(held, SILENT_WALL_S)
+
+
 def analyse(rec: FleetRecord, t0: float, t1: float) -> dict[str, Any]:
     """The report's figures over wall times [t0, t1] (monotonic)."""
     wall = t1 - t0
@@ -332,8 +358,9 @@ def analyse(rec: FleetRecord, t0: float, t1: float) -> dict[str, Any]:
         time_in["none"] += events[0][0] - t0
     estops_dropout = 0
     prev_mode: Mode | None = before[-1][1] if before else None
+    sim_elapsed = _sim_elapsed(rec.clock)
     for (w, mode, why), w_next in zip(events, marks[1:], strict=True):
-        held = min(w_next - w, SILENT_S)
+        held = _held(w, w_next, sim_elapsed)
         time_in[MODE_NAMES[mode]] += held
         time_in["none"] += (w_next - w) - held
         if mode != Mode.normal:

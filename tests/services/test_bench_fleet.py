@@ -35,6 +35,24 @@ def test_mode_shares_reasons_and_dropout_estops_from_a_known_record() -> None:
     }
 
 
+def test_a_slowed_clock_spaces_the_heartbeat_without_counting_as_no_mode() -> None:
+    rec = FleetRecord()
+    # the clock at 0.1: 1 simulated second per 10 wall seconds; the monitor's 10 Hz
+    # heartbeat (simulated) arrives once a wall second, then falls silent for 1 s simulated
+    rec.clock = [(0.2 * k, 0.02 * k) for k in range(151)]  # 0–30 s wall
+    rec.modes += [(float(k), Mode.normal, ()) for k in range(20)]  # 0–19 s
+    rec.modes += [(29.0, Mode.normal, ())]  # silent 19–29 s: 1 s simulated
+    out = analyse(rec, 0.0, 30.0)
+    # 19 wall seconds of heartbeats, then 5 s held (SILENT_S = 0.5 s simulated) of the
+    # 10 s silence, and the last second
+    assert out["normal_frac"] == pytest.approx(25.0 / 30.0, abs=1e-3)
+    assert out["nomode_frac"] == pytest.approx(5.0 / 30.0, abs=1e-3)
+    # a clock that stops: the silence is "no mode" after SILENT_WALL_S whatever it did
+    rec.clock = [(0.0, 0.0), (30.0, 0.0)]
+    out = analyse(rec, 0.0, 30.0)
+    assert out["nomode_frac"] == pytest.approx(5.0 / 30.0, abs=1e-3)
+
+
 def test_missed_cycles_count_gaps_over_one_and_a_half_periods_within_an_episode() -> None:
     rec = FleetRecord()
     stamps = [0.02 * k for k in range(100)]
