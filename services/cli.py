@@ -15,6 +15,13 @@ from typing import Any
 
 __all__ = ["SERVICES", "build_parser", "main"]
 
+# One BLAS and OpenMP thread per process, before numpy loads: every matrix here is small
+# (36 × 64 at most), so a second thread only costs a handover, and the benches that run
+# trials on a pool of worker processes would otherwise ask for cores² threads. The fleet's
+# compose sets the same (x-env); a caller's own setting is kept.
+for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_COMPOSE = REPO / "deploy" / "compose.yaml"
 

@@ -152,7 +152,8 @@ class ControllerNode(Node):
         self.cmd_out.put(cmd, stamp=t)
         # every N-th cycle's figures, and any cycle whose status or stale inputs changed
         what = (diag.controller, diag.status.value, tuple(diag.stale))
-        if self._cycle % self.settings.diagnostics_every == 0 or what != self._last_diag:
+        due = self._cycle % self.settings.diagnostics_every == 0 or what != self._last_diag
+        if due and self.diag_out.observed:
             self.diag_out.put(diag, stamp=t)
         self._cycle += 1
         self._last_diag = what

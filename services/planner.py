@@ -166,28 +166,28 @@ class PlannerNode(Node):
 
     def _publish(self, r: PlanResult, stamp: float, ms: float) -> None:
         sc = r.scores
-        reasons = list(sc.reasons)
-        self.cand_out.put(
-            Candidates(
-                points=r.candidates,
-                score=sc.score,
-                s_safety=sc.s_safety,
-                s_speed=sc.s_speed,
-                s_violation=sc.s_violation,
-                rho_track=sc.rho_track,
-                rho_opponent=sc.rho_opponent,
-                eta_lim_max=sc.eta_lim_max,
-                rejected=sc.rejected,
-                reasons=reasons,
-                selected=sc.selected,
-                fallback=sc.fallback,
-                decision=r.decision.xi,
-                opponent_futures=r.opponent_futures,
-                cycle_ms=ms,
-                planner=r.planner,
-            ),
-            stamp=stamp,
-        )
+        if self.cand_out.observed:  # 82 kB a cycle, for the dashboard
+            self.cand_out.put(
+                Candidates(
+                    points=r.candidates,
+                    score=sc.score,
+                    s_safety=sc.s_safety,
+                    s_speed=sc.s_speed,
+                    s_violation=sc.s_violation,
+                    rho_track=sc.rho_track,
+                    rho_opponent=sc.rho_opponent,
+                    eta_lim_max=sc.eta_lim_max,
+                    rejected=sc.rejected,
+                    reasons=list(sc.reasons),
+                    selected=sc.selected,
+                    fallback=sc.fallback,
+                    decision=r.decision.xi,
+                    opponent_futures=r.opponent_futures,
+                    cycle_ms=ms,
+                    planner=r.planner,
+                ),
+                stamp=stamp,
+            )
         self.traj_out.put(
             Trajectory(
                 points=r.trajectory,

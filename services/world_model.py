@@ -274,8 +274,10 @@ class WorldModelNode(Node):
             ready = core.online.ready(core.now)
         if not ready:
             return
-        w = core.world_state()
         self.ready = True
+        if not self.pred_out.observed:  # a rollout for nobody: wm/rollout queries go on
+            return
+        w = core.world_state()
         if w.opponents.shape[0] == 0:
             self.pred_out.put(Prediction(dt=0.1, ids=w.ids, states=np.zeros((0, 1, 4))))
             return

@@ -205,7 +205,8 @@ def closed_loop(
 @njit(cache=True)
 def interaction_steps(
     x0: np.ndarray,  # (N, 4) opponent states [s − s_ego(t), l, v_s, v_l], N = B J
-    c1: np.ndarray,  # (H, N, D) the per-step constant part of the first layer
+    c_ego: np.ndarray,  # (B, H, D) the ego's part of the first layer per step
+    c_tr: np.ndarray,  # (N, D) the opponent's constant part (intention, bias)
     table: np.ndarray,  # (3G, D + 2) context table
     inv_ds: float,  # [1/m] context cells per metre
     s_cell0: np.ndarray,  # (N,) cell offset of the ego's s at t (+ L)
@@ -228,7 +229,8 @@ def interaction_steps(
 ) -> np.ndarray:
     """The recursive transition of ``interaction._rollout`` (step 4, with ``_follow``):
     states (H+1, N, 4), row 0 = x0."""
-    H, N, D = c1.shape
+    N, D = c_tr.shape
+    H = c_ego.shape[1]
     n_b, n_j1 = keep.shape
     n_j = n_j1 - 1
     n_t = table.shape[0]
@@ -267,10 +269,11 @@ def interaction_steps(
                         f_w[i, d] = f0 * w_f[0, d] + f1 * w_f[1, d]
         for i in range(N):
             g = gi[i]
+            b = i // n_j
             for d in range(D):
                 acc = x[i, 0] * w1x[0, d] + x[i, 1] * w1x[1, d]
                 acc = acc + x[i, 2] * w1x[2, d] + x[i, 3] * w1x[3, d]
-                z = acc + c1[k, i, d] + table[g, d] + f_w[i, d]
+                z = acc + (c_ego[b, k, d] + c_tr[i, d]) + table[g, d] + f_w[i, d]
                 pre[i, d] = 0.0 if z <= 0.0 else z  # relu, NaN kept
         hid = np.dot(pre, w2)
         for i in range(N):

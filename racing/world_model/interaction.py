@@ -400,7 +400,6 @@ def _rollout(
     ego_x = xp.cat([ds_ego[:, :-1, None], ego_future[:, :-1, 1:4]], -1)  # (B, H, 4)
     c_ego = ego_x @ w1e + a_ego @ (p["tr.Wa"] * (1.0 / _S_A))  # (B, H, D)
     c_tr = xp.cat([xp.stack([l_ref * (1.0 / _S_L), rho], -1), z], -1) @ p["tr.Wc"] + p["tr.b1"]
-    c1 = xp.repeat_rows(c_ego, n_j).swapaxes(0, 1) + c_tr  # (H, N, D)
     # The update is affine in x and the hidden layer h, plus the context terms:
     #   a = [a_s, a_l] = x @ Ka + h @ (A W3[:, :2]) + [k_v ρ v_p(s), k_l l_ref] + A b3[:2]
     #   x' = x @ P + [u_2 dt + g_κ κ l v_s dt, u_3 dt, 0, 0] + a @ Q,
@@ -431,11 +430,12 @@ def _rollout(
 
         c = np.ascontiguousarray
         steps = interaction_steps(
-            c(x), c(c1), table, inv_ds, c(s_cell0), c(ego_r), c(keep[:, 0, :]), c(w1x), w_f,
-            w2, b2, c(m), c(wh), c(cn), c(q_pace), c(e_s), _FOLLOW_EVERY, _LANE_M**2,
+            c(x), c(c_ego), c(c_tr), table, inv_ds, c(s_cell0), c(ego_r), c(keep[:, 0, :]),
+            c(w1x), w_f, w2, b2, c(m), c(wh), c(cn), c(q_pace), c(e_s), _FOLLOW_EVERY, _LANE_M**2,
             _FOLLOW_M, 1.0 / _T_H, _S_DV,
         )  # fmt: skip
         return _finish(xp, steps.transpose(1, 0, 2), opponents, present, e0, track_length, dt)
+    c1 = xp.repeat_rows(c_ego, n_j).swapaxes(0, 1) + c_tr  # (H, N, D)
     states = [x]
     for k_step in range(horizon):
         g = xp.take_rows(table, x[:, 0] * inv_ds + s_cell0)  # (N, D + 2)
@@ -461,6 +461,13 @@ def _finish(
     wrapped, absent opponents at constant velocity."""
     n_b, n_j = opponents.shape[0], opponents.shape[1]
     horizon = states.shape[1] - 1
+    if not xp.is_torch:  # in place on a fresh array, and no extrapolation when none is absent
+        out = np.ascontiguousarray(states).reshape(n_b, n_j, horizon + 1, 4)
+        out[..., 0] = np.mod(out[..., 0] + e0[:, None, None, 0], track_length)
+        if present.all():
+            return out
+        cv = _constant_velocity(xp, opponents, horizon, dt, track_length)
+        return np.where(present[:, :, None, None], out, cv)
     out = states.reshape(n_b, n_j, horizon + 1, 4)  # (B, J, H+1, 4)
     s_abs = xp.mod(out[..., :1] + e0[:, None, None, 0:1], track_length)
     out = xp.cat([s_abs, out[..., 1:]], -1)

@@ -14,6 +14,10 @@ class Bus(Protocol):
 
     def publish(self, key: str, payload: bytes) -> None: ...
 
+    def observed(self, key: str) -> bool:
+        """Whether any subscriber matches ``key`` now (work for nobody can be skipped)."""
+        ...
+
     def query(self, key: str, payload: bytes, timeout: float) -> bytes | None:
         """The first reply's payload, or None if no queryable answered in time."""
         ...

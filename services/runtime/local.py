@@ -95,6 +95,9 @@ class LocalBus:
             delay = self._delay(key)
             self._schedule(self._t + delay, self._delivery(node, sub, payload))
 
+    def observed(self, key: str) -> bool:
+        return bool(self._subscribers(key))
+
     def query(self, key: str, payload: bytes, timeout: float) -> bytes | None:
         entry = self._queryables.get(key)
         if entry is None:

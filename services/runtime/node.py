@@ -124,6 +124,12 @@ class Publisher(Generic[M]):
         self.node.counters.get(self.topic).published += 1
         self.node._bus_required().publish(self.key, payload)
 
+    @property
+    def observed(self) -> bool:
+        """Whether anyone subscribes to this topic now: a message that costs work to make
+        and that nobody takes need not be made."""
+        return self.node._bus_required().observed(self.key)
+
 
 class Node:
     """Base class of every service. Subclasses set ``name`` and declare in ``__init__``."""

@@ -232,11 +232,18 @@ class ZenohBus:
     def now(self) -> float:
         return self.clock.now()
 
-    def publish(self, key_expr: str, payload: bytes) -> None:
+    def _publisher(self, key_expr: str) -> Any:
         pub = self._pubs.get(key_expr)
         if pub is None:
             pub = self._pubs[key_expr] = self.session.declare_publisher(key_expr)
-        pub.put(payload)
+        return pub
+
+    def publish(self, key_expr: str, payload: bytes) -> None:
+        self._publisher(key_expr).put(payload)
+
+    def observed(self, key_expr: str) -> bool:
+        """Zenoh's matching status: a subscriber anywhere on the network matches (~2 µs)."""
+        return bool(self._publisher(key_expr).matching_status.matching)
 
     def query(self, key_expr: str, payload: bytes, timeout: float) -> bytes | None:
         for reply in self.session.get(key_expr, payload=payload, timeout=timeout):

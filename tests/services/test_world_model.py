@@ -69,25 +69,28 @@ def _ego_json(e: EgoState) -> dict[str, float]:
 class _Client(Node):
     name = "client"
 
-    def __init__(self) -> None:
+    def __init__(self, predictions: bool = True) -> None:
         super().__init__()
         self.envelopes: list[Envelope] = []
         self.predictions: list[Prediction] = []
         self.egos: list[EgoState] = []
         self.objects: list[TrackedObjects] = []
         self.subscribe("wm/envelope", self.envelopes.append)
-        self.subscribe("wm/prediction", self.predictions.append)
+        if predictions:
+            self.subscribe("wm/prediction", self.predictions.append)
 
 
-def test_on_local_bus_with_the_simulator(tiny_bundle: Path) -> None:
+@pytest.mark.parametrize("watched", [True, False], ids=["prediction-watched", "unwatched"])
+def test_on_local_bus_with_the_simulator(tiny_bundle: Path, watched: bool) -> None:
     """Fed by the simulator's truth (as state/ego) and the controller's commands, the node
-    publishes E_t at 10 Hz, predicts the opponents and answers wm/rollout."""
+    publishes E_t at 10 Hz, predicts the opponents (only while someone subscribes to
+    wm/prediction: the rollout is skipped otherwise) and answers wm/rollout."""
     from racing.control.loop import ControlLoopSettings
     from services.controller import ControllerNode, ControllerSettings
     from services.sim_bridge import SimBridge, SimBridgeSettings
 
     bus = LocalBus(seed=0)
-    client = _Client()
+    client = _Client(predictions=watched)
     bus.add(client)
     bus.add(SimBridge(SimBridgeSettings(point_clouds=False, truth_hz=100, scenario_seed=0)))
     bus.add(
@@ -104,6 +107,11 @@ def test_on_local_bus_with_the_simulator(tiny_bundle: Path) -> None:
     assert 25 <= len(client.envelopes) <= 35  # 10 Hz
     assert client.envelopes[-1].rho_a > 0
     assert wm.ready
+    rollouts = len(wm.core.rollout_ms)  # type: ignore[union-attr]
+    if watched:
+        assert len(client.predictions) >= 10 and rollouts >= 10
+    else:
+        assert rollouts == 0
     ego = wm.core.online.world_state(wm.core.now)  # type: ignore[union-attr]
     s0, l0 = ego.ego_frenet
     cands = bench_candidates(s0, l0, float(ego.x[3]))

@@ -82,6 +82,14 @@ def test_latency_delays_delivery() -> None:
     assert np.allclose(delays, 0.02)
 
 
+def test_a_publisher_is_observed_once_a_node_subscribes_to_its_topic() -> None:
+    bus = LocalBus()
+    sensor = bus.add(Sensor())
+    assert not sensor.out.observed
+    bus.add(Filter())  # subscribes to sensors/imu
+    assert sensor.out.observed
+
+
 def data_trace(bus: LocalBus) -> list[tuple[float, str, str, bytes]]:
     """The trace less health messages, which carry wall-clock measurements by design."""
     assert bus.trace is not None

@@ -131,6 +131,22 @@ def test_bus_timers_follow_the_sim_clock(router_endpoint: str, client_session: A
         bus.close()
 
 
+def test_a_topic_is_observed_while_a_subscriber_anywhere_matches_it(
+    router_endpoint: str, client_session: Any
+) -> None:
+    """Zenoh's matching status, through the router: work for a topic nobody takes can stop."""
+    bus = ZenohBus(ZenohSettings(connect=(router_endpoint,)), clock="wall")
+    topic = key("wm/prediction")
+    try:
+        assert not bus.observed(topic)
+        sub = client_session.declare_subscriber(key("wm/*"), lambda _s: None)
+        wait_for(lambda: bus.observed(topic), 5, "the subscriber to be seen")
+        sub.undeclare()
+        wait_for(lambda: not bus.observed(topic), 5, "the subscriber to be gone")
+    finally:
+        bus.close()
+
+
 def test_sim_clock_freezes_when_the_simulator_stops() -> None:
     clock = SimClock(max_ahead_s=0.03)
     msg = Clock(rate=1.0)
