@@ -19,6 +19,14 @@ is multiplicative decrease, slow increase: every ``period_s`` of wall time, if t
 (two periods of that loop) the rate is multiplied by ``down``; if every loop that reported
 stays below its low mark (one period) for ``calm_s`` the rate is multiplied by ``up``, never
 above ``max_rate``. No lag sample (no controller yet, a pause) leaves the rate alone.
+
+A stall that passes (a burst of CPU steal on the host, a new episode's warm-up) cuts the rate
+several times in a row, and climbing back at ``up`` every ``calm_s`` would take minutes. So
+the governor remembers the rate it ran at when the stall began (its "good" rate) and climbs
+back to it fast, by ``recover_up`` every ``recover_calm_s`` of calm; only above it is the
+climb slow. A stall that begins again within ``repeat_s`` of the previous one says the good
+rate did not hold: it becomes one ``down`` step lower, so a fleet that cannot keep a rate
+settles below it instead of swinging about it.
 """
 
 from __future__ import annotations
@@ -54,6 +62,9 @@ class RateGovernorSettings:
     calm_s: float = 4.0  # [s] wall time with low lags before each speed-up
     down: float = 0.75  # [-] factor per slow-down
     up: float = 1.05  # [-] factor per speed-up
+    recover_up: float = 1.25  # [-] factor per speed-up back towards the rate before a stall
+    recover_calm_s: float = 1.0  # [s] wall time with low lags before each such speed-up
+    repeat_s: float = 30.0  # [s] wall: a stall this soon after the last lowers the good rate
 
     def __post_init__(self) -> None:
         if not 0 < self.min_rate <= self.max_rate:
@@ -64,8 +75,10 @@ class RateGovernorSettings:
             raise ValueError(
                 "need 0 < lag_low_s < lag_high_s and 0 < plan_lag_low_s < plan_lag_high_s"
             )
-        if not (0 < self.down < 1 < self.up):
-            raise ValueError("need 0 < down < 1 < up")
+        if not (0 < self.down < 1 < self.up and self.recover_up > 1):
+            raise ValueError("need 0 < down < 1 < up and recover_up > 1")
+        if not (self.recover_calm_s >= 0 and self.repeat_s >= 0):
+            raise ValueError("need recover_calm_s >= 0 and repeat_s >= 0")
         if not (self.period_s > 0 and self.calm_s >= 0 and 0 < self.quantile <= 1):
             raise ValueError("need period_s > 0, calm_s >= 0, 0 < quantile <= 1")
         if not 0 < self.plan_quantile <= 1:
@@ -82,10 +95,14 @@ class RateGovernor:
     _next: float = -math.inf  # [s] wall time of the next decision
     _calm_since: float | None = None
     _plan_since: float | None = None  # [s] wall time of the first plan sample
+    _good: float = 1.0  # [-] the rate a stall began at: the fast climb goes back to it
+    _stall_at: float = -math.inf  # [s] wall time the last stall began
+    _stalled: bool = False  # the last decision was a slow-down
 
     def __post_init__(self) -> None:
         st = self.settings
         self.rate = min(max(self.rate, st.min_rate), st.max_rate)
+        self._good = self.rate
 
     def lag(self, lag_s: float, loop: Loop = "control") -> None:
         """One lag sample [s, simulated] of ``loop``."""
@@ -121,15 +138,27 @@ class RateGovernor:
             lags.clear()
         new = self.rate
         if any(q > high for q, _, high in seen):
+            if not self._stalled:  # a stall begins
+                soon = wall - self._stall_at < st.repeat_s
+                self._good = max(st.min_rate, self.rate * st.down) if soon else self.rate
+                self._stall_at = wall
+            self._stalled = True
             new = max(st.min_rate, self.rate * st.down)
             self._calm_since = None
         elif all(q < low for q, low, _ in seen):
+            self._stalled = False
+            recovering = self.rate < self._good
+            wait = st.recover_calm_s if recovering else st.calm_s
             if self._calm_since is None:
                 self._calm_since = wall
-            elif wall - self._calm_since >= st.calm_s:
-                new = min(st.max_rate, self.rate * st.up)
+            elif wall - self._calm_since >= wait:
+                if recovering:
+                    new = min(self._good, self.rate * st.recover_up)
+                else:
+                    new = min(st.max_rate, self.rate * st.up)
                 self._calm_since = wall
         else:
+            self._stalled = False
             self._calm_since = None
         if new == self.rate:
             return None

@@ -44,6 +44,30 @@ def test_a_fleet_that_keeps_up_returns_to_real_time_and_no_further() -> None:
     assert gov.rate == pytest.approx(1.0)
 
 
+def test_a_passing_stall_is_climbed_back_in_seconds_not_minutes() -> None:
+    """Three seconds of lag (a burst of CPU steal) cut the clock to ~0.2; once the fleet keeps
+    up again the clock is back at the rate it ran before within a dozen seconds."""
+    gov = RateGovernor()
+    t = run(gov, 0.01, 10.0)
+    t = run(gov, 0.2, 3.0, t)
+    assert gov.rate < 0.25
+    t = run(gov, 0.01, 12.0, t)
+    assert gov.rate == pytest.approx(1.0)
+
+
+def test_a_stall_that_comes_back_lowers_the_rate_it_climbs_back_to() -> None:
+    gov = RateGovernor()
+    t = run(gov, 0.01, 5.0)
+    t = run(gov, 0.2, 1.0, t)
+    t = run(gov, 0.01, 10.0, t)
+    assert gov.rate == pytest.approx(1.0)  # the first stall passed
+    t = run(gov, 0.2, 1.0, t)  # again, 11 s later: 1.0 does not hold
+    t = run(gov, 0.01, 6.0, t)
+    assert 0.74 < gov.rate < 0.8  # back fast to one step lower than before (0.75), no higher
+    run(gov, 0.01, 12.0, t)  # then on at the slow pace: ×1.05 every 4 s
+    assert 0.76 < gov.rate < 0.9
+
+
 def test_lags_between_the_thresholds_hold_the_rate() -> None:
     gov = RateGovernor(rate=0.5)
     run(gov, 0.03, 20.0)
