@@ -31,6 +31,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -99,6 +100,8 @@ class StreamStats:
     missed: int = 0  # gaps > 1.5 periods
     max_gap_s: float = 0.0
     missed_swap: int = 0  # in the AFTER_SWITCH_S after a switch
+    #: of those, by the service whose switch they followed
+    missed_after: Counter[str] = field(default_factory=Counter)
     max_gap_swap_s: float = 0.0
     interleaved: int = 0  # taken from a replaced instance after its replacement
     skipped_old: int = 0  # from a replaced instance after the switch, skipped
@@ -111,7 +114,7 @@ def analyse(events: list[tuple[str, Any]], t0: float = -math.inf) -> dict[str, S
     gaps count from wall time ``t0`` on (the start-up before it is not the baseline)."""
     active: dict[str, ActiveInstance] = {}
     retired: dict[str, set[str]] = {s: set() for s, _ in TOPICS.values()}
-    switches: list[float] = []
+    switches: list[tuple[float, str]] = []  # (the observer's wall time, service)
     last: dict[str, Sample] = {}
     out = {t: StreamStats() for t in TOPICS}
     for name, item in events:
@@ -121,7 +124,7 @@ def analyse(events: list[tuple[str, Any]], t0: float = -math.inf) -> dict[str, S
                 continue
             if prev is not None and prev.instance != item.instance:
                 retired.setdefault(item.service, set()).add(prev.instance)
-                switches.append(item.header.stamp)  # the observer's wall time of the switch
+                switches.append((item.header.stamp, item.service))
             active[item.service] = item
             continue
         service, period = TOPICS[name]
@@ -147,8 +150,9 @@ def analyse(events: list[tuple[str, Any]], t0: float = -math.inf) -> dict[str, S
         if not switches:
             st.baseline_missed += missed
             st.baseline_max_gap_s = max(st.baseline_max_gap_s, gap)
-        elif item.wall - switches[-1] <= AFTER_SWITCH_S:
+        elif item.wall - switches[-1][0] <= AFTER_SWITCH_S:
             st.missed_swap += missed
+            st.missed_after[switches[-1][1]] += missed
             st.max_gap_swap_s = max(st.max_gap_swap_s, gap)
     return out
 
@@ -280,6 +284,10 @@ def _report(args: argparse.Namespace, stats: dict[str, StreamStats], replies: li
                 f"{short}_accepted": st.accepted,
                 f"{short}_missed_cycles": st.missed,
                 f"{short}_missed_cycles_during_swaps": st.missed_swap,
+                **{
+                    f"{short}_missed_cycles_after_{swapped}_switches": st.missed_after[swapped]
+                    for swapped in per
+                },
                 f"{short}_missed_cycles_baseline": st.baseline_missed,
                 f"{short}_max_gap_ms": 1e3 * st.max_gap_s,
                 f"{short}_max_gap_during_swaps_ms": 1e3 * st.max_gap_swap_s,

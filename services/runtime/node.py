@@ -22,6 +22,7 @@ another instance of its service retires: it stops publishing as active and, afte
 
 from __future__ import annotations
 
+import gc
 import logging
 import secrets
 import time
@@ -129,6 +130,10 @@ class Publisher(Generic[M]):
         """Whether anyone subscribes to this topic now: a message that costs work to make
         and that nobody takes need not be made."""
         return self.node._bus_required().observed(self.key)
+
+
+#: the first ready node of this process has frozen the heap (Node.publish_health)
+_heap_frozen = False
 
 
 class Node:
@@ -424,4 +429,11 @@ class Node:
         )
 
     def publish_health(self) -> None:
+        global _heap_frozen
+        if self.ready and not _heap_frozen:
+            # what the warm-up built (compiled kernels, caches, the first solves) lives as long
+            # as the process: out of the collector's sight too (see ZenohBus.run); once per
+            # process, so that the garbage of later nodes (LocalBus trials) stays collectable
+            gc.freeze()
+            _heap_frozen = True
         self._health.put(self.health())

@@ -16,6 +16,7 @@ waits for that thread.
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import math
@@ -291,6 +292,12 @@ class ZenohBus:
         )
         node.on_start_role()
         node.on_start()
+        # The start-up heap (numpy, numba, torch, pydantic: ~300k objects) lives as long as
+        # the process. A full collection walks all of it, ~170 ms here, at a moment the
+        # collector picks, in the middle of a control cycle; frozen, it walks only what the
+        # node allocates from now on. One collection first, while nothing waits on the node.
+        gc.collect()
+        gc.freeze()
         log.info("%s %s (%s) up", node.name, node.version, node.instance)
         try:
             self._executor(node, stop)

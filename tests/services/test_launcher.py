@@ -140,13 +140,14 @@ def test_launcher_runs_the_fleet_status_sees_it_sigterm_stops_it(tmp_path: Path)
             text=True,
             timeout=30,
         )
-        assert status.returncode == 0 and "a1" in status.stdout and "b2" in status.stdout
+        said = f"status rc {status.returncode}:\n{status.stdout}\n{status.stderr}"
+        assert status.returncode == 0 and "a1" in status.stdout and "b2" in status.stdout, said
     finally:
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=15)
-    assert proc.returncode == 0
-    assert "watch_imu" in out and "watch_ego" in out and "fleet stopped" in out
-    assert "operator token" in out
+    assert proc.returncode == 0, f"launcher rc {proc.returncode}:\n{out}"
+    assert "watch_imu" in out and "watch_ego" in out and "fleet stopped" in out, out
+    assert "operator token" in out, out
 
 
 @pytest.mark.fleet

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gc
 from typing import Any
 
 import numpy as np
@@ -88,6 +89,28 @@ def test_a_publisher_is_observed_once_a_node_subscribes_to_its_topic() -> None:
     assert not sensor.out.observed
     bus.add(Filter())  # subscribes to sensors/imu
     assert sensor.out.observed
+
+
+def test_a_node_moves_the_heap_out_of_the_collectors_sight_once_it_is_ready(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """gc.freeze() at the first health report of a ready node: a later full collection walks
+    only what was allocated since (~170 ms less, at a moment the collector would pick)."""
+    from services.runtime import node
+
+    monkeypatch.setattr(node, "_heap_frozen", False)
+    gc.unfreeze()
+    try:
+        bus = LocalBus()
+        sensor = bus.add(Sensor())
+        sensor.ready = False
+        sensor.publish_health()
+        assert gc.get_freeze_count() == 0  # not before it is ready: its warm-up still runs
+        sensor.ready = True
+        sensor.publish_health()
+        assert gc.get_freeze_count() > 0
+    finally:
+        gc.unfreeze()
 
 
 def data_trace(bus: LocalBus) -> list[tuple[float, str, str, bytes]]:
