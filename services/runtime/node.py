@@ -18,6 +18,12 @@ service, ``header.instance`` the instance); messages of a standby instance are c
 been announced for ``CLAIM_AFTER_S``). An active node that sees a newer announcement naming
 another instance of its service retires: it stops publishing as active and, after
 ``RETIRE_AFTER_S``, stops.
+
+A standby runs its main timer at a ``STANDBY_EVERY``-th of the rate: it stays warm (its
+solver's warm start, its caches, its outputs for the swap's checks) at a fraction of the
+cost. At full rate and at nice 10, a standby controller on two loaded cores fell behind its
+own input queue, and once active spent a second or more working off the backlog with a
+clock as old as its queue: about 30 missed control cycles per switch.
 """
 
 from __future__ import annotations
@@ -57,6 +63,7 @@ HEALTH_HZ = 1.0  # [Hz] health publication rate (DESIGN §5: 1–2 Hz)
 ANNOUNCE_HZ = 2.0  # [Hz] the active instance repeats its fleet/active announcement
 CLAIM_AFTER_S = 3.0  # [s] wall time without any active instance before a standby claims
 RETIRE_AFTER_S = 0.5  # [s] a replaced instance keeps running this long, then stops
+STANDBY_EVERY = 5  # [-] a standby (or retiring) instance runs one main-timer tick in this many
 
 
 def package_version() -> str:
@@ -85,6 +92,7 @@ class Timer:
     main: bool = False  # its rate is reported as the node's loop rate
     next_due: float = 0.0
     fired: int = 0
+    standby_due: int = 0  # ticks due while the node stood by (one in STANDBY_EVERY runs)
 
     @property
     def period(self) -> float:
@@ -363,6 +371,10 @@ class Node:
         return bool(backlog is not None and backlog() > 0)
 
     def fire(self, timer: Timer) -> None:
+        if timer.main and self.standby and self.exclusive:
+            timer.standby_due += 1
+            if timer.standby_due % STANDBY_EVERY:
+                return
         timer.fired += 1
         self._run("timer", timer.callback)
 

@@ -14,11 +14,11 @@ from services.runtime import LocalBus, Node
 class _Controller(Node):
     name = "controller"
 
-    def __init__(self, a_x: float, **kw: Any) -> None:
+    def __init__(self, a_x: float, main: bool = False, **kw: Any) -> None:
         super().__init__(**kw)
         self.a_x = a_x
         self.out = self.publisher("control/command")
-        self.timer(50.0, lambda: self.out.put(ControlCommand(a_x=self.a_x, delta=0.0)))
+        self.timer(50.0, lambda: self.out.put(ControlCommand(a_x=self.a_x, delta=0.0)), main=main)
 
 
 class _Sim(Node):
@@ -43,12 +43,29 @@ class _Clock:
         return self.t
 
 
-def _fleet(standby_b: bool = True) -> tuple[LocalBus, _Controller, _Controller, _Sim]:
+def _fleet(
+    standby_b: bool = True, main: bool = False
+) -> tuple[LocalBus, _Controller, _Controller, _Sim]:
     bus = LocalBus()
     sim = bus.add(_Sim())
-    a = bus.add(_Controller(1.0, instance="a"))
-    b = bus.add(_Controller(2.0, instance="b", standby=standby_b))
+    a = bus.add(_Controller(1.0, main=main, instance="a"))
+    b = bus.add(_Controller(2.0, main=main, instance="b", standby=standby_b))
     return bus, a, b, sim
+
+
+def test_a_standby_runs_its_main_loop_at_a_fifth_and_at_full_rate_once_active() -> None:
+    """Warm at a fraction of the cost, and no gap at the switch: the standby's ticks stay on
+    the 50 Hz grid, so the first one after the switch is at most a period away."""
+    bus, a, b, sim = _fleet(main=True)
+    swap = ActiveInstance(service="controller", version=b.version, instance="b", epoch=1e12)
+    for n in (sim, a, b):
+        bus.call_at(1.0, lambda n=n: n._on_active(swap))
+    bus.run_until(1.0)
+    assert 9 <= b.out.seq <= 11 and 49 <= a.out.seq <= 51  # 50 Hz / STANDBY_EVERY
+    bus.run_until(2.0)
+    assert 58 <= b.out.seq <= 62  # + 50 at full rate
+    times = [t for t, _ in sim.got]
+    assert max(t1 - t0 for t0, t1 in itertools.pairwise(times)) <= 1.5 * 0.02 + 1e-9
 
 
 def test_a_standby_instance_produces_but_is_not_taken() -> None:
