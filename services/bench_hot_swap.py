@@ -43,7 +43,7 @@ from schemas import ActiveInstance, ControlCommand, DecodeError, Trajectory, dec
 from .fleet import free_port, stop_process, wait_listening
 from .report import format_table, progress_bar, update_doc_section, write_json
 from .runtime import ZenohSettings, zenoh_config
-from .swap import ask_launcher, signed_request
+from .swap import ask_launcher, signed_request, variant_of
 
 __all__ = ["Observer", "StreamStats", "add_arguments", "analyse", "main"]
 
@@ -100,7 +100,7 @@ class StreamStats:
     missed: int = 0  # gaps > 1.5 periods
     max_gap_s: float = 0.0
     missed_swap: int = 0  # in the AFTER_SWITCH_S after a switch
-    #: of those, by the service whose switch they followed
+    #: of those, by the switch they followed: "service→variant" (e.g. "controller→cilqr")
     missed_after: Counter[str] = field(default_factory=Counter)
     max_gap_swap_s: float = 0.0
     interleaved: int = 0  # taken from a replaced instance after its replacement
@@ -124,7 +124,7 @@ def analyse(events: list[tuple[str, Any]], t0: float = -math.inf) -> dict[str, S
                 continue
             if prev is not None and prev.instance != item.instance:
                 retired.setdefault(item.service, set()).add(prev.instance)
-                switches.append((item.header.stamp, item.service))
+                switches.append((item.header.stamp, f"{item.service}→{variant_of(item.version)}"))
             active[item.service] = item
             continue
         service, period = TOPICS[name]
@@ -285,8 +285,8 @@ def _report(args: argparse.Namespace, stats: dict[str, StreamStats], replies: li
                 f"{short}_missed_cycles": st.missed,
                 f"{short}_missed_cycles_during_swaps": st.missed_swap,
                 **{
-                    f"{short}_missed_cycles_after_{swapped}_switches": st.missed_after[swapped]
-                    for swapped in per
+                    f"{short}_missed_cycles_after_{to.replace('→', '_to_')}": n
+                    for to, n in sorted(st.missed_after.items())
                 },
                 f"{short}_missed_cycles_baseline": st.baseline_missed,
                 f"{short}_max_gap_ms": 1e3 * st.max_gap_s,
