@@ -614,6 +614,15 @@ class Launcher:
                     for c in running:
                         self._retire(c)
 
+                def demote_old() -> None:
+                    # its last 0.5 s and its exit (interpreter teardown, ~0.1–0.3 s of CPU)
+                    # out of the real-time class: at the same SCHED_RR priority as the
+                    # control path it held a core for whole 100 ms quanta, and the new
+                    # instance missed ~20 control cycles per switch
+                    for c in running:
+                        if c.proc is not None:
+                            set_priority(c.proc.pid, WARMUP_NICE)
+
                 reply = switch(
                     watch,
                     old,
@@ -623,6 +632,7 @@ class Launcher:
                     t0=t0,
                     healthy_s=time.monotonic() - t0,
                     terminate_old=terminate_old,
+                    announced=demote_old,
                 )
                 with self._lock:
                     for c in running:

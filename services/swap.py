@@ -289,13 +289,17 @@ def switch(
     t0: float,
     healthy_s: float,
     terminate_old: Callable[[], None] | None = None,
+    announced: Callable[[], None] | None = None,
 ) -> SwapReply:
-    """Steps 3 and 4: announce ``new_instance``, wait for ``old`` to retire."""
+    """Steps 3 and 4: announce ``new_instance`` (then call ``announced``: the old instance
+    is no longer taken), wait for ``old`` to retire."""
     new = ActiveInstance(
         service=old.service, version=new_version, instance=new_instance, epoch=time.time()
     )
     new.header.source = "launcher"
     announce(watch.session, new, watch.car, settings.announce_repeats)
+    if announced is not None:
+        announced()
     deadline = time.monotonic() + settings.retire_timeout_s
     while time.monotonic() < deadline and watch.alive(old.instance, timeout=0.5):
         time.sleep(0.1)
