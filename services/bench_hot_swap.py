@@ -43,6 +43,7 @@ from schemas import ActiveInstance, ControlCommand, DecodeError, Trajectory, dec
 from .fleet import free_port, stop_process, wait_listening
 from .report import format_table, progress_bar, update_doc_section, write_json
 from .runtime import ZenohSettings, zenoh_config
+from .runtime.node import NOMINATION_SOURCE
 from .swap import ask_launcher, signed_request, variant_of
 
 __all__ = ["Observer", "StreamStats", "add_arguments", "analyse", "main"]
@@ -119,6 +120,8 @@ def analyse(events: list[tuple[str, Any]], t0: float = -math.inf) -> dict[str, S
     out = {t: StreamStats() for t in TOPICS}
     for name, item in events:
         if isinstance(item, ActiveInstance):
+            if item.header.source == NOMINATION_SOURCE:
+                continue  # consumers switch on the nominee's own announcement
             prev = active.get(item.service)
             if prev is not None and item.epoch < prev.epoch:
                 continue

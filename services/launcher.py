@@ -632,8 +632,11 @@ class Launcher:
                     t0=t0,
                     healthy_s=time.monotonic() - t0,
                     terminate_old=terminate_old,
-                    announced=demote_old,
+                    taken=demote_old,
                 )
+                if not reply.ok:  # the nominee did not take over: the old one stays
+                    self._retire(slot)
+                    return reply
                 with self._lock:
                     for c in running:
                         c.stopped = True  # retired on purpose: no restart

@@ -5,9 +5,11 @@ launcher's ``fleet/swap`` queryable and the dashboard's fleet panel.
    consumer skips its messages (:meth:`services.runtime.Node.from_active`).
 2. Wait until it is healthy (``fleet/health``: ready, status ok, role standby) and producing
    (``min_messages`` on each topic its service publishes), within ``timeout_s``.
-3. Announce it on ``fleet/active/{service}`` with a newer epoch: each consumer switches at
-   once, so a consumer sees the old instance's outputs up to the switch and the new one's
-   after it, never both.
+3. Nominate it on ``fleet/active/{service}`` with a newer epoch (``header.source`` the
+   launcher's). The nominee becomes active and announces itself; each consumer switches on
+   that announcement, so it sees the old instance's outputs up to the switch and the new
+   one's after it, never both, and the new one already runs at its full rate. A nominee
+   that does not take over within ``take_timeout_s`` fails the swap; the old one stays.
 4. The old instance sees the newer epoch, stops announcing and retires after 0.5 s; wait
    until its liveliness token is gone (the launcher terminates it if it lingers).
 
@@ -47,6 +49,7 @@ from schemas import (
 )
 
 from .fleet import parse_alive_key
+from .runtime.node import NOMINATION_SOURCE
 
 __all__ = [
     "FleetWatch",
@@ -137,6 +140,7 @@ class SwapSettings:
     min_messages: int = 5  # [-] messages from it on each output topic
     retire_timeout_s: float = 10.0  # [s] old instance gone by then after the switch
     announce_repeats: int = 3  # [-] the switch is sent this often, 50 ms apart
+    take_timeout_s: float = 5.0  # [s] the nominee announces itself by then, or the swap fails
 
 
 @dataclass
@@ -181,6 +185,8 @@ class FleetWatch:
             a = decode(bytes(sample.payload.to_bytes()), ActiveInstance)
         except DecodeError:
             return
+        if a.header.source == NOMINATION_SOURCE:
+            return  # a swap's nomination: the active one is who announces itself
         with self._lock:
             if self.active is None or a.epoch >= self.active.epoch:
                 self.active = a
@@ -220,6 +226,16 @@ class FleetWatch:
                 a = parse_alive_key(str(reply.ok.key_expr))
                 if a is not None and a.instance == instance:
                     return True
+        return False
+
+    def wait_taken(self, instance: str, timeout: float) -> bool:
+        """Whether ``instance`` announces itself active within ``timeout`` [s]."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                if self.active is not None and self.active.instance == instance:
+                    return True
+            time.sleep(0.02)
         return False
 
     def wait_active(self, timeout: float) -> ActiveInstance | None:
@@ -289,17 +305,29 @@ def switch(
     t0: float,
     healthy_s: float,
     terminate_old: Callable[[], None] | None = None,
-    announced: Callable[[], None] | None = None,
+    taken: Callable[[], None] | None = None,
 ) -> SwapReply:
-    """Steps 3 and 4: announce ``new_instance`` (then call ``announced``: the old instance
-    is no longer taken), wait for ``old`` to retire."""
+    """Steps 3 and 4: nominate ``new_instance``; once it has announced itself (then
+    ``taken`` is called: the old instance is no longer taken), wait for ``old`` to retire."""
     new = ActiveInstance(
         service=old.service, version=new_version, instance=new_instance, epoch=time.time()
     )
-    new.header.source = "launcher"
+    new.header.source = NOMINATION_SOURCE
     announce(watch.session, new, watch.car, settings.announce_repeats)
-    if announced is not None:
-        announced()
+    if not watch.wait_taken(new_instance, settings.take_timeout_s):
+        return SwapReply(
+            ok=False,
+            service=old.service,
+            reason=(
+                f"{new_instance} did not take over within {settings.take_timeout_s:g} s; "
+                f"{old.instance} ({old.version}) stays active"
+            ),
+            old_instance=old.instance,
+            old_version=old.version,
+            new_instance=new_instance,
+        )
+    if taken is not None:
+        taken()
     deadline = time.monotonic() + settings.retire_timeout_s
     while time.monotonic() < deadline and watch.alive(old.instance, timeout=0.5):
         time.sleep(0.1)

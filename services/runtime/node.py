@@ -15,9 +15,10 @@ it comes from the active instance of the service that sent it (``header.source``
 service, ``header.instance`` the instance); messages of a standby instance are counted as
 ``inactive`` and skipped. A node started normally announces itself active; one started with
 ``standby`` waits until an announcement names it (or until no instance of its service has
-been announced for ``CLAIM_AFTER_S``). An active node that sees a newer announcement naming
-another instance of its service retires: it stops publishing as active and, after
-``RETIRE_AFTER_S``, stops.
+been announced for ``CLAIM_AFTER_S``). A swap nominates the standby (an announcement whose
+``header.source`` is ``NOMINATION_SOURCE``): only the nominee acts on it, by becoming active
+and announcing itself. An active node that sees a newer announcement naming another instance
+of its service retires: it stops publishing as active and, after ``RETIRE_AFTER_S``, stops.
 
 A standby runs its main timer at a ``STANDBY_EVERY``-th of the rate: it stays warm (its
 solver's warm start, its caches, its outputs for the swap's checks) at a fraction of the
@@ -63,6 +64,9 @@ HEALTH_HZ = 1.0  # [Hz] health publication rate (DESIGN §5: 1–2 Hz)
 ANNOUNCE_HZ = 2.0  # [Hz] the active instance repeats its fleet/active announcement
 CLAIM_AFTER_S = 3.0  # [s] wall time without any active instance before a standby claims
 RETIRE_AFTER_S = 0.5  # [s] a replaced instance keeps running this long, then stops
+#: ``header.source`` of a swap's nomination (services.swap.switch): only the instance it names
+#: acts on it, by becoming active and announcing itself; everyone else switches on that
+NOMINATION_SOURCE = "launcher"
 STANDBY_EVERY = 5  # [-] a standby (or retiring) instance runs one main-timer tick in this many
 
 
@@ -335,6 +339,10 @@ class Node:
         self._announce.put(self.active)
 
     def _on_active(self, msg: ActiveInstance) -> None:
+        if msg.header.source == NOMINATION_SOURCE and msg.instance != self.instance:
+            # a nomination: consumers keep the old instance until the nominee, already at
+            # full rate, announces itself (it may take a moment to read its nomination)
+            return
         prev = self.active_of.get(msg.service)
         if prev is not None and msg.epoch < prev.epoch:
             return  # an older announcement (a late repeat of a replaced instance)

@@ -9,6 +9,7 @@ from typing import Any
 
 from schemas import ActiveInstance, ControlCommand
 from services.runtime import LocalBus, Node
+from services.runtime.node import NOMINATION_SOURCE
 
 
 class _Controller(Node):
@@ -96,6 +97,27 @@ def test_a_swap_switches_consumers_once_and_the_old_one_retires() -> None:
     clock.t = 10.0
     bus.run_until(3.0)
     assert a.stop_requested and not b.stop_requested
+
+
+def test_consumers_switch_when_the_nominee_announces_itself_not_at_its_nomination() -> None:
+    """A swap nominates the standby; it may read that a moment later than everyone else, and
+    until then it stands by at a fifth of the rate. Consumers keep the old instance until
+    the nominee, at full rate, announces itself: no gap and no interleaving."""
+    bus, a, b, sim = _fleet(main=True)
+    nom = ActiveInstance(service="controller", version=b.version, instance="b", epoch=1e12)
+    nom.header.source = NOMINATION_SOURCE
+    bus.call_at(1.0, lambda: sim._on_active(nom))
+    bus.call_at(1.0, lambda: a._on_active(nom))
+    bus.run_until(1.05)
+    assert sim.active_of["controller"].instance == "a" and a.active is not None  # ignored
+    bus.call_at(1.2, lambda: b._on_active(nom))  # the nominee reads its nomination late
+    bus.run_until(2.0)
+    assert b.active is not None and a.active is None and sim.active_of["controller"].instance == "b"
+    seq = [i for _, i in sim.got]
+    k = seq.index("b")
+    assert set(seq[:k]) == {"a"} and set(seq[k:]) == {"b"}
+    times = [t for t, _ in sim.got]
+    assert max(t1 - t0 for t0, t1 in itertools.pairwise(times)) <= 1.5 * 0.02 + 1e-9
 
 
 def test_an_older_announcement_does_not_switch_back() -> None:
