@@ -22,6 +22,7 @@ The period before the first swap is the baseline: what the loaded machine does w
 from __future__ import annotations
 
 import argparse
+import csv
 import itertools
 import math
 import os
@@ -33,6 +34,7 @@ import threading
 import time
 from collections import Counter
 from dataclasses import dataclass, field
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -72,6 +74,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--log", default=None, help="write the fleet's output here")
     p.add_argument("--json", default=None, help="write the summary here (flat JSON)")
+    p.add_argument("--misses", default=None, help="write every missed cycle here (CSV, UTC times)")
     p.add_argument("--doc", default=None, help="update this Markdown file's hot-swap section")
 
 
@@ -103,6 +106,9 @@ class StreamStats:
     missed_swap: int = 0  # in the AFTER_SWITCH_S after a switch
     #: of those, by the switch they followed: "service→variant" (e.g. "controller→cilqr")
     missed_after: Counter[str] = field(default_factory=Counter)
+    #: every miss: (the observer's monotonic wall time of the message after the gap, the
+    #: gap [s, simulated], the last switch before it or "before the swaps")
+    misses: list[tuple[float, float, str]] = field(default_factory=list)
     max_gap_swap_s: float = 0.0
     interleaved: int = 0  # taken from a replaced instance after its replacement
     skipped_old: int = 0  # from a replaced instance after the switch, skipped
@@ -149,6 +155,8 @@ def analyse(events: list[tuple[str, Any]], t0: float = -math.inf) -> dict[str, S
             continue
         missed = gap > 1.5 * period
         st.missed += missed
+        if missed:
+            st.misses.append((item.wall, gap, switches[-1][1] if switches else "before the swaps"))
         st.max_gap_s = max(st.max_gap_s, gap)
         if not switches:
             st.baseline_missed += missed
@@ -158,6 +166,18 @@ def analyse(events: list[tuple[str, Any]], t0: float = -math.inf) -> dict[str, S
             st.missed_after[switches[-1][1]] += missed
             st.max_gap_swap_s = max(st.max_gap_swap_s, gap)
     return out
+
+
+def _write_misses(path: Path, stats: dict[str, StreamStats]) -> None:
+    """Every missed cycle as a CSV row, its time in UTC to line up with the fleet's log."""
+    to_utc = time.time() - time.monotonic()
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["utc", "topic", "gap_ms", "after"])
+        for name, st in stats.items():
+            for wall, gap, after in st.misses:
+                utc = datetime.fromtimestamp(wall + to_utc, tz=UTC)
+                w.writerow([utc.strftime("%H:%M:%S.%f")[:-3], name, round(1e3 * gap, 1), after])
 
 
 class Observer:
@@ -320,6 +340,8 @@ def _report(args: argparse.Namespace, stats: dict[str, StreamStats], replies: li
         print(f"failed swap of {r.service}: {r.reason}")
     if args.json:
         write_json(args.json, metrics)
+    if args.misses:
+        _write_misses(Path(args.misses), stats)
     if args.doc:
         update_doc_section(
             args.doc,

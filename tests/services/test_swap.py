@@ -87,6 +87,7 @@ def test_the_consumer_replay_counts_gaps_and_interleaving() -> None:
     assert st.accepted == 60 and st.interleaved == 0 and st.skipped_old == 1
     assert st.missed == 1 and st.missed_swap == 1  # 0.98 → 1.02 is 40 ms
     assert st.missed_after == {"controller→v": 1}  # after the switch to b (version "v")
+    assert [(round(g, 3), after) for _w, g, after in st.misses] == [(0.04, "controller→v")]
     assert abs(st.max_gap_swap_s - 0.04) < 1e-9 and st.baseline_missed == 0
 
 
