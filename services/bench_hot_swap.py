@@ -54,6 +54,7 @@ TOPICS = {"control/command": ("controller", 0.02), "plan/trajectory": ("planner"
 VARIANTS = {"controller": ("osqp_mpc", "cilqr"), "planner": ("no_world_model", "world_model")}
 FLEET = "sim_bridge,localizer,perception,world_model,planner,controller,safety_monitor"
 AFTER_SWITCH_S = 3.0  # [s] wall time after a switch that counts as "during the swap"
+RESET_S = 5.0  # [s] simulated: a stamp this much older than the last is a clock reset
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -111,6 +112,7 @@ class StreamStats:
     misses: list[tuple[float, float, str]] = field(default_factory=list)
     max_gap_swap_s: float = 0.0
     interleaved: int = 0  # taken from a replaced instance after its replacement
+    stale: int = 0  # from the active instance but older than one already taken: ignored
     skipped_old: int = 0  # from a replaced instance after the switch, skipped
     baseline_missed: int = 0  # before the first switch
     baseline_max_gap_s: float = 0.0
@@ -143,10 +145,13 @@ def analyse(events: list[tuple[str, Any]], t0: float = -math.inf) -> dict[str, S
             if item.instance in retired.get(service, ()):
                 st.skipped_old += 1  # would interleave without the active-instance rule
             continue  # a standby's or a replaced instance's message: the consumer skips it
+        prev_s = last.get(name)
+        if prev_s is not None and prev_s.stamp - RESET_S < item.stamp < prev_s.stamp:
+            st.stale += 1  # older than one taken: the simulator ignores it (a late backlog)
+            continue
         st.accepted += 1
         if item.instance in retired.get(service, ()):
             st.interleaved += 1
-        prev_s = last.get(name)
         last[name] = item
         if prev_s is None or item.wall < t0:
             continue
@@ -315,6 +320,7 @@ def _report(args: argparse.Namespace, stats: dict[str, StreamStats], replies: li
                 f"{short}_max_gap_ms": 1e3 * st.max_gap_s,
                 f"{short}_max_gap_during_swaps_ms": 1e3 * st.max_gap_swap_s,
                 f"{short}_interleaved": st.interleaved,
+                f"{short}_stale": st.stale,
                 f"{short}_skipped_from_replaced": st.skipped_old,
             }
         )

@@ -112,6 +112,8 @@ class SimBridge(Node):
         # a fleet starts its processes in any order: with wait_for_driver the car stays on
         # the grid until a controller speaks, instead of rolling off at the first corner
         self._waiting = st.wait_for_driver and st.mode != "idle"
+        self._last_command = -math.inf  # [s] stamp of the newest command applied
+        self._stale_commands = 0  # commands older than one applied, ignored
         self._next_episode: float | None = 0.0 if st.mode != "idle" and not self._waiting else None
         self._last_status = self.sim.status
         self.out = {
@@ -132,6 +134,12 @@ class SimBridge(Node):
 
     # ---- inputs ------------------------------------------------------------------------------
     def on_command(self, msg: ControlCommand) -> None:
+        if msg.header.stamp < self._last_command:
+            # older than one already applied: a backlog a controller worked off late (a new
+            # instance that was starved while it stood by); applying it would step back
+            self._stale_commands += 1
+            return
+        self._last_command = msg.header.stamp
         if self._waiting:
             self._waiting = False
             self._next_episode = self.now()
@@ -214,6 +222,9 @@ class SimBridge(Node):
                 self.seed, self.track, ScenarioSettings(), n_opponents=None if n < 0 else n
             )
         self.sim.reset(scenario)
+        if self._stale_commands:
+            self.log.info("%d stale commands ignored last episode", self._stale_commands)
+        self._last_command, self._stale_commands = -math.inf, 0  # a reset may send time back
         self.log.info(
             "episode %d: %s seed %d on %s, %d opponents, mu %.2f",
             self.sim.episode_id,

@@ -157,6 +157,25 @@ def test_with_wait_for_driver_the_first_episode_starts_at_the_first_command() ->
     assert sim.sim.episode_id == 1 and 0.9 < sim.sim.episode_t <= 1.0
 
 
+def test_a_command_older_than_one_applied_is_ignored() -> None:
+    """A controller that works off a backlog late (a new instance starved while it stood by)
+    sends commands older than the one the car already follows: they are not applied."""
+    from schemas import ControlCommand
+
+    sim = SimBridge(SimBridgeSettings(mode="practice", point_clouds=False))
+
+    def command(stamp: float, a_x: float) -> ControlCommand:
+        c = ControlCommand(a_x=a_x, delta=0.0)
+        c.header.stamp = stamp
+        return c
+
+    sim.on_command(command(1.00, 2.0))
+    sim.on_command(command(0.50, -5.0))  # stale
+    assert sim.sim.cmd[0] == pytest.approx(2.0) and sim._stale_commands == 1
+    sim.on_command(command(1.02, 1.0))
+    assert sim.sim.cmd[0] == pytest.approx(1.0)
+
+
 @pytest.mark.parametrize("realtime", [False, True])
 def test_rate_auto_watches_the_plan_loop_only_in_the_real_time_class(realtime: bool) -> None:
     """In the normal class the control loop's lag shows a starved planner; in the real-time

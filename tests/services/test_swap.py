@@ -83,7 +83,10 @@ def test_the_consumer_replay_counts_gaps_and_interleaving() -> None:
     ev += [("control/command", Sample(1.01, 1.0, "controller", "a"))]  # retiring: skipped
     ev += [("control/command", Sample(1.02 + 0.02 * k, 1.02 + 0.02 * k, "controller", "b"))
            for k in range(10)]  # fmt: skip
+    # b works off a late backlog: two commands older than one taken, ignored, not missed
+    ev += [("control/command", Sample(1.3, 1.0 + 0.1 * k, "controller", "b")) for k in (0, 1)]
     st = analyse(ev)["control/command"]
+    assert st.stale == 2
     assert st.accepted == 60 and st.interleaved == 0 and st.skipped_old == 1
     assert st.missed == 1 and st.missed_swap == 1  # 0.98 → 1.02 is 40 ms
     assert st.missed_after == {"controller→v": 1}  # after the switch to b (version "v")
