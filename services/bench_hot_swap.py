@@ -123,7 +123,7 @@ def analyse(events: list[tuple[str, Any]], t0: float = -math.inf) -> dict[str, S
     gaps count from wall time ``t0`` on (the start-up before it is not the baseline)."""
     active: dict[str, ActiveInstance] = {}
     retired: dict[str, set[str]] = {s: set() for s, _ in TOPICS.values()}
-    switches: list[tuple[float, str]] = []  # (the observer's wall time, service)
+    switches: list[tuple[float, str]] = []  # (the observer's wall time, "service→variant")
     last: dict[str, Sample] = {}
     out = {t: StreamStats() for t in TOPICS}
     for name, item in events:

@@ -228,24 +228,24 @@ class FleetWatch:
                     return True
         return False
 
+    def _wait_active(self, instance: str | None, timeout: float) -> ActiveInstance | None:
+        """The active instance once one (``instance``, if given) has announced itself, or
+        None after ``timeout`` [s]."""
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            with self._lock:
+                a = self.active
+            if a is not None and instance in (None, a.instance):
+                return a
+            time.sleep(0.02)
+        return None
+
     def wait_taken(self, instance: str, timeout: float) -> bool:
         """Whether ``instance`` announces itself active within ``timeout`` [s]."""
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            with self._lock:
-                if self.active is not None and self.active.instance == instance:
-                    return True
-            time.sleep(0.02)
-        return False
+        return self._wait_active(instance, timeout) is not None
 
     def wait_active(self, timeout: float) -> ActiveInstance | None:
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            with self._lock:
-                if self.active is not None:
-                    return self.active
-            time.sleep(0.05)
-        return None
+        return self._wait_active(None, timeout)
 
     def not_ready_why(self, instance: str, min_messages: int) -> str:
         """'' when ``instance`` is healthy and producing; else what is missing."""
