@@ -35,15 +35,15 @@ format: setup
 	$(VENV)/bin/ruff format .
 
 bench: setup
-	$(PY) benchmarks/bus_latency.py
-	$(PY) benchmarks/sim_speed.py
-	$(PY) benchmarks/world_model.py --plots docs/img
-	$(PY) benchmarks/scenarios.py --plots docs/img
-	$(PY) benchmarks/hot_swap.py
-	$(PY) benchmarks/fleet.py
-	$(PY) benchmarks/fleet.py --browser
-	$(PY) benchmarks/dashboard.py
-	$(PY) benchmarks/dashboard.py --lidar
+	$(VENV)/bin/limitrace bench bus --doc docs/performance.md
+	$(VENV)/bin/limitrace bench sim-speed --doc docs/performance.md
+	$(VENV)/bin/limitrace bench world-model --doc docs/world_model.md --plots docs/img
+	$(VENV)/bin/limitrace bench scenarios --planner world_model no_world_model rule --trials 100 --doc docs/planner.md --plots docs/img
+	$(VENV)/bin/limitrace bench hot-swap --doc docs/performance.md
+	$(VENV)/bin/limitrace bench fleet --doc docs/performance.md --plots docs/img
+	$(VENV)/bin/limitrace bench fleet --browser --doc docs/performance.md --plots docs/img
+	$(VENV)/bin/limitrace bench dashboard --doc docs/dashboard.md
+	$(VENV)/bin/limitrace bench dashboard --lidar --doc docs/dashboard.md
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache .mypy_cache

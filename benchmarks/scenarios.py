@@ -1,30 +1,236 @@
-"""The S8.3 interaction benchmark: seeded 20 s scenarios on LocalBus with the planner, the
-world model and the controller in the loop, for each planner variant; success / collision /
-boundary / instability rates with 95 % intervals, safe mileage, speed, overtakes, planner
-cycle time.
+"""``limitrace bench scenarios``: the interaction benchmark of S8.3 on LocalBus.
 
-Writes its table into docs/planner.md. Same as `limitrace bench scenarios`.
+Each trial is one seeded 20 s scenario of the simulator (2–4 opponents of every behaviour,
+varied μ and tire temperature) with the whole decision stack in the loop: the planner
+variant under test, the world model (E_t for everyone, futures for the ``world_model``
+planner) and the controller tracking the planner's trajectory. ``--perception
+ground_truth`` gives the stack the true ego state and opponents; ``stack`` runs the
+localizer and LiDAR/radar perception instead.
 
-    python benchmarks/scenarios.py [--trials 100] [--json out.json] [--plots docs/img]
+A trial succeeds when the scenario's horizon passes without a collision, a boundary
+violation or a loss of control (S3.1). Rows go to a CSV per (planner, track, perception)
+under ``--out`` as trials finish, so an interrupted run resumes where it stopped; trials run
+in parallel on ``--workers`` processes. The summary gives rates with Wilson 95 % intervals,
+safe mileage (distance per incident), average speed and overtakes per km.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
+import math
 import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Any
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import numpy as np
 
-from services.bench_scenarios import add_arguments, main  # noqa: E402
+from benchmarks.report import format_table, progress_bar, update_doc_section, write_json
+from services.harness.trial import FIELDS, TrialSettings, run_trial
+
+__all__ = ["add_arguments", "main", "summarize", "wilson"]
+
+OUTCOMES = ("success", "collision", "boundary", "instability")
+
+
+def _job(args: tuple[int, TrialSettings]) -> dict[str, Any]:
+    return run_trial(*args)
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a proportion k / n (95 % for z = 1.96)."""
+    if n == 0:
+        return (math.nan, math.nan)
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return (max(0.0, c - h), min(1.0, c + h))
+
+
+def summarize(rows: list[dict[str, Any]]) -> dict[str, float]:
+    """Rates (with 95 % intervals), safe mileage, speed and overtakes of finished trials."""
+    n = len(rows)
+    out: dict[str, float] = {"trials": n}
+    for o in OUTCOMES:
+        k = sum(r["status"] == o for r in rows)
+        lo, hi = wilson(k, n)
+        key = "success_rate" if o == "success" else f"{o}_rate"
+        out.update({key: k / n if n else math.nan, f"{key}_ci_lo": lo, f"{key}_ci_hi": hi})
+    dist_km = sum(float(r["distance_m"]) for r in rows) / 1000.0
+    incidents = sum(r["status"] in OUTCOMES[1:] for r in rows)
+    out["distance_km"] = dist_km
+    out["safe_mileage_km"] = dist_km / max(1, incidents)
+    t = sum(float(r["t_s"]) for r in rows)
+    out["v_avg_mps"] = (
+        sum(float(r["v_avg_mps"]) * float(r["t_s"]) for r in rows) / t if t else math.nan
+    )
+    out["overtakes_per_km"] = sum(int(r["overtakes"]) for r in rows) / dist_km if dist_km else 0.0
+    out["planner_cycle_p95_ms"] = float(np.median([float(r["cycle_p95_ms"]) for r in rows]))
+    out["trial_wall_s_median"] = float(np.median([float(r["wall_s"]) for r in rows]))
+    return out
+
+
+def _rate(s: dict[str, float], key: str) -> str:
+    return f"{s[key]:.2f} [{s[key + '_ci_lo']:.2f}, {s[key + '_ci_hi']:.2f}]"
+
+
+def _read(path: Path) -> list[dict[str, Any]]:
+    if not path.is_file():
+        return []
+    with path.open() as f:
+        return list(csv.DictReader(f))
+
+
+def _plot(path: Path, summaries: dict[str, dict[str, float]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = list(summaries)
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    x = np.arange(len(names))
+    for i, o in enumerate(OUTCOMES):
+        key = "success_rate" if o == "success" else f"{o}_rate"
+        v = np.array([summaries[n][key] for n in names])
+        lo = v - np.array([summaries[n][f"{key}_ci_lo"] for n in names])
+        hi = np.array([summaries[n][f"{key}_ci_hi"] for n in names]) - v
+        axes[0].bar(x + (i - 1.5) * 0.2, v, 0.2, yerr=[lo, hi], capsize=3, label=o)
+    axes[0].set_xticks(x, names)
+    axes[0].set_ylabel("fraction of trials (95 % CI)")
+    axes[0].legend(fontsize=8)
+    axes[1].bar(x - 0.2, [summaries[n]["v_avg_mps"] for n in names], 0.4, label="v_avg [m/s]")
+    axes[1].bar(
+        x + 0.2, [summaries[n]["overtakes_per_km"] for n in names], 0.4, label="overtakes / km"
+    )
+    axes[1].set_xticks(x, names)
+    axes[1].legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--planner",
+        nargs="+",
+        default=["world_model"],
+        help="planner variant(s): world_model, no_world_model, rule",
+    )
+    p.add_argument("--trials", type=int, default=20, help="seeded scenarios per planner")
+    p.add_argument("--seed", type=int, default=0, help="first scenario seed")
+    p.add_argument("--track", default="yas_north")
+    p.add_argument("--perception", choices=("ground_truth", "stack"), default="ground_truth")
+    p.add_argument("--models", default="", help="world-model bundle (default: the shipped one)")
+    p.add_argument("--workers", type=int, default=2, help="trials run in parallel")
+    p.add_argument("--out", default="runs/scenarios", help="folder of the per-trial CSVs")
+    p.add_argument("--json", help="write the metrics as flat JSON")
+    p.add_argument("--doc", help="update this Markdown file's scenarios section")
+    p.add_argument("--plots", help="write the summary figure into this folder")
+
+
+def main(args: argparse.Namespace) -> int:
+    from racing.planning.planner import PLANNERS
+
+    bad = [n for n in args.planner if n not in PLANNERS]
+    if bad or args.trials < 1:
+        print(
+            f"limitrace bench scenarios: unknown planner {bad} (known: {', '.join(PLANNERS)})"
+            if bad
+            else "limitrace bench scenarios: --trials must be ≥ 1"
+        )
+        return 2
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    seeds = list(range(args.seed, args.seed + args.trials))
+    summaries: dict[str, dict[str, float]] = {}
+    for name in args.planner:
+        st = TrialSettings(
+            planner=name, track=args.track, perception=args.perception, models=args.models
+        )
+        path = out / f"{name}_{args.track}_{args.perception}.csv"
+        done = {int(r["seed"]): r for r in _read(path)}
+        todo = [s for s in seeds if s not in done]
+        if done:
+            print(f"{path}: {len(done)} trials on record, {len(todo)} to run")
+        new_file = not path.is_file()
+        with path.open("a", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=FIELDS)
+            if new_file:
+                w.writeheader()
+            t0 = time.perf_counter()
+            with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
+                for i, row in enumerate(pool.map(_job, [(s, st) for s in todo]), start=1):
+                    w.writerow(row)
+                    f.flush()
+                    done[int(row["seed"])] = row
+                    progress_bar(
+                        i,
+                        len(todo),
+                        f"{name}: {i}/{len(todo)} trials ({time.perf_counter() - t0:.0f} s)",
+                    )
+            if todo:
+                print()
+        rows = [done[s] for s in seeds]
+        summaries[name] = summarize(rows)
+    headers = [
+        "planner",
+        "trials",
+        "success [95 % CI]",
+        "collision",
+        "boundary",
+        "instability",
+        "safe mileage [km]",
+        "v_avg [m/s]",
+        "overtakes/km",
+        "cycle p95 [ms]",
+        "trial wall [s]",
+    ]
+    table = format_table(
+        headers,
+        [
+            [
+                n,
+                int(s["trials"]),
+                _rate(s, "success_rate"),
+                f"{s['collision_rate']:.2f}",
+                f"{s['boundary_rate']:.2f}",
+                f"{s['instability_rate']:.2f}",
+                s["safe_mileage_km"],
+                s["v_avg_mps"],
+                s["overtakes_per_km"],
+                s["planner_cycle_p95_ms"],
+                s["trial_wall_s_median"],
+            ]
+            for n, s in summaries.items()
+        ],
+    )
+    text = (
+        f"{args.trials} seeded scenarios (seeds {seeds[0]}–{seeds[-1]}) on {args.track}, "
+        f"perception `{args.perception}`; command: `limitrace bench scenarios --planner "
+        f"{' '.join(args.planner)} --trials {args.trials} --seed {args.seed}`.\n\n{table}"
+    )
+    print(text)
+    if args.plots:
+        p = Path(args.plots) / "scenarios.png"
+        _plot(p, summaries)
+        print(f"wrote {p}")
+    if args.doc:
+        update_doc_section(args.doc, f"scenarios_{args.track}_{args.perception}", text)
+    if args.json:
+        first = summaries[args.planner[0]]
+        metrics = dict(first)
+        for n, s in summaries.items():
+            metrics.update({f"{n}_{k}": v for k, v in s.items()})
+        write_json(args.json, metrics)
+    return 0
+
 
 if __name__ == "__main__":
-    parser = argparse.ArgumentParser(description=__doc__)
-    add_arguments(parser)
-    parser.set_defaults(
-        doc=str(ROOT / "docs" / "planner.md"),
-        planner=["world_model", "no_world_model", "rule"],
-        trials=100,
-    )
-    sys.exit(main(parser.parse_args()))
+    from benchmarks.report import script
+
+    sys.exit(script(add_arguments, main, __doc__))

@@ -4,9 +4,9 @@ Drives Yas North with the pure-pursuit baseline among 3 opponents and times, per
 second: physics alone (plant at 400 Hz, opponents and referee at 100 Hz), physics with the
 scalar sensors, physics with every sensor including LiDAR (~25k points at 10 Hz) and radar,
 and the whole sim_bridge node on LocalBus (every message encoded and delivered to a
-subscriber). Writes its table into docs/performance.md.
+subscriber). ``--doc docs/performance.md`` writes its table there.
 
-    python benchmarks/sim_speed.py [--seconds 30] [--json out.json]
+    limitrace bench sim-speed [--seconds 30] [--json out.json] [--doc docs/performance.md]
 """
 
 from __future__ import annotations
@@ -18,18 +18,12 @@ import os
 import sys
 import time
 from collections.abc import Callable
-from pathlib import Path
+from typing import TYPE_CHECKING
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+from benchmarks.report import format_table, update_doc_section, write_json
 
-from racing.control import PurePursuit  # noqa: E402
-from racing.sim.opponents import OpponentSettings, speed_profile  # noqa: E402
-from racing.sim.scenario import generate_scenario  # noqa: E402
-from racing.sim.sensors import SensorSettings  # noqa: E402
-from racing.sim.simulator import SimSettings, Simulator  # noqa: E402
-from racing.track import load_track  # noqa: E402
-from services.report import format_table, update_doc_section, write_json  # noqa: E402
+if TYPE_CHECKING:
+    from racing.sim.simulator import SimSettings
 
 CONTROL_EVERY = 4  # physics steps per driver command (100 Hz)
 
@@ -37,6 +31,12 @@ CONTROL_EVERY = 4  # physics steps per driver command (100 Hz)
 def run_sim(settings: SimSettings, seconds: float, seed: int) -> tuple[float, float]:
     """(simulated seconds, wall seconds inside ``Simulator.step``) of a drive; the driver's
     own time is not counted."""
+    from racing.control import PurePursuit
+    from racing.sim.opponents import OpponentSettings, speed_profile
+    from racing.sim.scenario import generate_scenario
+    from racing.sim.simulator import Simulator
+    from racing.track import load_track
+
     track = load_track("yas_north")
     v_ref = speed_profile(track, OpponentSettings(a_lat=15.0, v_max=72.0, a_acc=9.0, a_brake=22.0))
     driver = PurePursuit(track, v_ref)
@@ -57,9 +57,11 @@ def run_sim(settings: SimSettings, seconds: float, seed: int) -> tuple[float, fl
 
 
 def run_bridge(seconds: float) -> tuple[float, float]:
+    from racing.control import PurePursuit
+    from racing.sim.opponents import OpponentSettings, speed_profile
+    from services.nodes.echo import Echo
+    from services.nodes.sim_bridge import SimBridge, SimBridgeSettings
     from services.runtime import LocalBus
-    from services.sim_bridge import SimBridge, SimBridgeSettings
-    from services.tools import Echo
 
     bus = LocalBus()
     bridge = bus.add(SimBridge(SimBridgeSettings(n_opponents=3)))
@@ -92,16 +94,18 @@ def run_bridge(seconds: float) -> tuple[float, float]:
     return seconds, time.perf_counter() - t0
 
 
-def main() -> int:
-    p = argparse.ArgumentParser(
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
-    )
+def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seconds", type=float, default=30.0, help="simulated seconds per case")
     p.add_argument("--seed", type=int, default=3)
     p.add_argument("--repeats", type=int, default=3, help="runs per case; the median is kept")
     p.add_argument("--json", default=None, help="write the summary here (flat JSON)")
-    p.add_argument("--no-doc", action="store_true", help="do not update docs/performance.md")
-    args = p.parse_args()
+    p.add_argument("--doc", default=None, help="update this Markdown file's sim_speed section")
+
+
+def main(args: argparse.Namespace) -> int:
+    from racing.sim.sensors import SensorSettings
+    from racing.sim.simulator import SimSettings
+
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # one core
     cases = {
@@ -128,19 +132,21 @@ def main() -> int:
     print(table)
     if args.json:
         write_json(args.json, summary)
-    if not args.no_doc:
+    if args.doc:
         update_doc_section(
-            ROOT / "docs" / "performance.md",
+            args.doc,
             "sim_speed",
             "## Simulator speed, one core\n\nYas North, pure-pursuit driver, 3 opponents; plant at "
             "400 Hz, opponents and referee at 100 Hz; time inside `Simulator.step` (the driver "
             "not counted), median of the runs; the sim_bridge row is the whole LocalBus run with "
             "every message encoded and delivered. Budget: physics ≥ 50×, all sensors ≥ 5× real "
-            "time.\n\n" + table + f"\n\nCommand: `python benchmarks/sim_speed.py --seconds "
+            "time.\n\n" + table + f"\n\nCommand: `limitrace bench sim-speed --seconds "
             f"{args.seconds:g}`",
         )
     return 0
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from benchmarks.report import script
+
+    sys.exit(script(add_arguments, main, __doc__))

@@ -1,6 +1,6 @@
 """The dashboard: a store of the latest bus messages, its FastAPI app and a viser scene.
 
-The service that hosts it on the bus is :mod:`services.dashboard`; docs/dashboard.md shows
+The service that hosts it on the bus is :mod:`services.nodes.dashboard`; docs/dashboard.md shows
 how to open it. :mod:`dashboard.scene` (viser) is imported only where a scene is drawn.
 """
 

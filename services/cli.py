@@ -10,10 +10,11 @@ import os
 import secrets
 import sys
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["SERVICES", "build_parser", "main"]
+__all__ = ["BENCHES", "SERVICES", "TOOLS", "build_parser", "main"]
 
 # One BLAS and OpenMP thread per process, before numpy loads: every matrix here is small
 # (36 × 64 at most), so a second thread only costs a handover, and the benches that run
@@ -22,104 +23,174 @@ __all__ = ["SERVICES", "build_parser", "main"]
 for _var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-REPO = Path(__file__).resolve().parents[1]
-DEFAULT_COMPOSE = REPO / "deploy" / "compose.yaml"
 
 #: fleet services: name → module; each has ``parser()`` for its options and ``main(argv) -> int``
 SERVICES: dict[str, str] = {
-    "sim_bridge": "services.sim_bridge",
-    "localizer": "services.localizer",
-    "perception": "services.perception",
-    "controller": "services.controller",
-    "world_model": "services.world_model",
-    "planner": "services.planner",
-    "safety_monitor": "services.safety_monitor",
-    "dashboard": "services.dashboard",
+    "sim_bridge": "services.nodes.sim_bridge",
+    "localizer": "services.nodes.localizer",
+    "perception": "services.nodes.perception",
+    "controller": "services.nodes.controller",
+    "world_model": "services.nodes.world_model.node",
+    "planner": "services.nodes.planner",
+    "safety_monitor": "services.nodes.safety_monitor",
+    "dashboard": "services.nodes.dashboard",
 }
 
 
-#: benchmarks: name → (module in services/, help, description); each module has
-#: ``add_arguments(parser)`` and ``main(args) -> int`` and imports its stack only in main
-BENCHES: dict[str, tuple[str, str, str]] = {
-    "bus": (
-        "bench_bus",
+@dataclass(frozen=True)
+class Tool:
+    """A subcommand served by a module with ``add_arguments(parser)`` and
+    ``main(args) -> int`` that imports its stack only in ``main``."""
+
+    path: tuple[str, ...]  # ("bench", "fleet") is `limitrace bench fleet`
+    module: str
+    help: str
+    description: str
+
+
+#: subcommand groups: name → (help, description)
+GROUPS: dict[str, tuple[str, str]] = {
+    "train": (
+        "train models (seeded, with progress bars; writes models/)",
+        "Train the shipped models; each writes weights with metadata "
+        "(data hash, command, metrics) that the services load by default.",
+    ),
+    "bench": (
+        "benchmarks (each prints a table; --json PATH writes it)",
+        "Benchmarks. Each prints a table and, with --json PATH, writes a flat JSON object "
+        "of metric → number (units in the keys); --doc PATH writes its docs section.",
+    ),
+}
+
+#: the module-backed subcommands, in the order `limitrace --help` lists them
+TOOLS: tuple[Tool, ...] = (
+    Tool(
+        ("swap",),
+        "services.fleet.swap",
+        "hot-swap a service's version, make-before-break (DESIGN §5)",
+        "Start the new version beside the old one in standby, wait until it is healthy and "
+        "producing, switch fleet/active/SERVICE, stop the old one. With `limitrace up` the "
+        "launcher does it; under docker compose the new version is the running standby *_b "
+        "entry. If the new one is not healthy in time, the old one stays.",
+    ),
+    Tool(
+        ("record",),
+        "services.train.record",
+        "record world-model training data (seeded scenarios, LocalBus)",
+        "Seeded scenarios with the controller on randomised racing lines; "
+        "writes one .npz per episode and a manifest.json with counts and hashes.",
+    ),
+    Tool(
+        ("train", "world-model"),
+        "services.train.world_model",
+        "ego dynamics, E0 and interaction from recorded episodes",
+        "Record data if needed, train the ego-dynamics model (with and without its residual), "
+        "derive E0, train the interaction model, evaluate on held-out episodes and write the "
+        "bundle to --out.",
+    ),
+    Tool(
+        ("bench", "bus"),
+        "benchmarks.bus",
         "Zenoh latency and throughput between two processes",
         "One-way latency p50/p99 and messages/s through the router for an ego-state "
         "message and a LiDAR scan.",
     ),
-    "lap": (
-        "bench_lap",
+    Tool(
+        ("bench", "sim-speed"),
+        "benchmarks.sim_speed",
+        "simulator speed on one core: physics, sensors, the sim_bridge node",
+        "Yas North with the pure-pursuit baseline among 3 opponents: simulated seconds per "
+        "wall second for physics alone, with the scalar sensors, with every sensor, and the "
+        "whole sim_bridge node on LocalBus.",
+    ),
+    Tool(
+        ("bench", "lap"),
+        "benchmarks.lap",
         "flying laps with the controller in the loop (LocalBus)",
         "Flying laps of a circuit: sim_bridge in practice and the controller tracking the "
         "racing line from ground-truth state.",
     ),
-    "localization": (
-        "bench_localization",
+    Tool(
+        ("bench", "localization"),
+        "benchmarks.localization",
         "localizer accuracy and update time on laps at the limit (LocalBus)",
         "The localizer against ground truth on laps at the limit, with the simulator's "
         "sensor noise and delays; delay sensitivity and robustness runs.",
     ),
-    "perception": (
-        "bench_perception",
+    Tool(
+        ("bench", "perception"),
+        "benchmarks.perception",
         "opponent detection and tracking scores on seeded scenarios",
         "Seeded scenarios with 2-4 opponents through the LiDAR/radar pipeline and tracker: "
         "recall, precision, RMSE, ID switches, frame times.",
     ),
-    "world-model": (
-        "bench_world_model",
+    Tool(
+        ("bench", "world-model"),
+        "benchmarks.world_model",
         "world-model accuracy on held-out episodes and rollout times (process, Zenoh, HTTP)",
         "Held-out ego-dynamics RMSE with and without the residual, interaction ADE/FDE "
         "against constant velocity, and the time of 36-candidate rollouts in-process, "
         "through wm/rollout and through HTTP.",
     ),
-    "scenarios": (
-        "bench_scenarios",
+    Tool(
+        ("bench", "scenarios"),
+        "benchmarks.scenarios",
         "the S8.3 interaction benchmark: seeded scenarios with the planner in the loop",
         "Seeded 20 s scenarios on LocalBus with the planner, world model and controller in "
         "the loop; per-trial CSV (resumable), success / collision / boundary / instability "
         "rates with 95 % intervals, safe mileage, speed, overtakes.",
     ),
-    "dashboard": (
-        "bench_dashboard",
+    Tool(
+        ("bench", "dashboard"),
+        "benchmarks.dashboard",
         "the dashboard: scene redraw cost and rate, store handler time, REST latency",
         "The store, viser scene and REST API fed at race rates with a headless chromium on "
         "the page; redraw time and rate, handler times, GET latency.",
     ),
-    "hot-swap": (
-        "bench_hot_swap",
+    Tool(
+        ("bench", "hot-swap"),
+        "benchmarks.hot_swap",
         "swap the controller and the planner while the car races: missed cycles, gaps",
         "The compose fleet through limitrace up; controller and planner swapped N times "
         "each; missed cycles, largest gaps and interleaving as the consumers take them.",
     ),
-    "fleet": (
-        "bench_fleet",
+    Tool(
+        ("bench", "fleet"),
+        "benchmarks.fleet",
         "the whole compose fleet racing on this machine: modes, CPU, loop times, misses",
         "The compose fleet through limitrace up at the rate compose sets; safety-mode shares "
         "and reasons, CPU per service from /proc, every loop's timings from the health "
         "reports, missed control and plan cycles, speed, episodes and the real-time factor.",
     ),
-    "faults": (
-        "bench_faults",
+    Tool(
+        ("bench", "faults"),
+        "benchmarks.faults",
         "fault injection on the real fleet over Zenoh: the safety reaction",
         "Sensor faults through sim/control, killed services and garbage floods on the real "
         "fleet; expected and observed safety mode, detection time, standstill.",
     ),
-}
+)
+
+#: `limitrace bench NAME` → module
+BENCHES: dict[str, str] = {t.path[1]: t.module for t in TOOLS if t.path[0] == "bench"}
 
 
-def _module_main(module: str) -> Any:
+def _module_main(module: str) -> Callable[[argparse.Namespace], int]:
     def run(args: argparse.Namespace) -> int:
-        return int(importlib.import_module(f"services.{module}").main(args) or 0)
+        return int(importlib.import_module(module).main(args) or 0)
 
     return run
 
 
 def _cmd_up(args: argparse.Namespace) -> int:
-    from .launcher import ComposeError, Launcher, load_compose
+    from services.fleet.compose import ComposeError, load_compose
+    from services.fleet.launcher import Launcher
+    from services.runtime import env as envvars
 
     # the token first: the compose file passes ${LIMITRACE_TOKEN} to the services
     env = dict(os.environ)
-    env.setdefault("LIMITRACE_TOKEN", secrets.token_urlsafe(18))
+    if not envvars.token(env):
+        env["LIMITRACE_TOKEN"] = secrets.token_urlsafe(18)
     try:
         fleet = load_compose(args.compose, env=env)
     except ComposeError as exc:
@@ -149,7 +220,7 @@ def _cmd_up(args: argparse.Namespace) -> int:
         names = ", ".join(fleet.names()) or "no services"
         print(f"limitrace: fleet up ({names}); router {fleet.router_endpoint}")
         if "dashboard" in fleet.names():
-            port = env.get("LIMITRACE_DASHBOARD_PORT", "8080")
+            port = envvars.dashboard_port(env)
             print(f"limitrace: dashboard  http://127.0.0.1:{port}")
         print(f"limitrace: operator token  {env['LIMITRACE_TOKEN']}")
         print("limitrace: Ctrl-C stops the fleet", flush=True)
@@ -165,9 +236,9 @@ def _status_cell(service: str, h: Any) -> str:
 
 
 def _cmd_status(args: argparse.Namespace) -> int:
-    from .fleet import observe_fleet
-    from .report import format_table
-    from .runtime.run import settings_from_args
+    from benchmarks.report import format_table
+    from services.fleet.observe import observe_fleet
+    from services.runtime.run import settings_from_args
 
     view = observe_fleet(car=args.car, settings=settings_from_args(args), wait_s=args.wait)
     rows = []
@@ -233,8 +304,8 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 
 def _cmd_health(args: argparse.Namespace) -> int:
-    from .fleet import observe_fleet
-    from .runtime.run import settings_from_args
+    from services.fleet.observe import observe_fleet
+    from services.runtime.run import settings_from_args
 
     view = observe_fleet(car=args.car, settings=settings_from_args(args), wait_s=args.timeout)
     ok = [
@@ -262,9 +333,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _cmd_echo(args: argparse.Namespace) -> int:
     from schemas import topic
-
-    from .runtime import run_node, setup_logging
-    from .tools import Echo
+    from services.nodes.echo import Echo
+    from services.runtime import run_node, setup_logging
 
     for t in args.topics:
         try:
@@ -322,7 +392,9 @@ def _cmd_schemas_export(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .runtime import add_fleet_args
+    from services.fleet.compose import DEFAULT_COMPOSE
+    from services.runtime import add_fleet_args
+    from services.runtime import env as envvars
 
     p = argparse.ArgumentParser(
         prog="limitrace",
@@ -338,7 +410,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     up.add_argument(
         "--compose",
-        default=os.environ.get("LIMITRACE_COMPOSE", str(DEFAULT_COMPOSE)),
+        default=envvars.compose_file(str(DEFAULT_COMPOSE)),
         help="compose file (default deploy/compose.yaml)",
     )
     up.add_argument("--only", default="", help="comma-separated services to run (default all)")
@@ -371,20 +443,6 @@ def build_parser() -> argparse.ArgumentParser:
     he.add_argument("--timeout", type=float, default=2.5, help="seconds to wait")
     add_fleet_args(he)
     he.set_defaults(func=_cmd_health)
-
-    from .swap import add_arguments as swap_args
-
-    sw = sub.add_parser(
-        "swap",
-        help="hot-swap a service's version, make-before-break (DESIGN §5)",
-        description="Start the new version beside the old one in standby, wait until it is "
-        "healthy and producing, switch fleet/active/SERVICE, stop the old one. With "
-        "`limitrace up` the launcher does it; under docker compose the new version is the "
-        "running standby *_b entry. If the new one is not healthy in time, the old one stays.",
-    )
-    swap_args(sw)
-    add_fleet_args(sw)
-    sw.set_defaults(func=_module_main("swap"))
 
     run = sub.add_parser(
         "run",
@@ -425,48 +483,23 @@ def build_parser() -> argparse.ArgumentParser:
     ex.add_argument("dir", help="output folder")
     ex.set_defaults(func=_cmd_schemas_export)
 
-    from .record import add_arguments as record_args
-
-    rec = sub.add_parser(
-        "record",
-        help="record world-model training data (seeded scenarios, LocalBus)",
-        description="Seeded scenarios with the controller on randomised racing lines; "
-        "writes one .npz per episode and a manifest.json with counts and hashes.",
-    )
-    record_args(rec)
-    rec.set_defaults(func=_module_main("record"))
-
-    from .train_world_model import add_arguments as train_wm_args
-
-    tr = sub.add_parser(
-        "train",
-        help="train models (seeded, with progress bars; writes models/)",
-        description="Train the shipped models; each writes weights with metadata "
-        "(data hash, command, metrics) that the services load by default.",
-    )
-    trs = tr.add_subparsers(dest="train_command", required=True, metavar="MODEL")
-    twm = trs.add_parser(
-        "world-model",
-        help="ego dynamics, E0 and interaction from recorded episodes",
-        description="Record data if needed, train the ego-dynamics model (with and without "
-        "its residual), derive E0, train the interaction model, evaluate on held-out "
-        "episodes and write the bundle to --out.",
-    )
-    train_wm_args(twm)
-    twm.set_defaults(func=_module_main("train_world_model"))
-
-    be = sub.add_parser(
-        "bench",
-        help="benchmarks (each prints a table; --json PATH writes it)",
-        description="Benchmarks. Each prints a table and, with --json PATH, "
-        "writes a flat JSON object of metric → number (units in the keys).",
-    )
-    bes = be.add_subparsers(dest="bench_command", required=True, metavar="BENCH")
-    for name, (module, help_text, description) in BENCHES.items():
-        bench = importlib.import_module(f"services.{module}")
-        bp = bes.add_parser(name, help=help_text, description=description)
-        bench.add_arguments(bp)
-        bp.set_defaults(func=_module_main(module))
+    groups: dict[str, Any] = {}
+    for tool in TOOLS:
+        parent = sub
+        if len(tool.path) == 2:
+            group = tool.path[0]
+            if group not in groups:
+                help_text, description = GROUPS[group]
+                gp = sub.add_parser(group, help=help_text, description=description)
+                groups[group] = gp.add_subparsers(
+                    dest=f"{group}_command", required=True, metavar="NAME"
+                )
+            parent = groups[group]
+        tp = parent.add_parser(tool.path[-1], help=tool.help, description=tool.description)
+        importlib.import_module(tool.module).add_arguments(tp)
+        if tool.path == ("swap",):
+            add_fleet_args(tp)
+        tp.set_defaults(func=_module_main(tool.module))
     return p
 
 

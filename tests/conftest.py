@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from services.fleet import free_port
+from services.fleet.observe import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
@@ -31,7 +31,7 @@ def pytest_sessionstart(session: pytest.Session) -> None:
 
         import racing.estimation  # noqa: F401 - its kernels compile at import
         from racing.perception.kernels import ground_walk
-        from services.bench_scenarios import TrialSettings, run_trial
+        from services.harness.trial import TrialSettings, run_trial
 
         ground_walk(np.zeros((1, 2)), 0, 1.0, 0.1, 0.1)
 

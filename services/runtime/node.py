@@ -64,7 +64,7 @@ HEALTH_HZ = 1.0  # [Hz] health publication rate (DESIGN §5: 1–2 Hz)
 ANNOUNCE_HZ = 2.0  # [Hz] the active instance repeats its fleet/active announcement
 CLAIM_AFTER_S = 3.0  # [s] wall time without any active instance before a standby claims
 RETIRE_AFTER_S = 0.5  # [s] a replaced instance keeps running this long, then stops
-#: ``header.source`` of a swap's nomination (services.swap.switch): only the instance it names
+#: ``header.source`` of a swap's nomination (services.fleet.swap.switch): only the instance it names
 #: acts on it, by becoming active and announcing itself; everyone else switches on that
 NOMINATION_SOURCE = "launcher"
 STANDBY_EVERY = 5  # [-] a standby (or retiring) instance runs one main-timer tick in this many

@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import argparse
 import logging
-import os
 import signal
 import threading
 from typing import Literal
 
 from schemas import DEFAULT_CAR
 
+from . import env
 from .node import Node
 from .zenoh_bus import ZenohBus, ZenohSettings, ingress_limits
 
@@ -22,9 +22,7 @@ LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
 def add_fleet_args(parser: argparse.ArgumentParser) -> None:
     """Options every fleet process takes (defaults from the environment)."""
     g = parser.add_argument_group("fleet")
-    g.add_argument(
-        "--car", default=os.environ.get("LIMITRACE_CAR", DEFAULT_CAR), help="car name in keys"
-    )
+    g.add_argument("--car", default=env.car(DEFAULT_CAR), help="car name in keys")
     g.add_argument(
         "--connect",
         default=None,
@@ -36,20 +34,18 @@ def add_fleet_args(parser: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--instance",
-        default=os.environ.get("LIMITRACE_INSTANCE"),
+        default=env.instance(),
         help="instance id (default: random)",
     )
     g.add_argument("--seed", type=int, default=0, help="seed of the node's random generator")
     g.add_argument(
         "--standby",
         action=argparse.BooleanOptionalAction,
-        default=os.environ.get("LIMITRACE_STANDBY", "") not in ("", "0", "false"),
+        default=env.standby(),
         help="start as a standby instance: produce, but consumers ignore it until a swap "
         "makes it active (env LIMITRACE_STANDBY; DESIGN §5)",
     )
-    g.add_argument(
-        "--log-level", default=os.environ.get("LIMITRACE_LOG_LEVEL", "INFO"), help="logging level"
-    )
+    g.add_argument("--log-level", default=env.log_level(), help="logging level")
 
 
 def setup_logging(level: str) -> None:

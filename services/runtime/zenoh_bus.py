@@ -20,7 +20,6 @@ import gc
 import json
 import logging
 import math
-import os
 import queue
 import threading
 import time
@@ -32,6 +31,7 @@ import zenoh
 from schemas import Clock, DecodeError, decode, key
 from schemas.topics import alive_key
 
+from . import env
 from .node import Node, Queryable, Subscription
 
 __all__ = [
@@ -46,9 +46,6 @@ __all__ = [
 log = logging.getLogger("limitrace.zenoh")
 
 DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
-ENV_CONNECT = "LIMITRACE_ZENOH_CONNECT"
-ENV_MODE = "LIMITRACE_ZENOH_MODE"
-ENV_LISTEN = "LIMITRACE_ZENOH_LISTEN"
 
 
 @dataclass(frozen=True)
@@ -62,14 +59,10 @@ class ZenohSettings:
 
     @classmethod
     def from_env(cls, **overrides: Any) -> ZenohSettings:
-        def endpoints(var: str, default: tuple[str, ...]) -> tuple[str, ...]:
-            raw = os.environ.get(var, "")
-            return tuple(e.strip() for e in raw.split(",") if e.strip()) or default
-
         values: dict[str, Any] = {
-            "connect": endpoints(ENV_CONNECT, cls.connect),
-            "listen": endpoints(ENV_LISTEN, cls.listen),
-            "mode": os.environ.get(ENV_MODE, cls.mode),
+            "connect": env.zenoh_endpoints("connect") or cls.connect,
+            "listen": env.zenoh_endpoints("listen") or cls.listen,
+            "mode": env.zenoh_mode(cls.mode),
         }
         values.update({k: v for k, v in overrides.items() if v})
         if values["mode"] not in ("client", "peer", "router"):

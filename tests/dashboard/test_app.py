@@ -87,7 +87,7 @@ def test_with_the_token_a_signed_request_is_published(client: Any, sent: Sent) -
     (req,) = sent.requests
     wire = decode(encode(req), SafetyRequest)  # what the monitor receives
     assert wire.mode == Mode.degradation and wire.operator == "alice" and wire.reason == "rain"
-    verifier = RequestVerifier(TOKEN, max_age_s=2.0)  # as services.safety_monitor verifies
+    verifier = RequestVerifier(TOKEN, max_age_s=2.0)  # as services.nodes.safety_monitor verifies
     assert verifier.verify(wire, now=13.0).ok
     assert verifier.verify(wire, now=13.0).verdict == "replayed"
     assert RequestVerifier("other", max_age_s=2.0).verify(wire, now=13.0).verdict == (

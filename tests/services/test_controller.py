@@ -4,10 +4,10 @@ from __future__ import annotations
 
 from racing.control.loop import ControlLoopSettings
 from schemas import ControlCommand, ControlDiagnostics, ControlStatus, SimCommand, SimControlRequest
-from services.controller import ControllerNode, ControllerSettings
+from services.nodes.controller import ControllerNode, ControllerSettings
+from services.nodes.echo import Echo
+from services.nodes.sim_bridge import SimBridge, SimBridgeSettings
 from services.runtime import LocalBus
-from services.sim_bridge import SimBridge, SimBridgeSettings
-from services.tools import Echo
 
 
 def fleet(state_source: str) -> tuple[LocalBus, list[ControlCommand], list[ControlDiagnostics]]:

@@ -4,9 +4,6 @@ page in headless chromium (playwright) with a real fleet over Zenoh."""
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -16,14 +13,14 @@ from typing import Any
 import numpy as np
 import pytest
 
+from benchmarks.dashboard import fan_candidates
 from racing.safety import SafetySettings
 from racing.track import load_track
 from schemas import Candidates, EgoState, Mode, SafetyMode, decode, encode, key
-from services.bench_dashboard import fan_candidates
-from services.browser import CHROMIUM, launch_chromium
-from services.dashboard import DashboardNode, DashboardSettings, parser
+from services.harness.browser import CHROMIUM, launch_chromium
+from services.nodes.dashboard import DashboardNode, DashboardSettings, parser
+from services.nodes.safety_monitor import SafetyMonitorNode, SafetyServiceSettings
 from services.runtime import LocalBus, Node
-from services.safety_monitor import SafetyMonitorNode, SafetyServiceSettings
 
 from ..conftest import REPO, free_port
 
@@ -167,41 +164,38 @@ def _candidates_ahead(ego: EgoState, track: Any, t: float) -> Candidates:
 def fleet(router_endpoint: str, tmp_path: Path) -> Iterator[dict[str, Any]]:
     """sim_bridge, localizer, controller and safety_monitor as processes; the dashboard node
     in this process on a ZenohBus thread (so the test can read its scene)."""
+    from services.harness.processes import ProcessFleet
     from services.runtime import ZenohBus, ZenohSettings
 
-    env = {**os.environ, "LIMITRACE_TOKEN": TOKEN, "LIMITRACE_ZENOH_CONNECT": router_endpoint}
+    # compose's commands; no planner here, so the controller follows the racing line
     args = {
         "sim_bridge": [
+            "--rate",
+            "1.0",
             "--mode",
             "practice",
             "--no-point-clouds",
             "--truth-hz",
             "50",
-            "--wait-for-driver",
         ],
         "localizer": [f"--timeout-{s}=1.0" for s in ("imu", "gnss", "lidar", "wheels", "kis")],
         "world_model": ["--http-port", "0"],  # wm/envelope: E_t and E0 in the envelope panel
-        "controller": ["--reference", "raceline", "--state-source", "estimate"],
+        "controller": ["--reference", "raceline"],
         # generous timeouts: this test is about the dashboard, and on a busy machine the
         # processes' sensors and outputs arrive late (the monitor's own tests check them)
         "safety_monitor": [
+            "--no-expect-planner",
             *(f"--timeout-{s}-s=1.0" for s in ("imu", "gnss", "lidar", "wheels", "kis")),
             "--timeout-residuals-s=1.0",
             "--fleet-timeout-s=2.0",
         ],
     }
-    procs = {}
-    logs = []
-    for name, extra in args.items():
-        log = open(tmp_path / f"{name}.log", "wb")  # noqa: SIM115 - closed below
-        logs.append(log)
-        procs[name] = subprocess.Popen(
-            [sys.executable, "-m", "services", "run", name, *extra],
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            env=env,
-            cwd=REPO,
-        )
+    procs = ProcessFleet(
+        args,
+        router_endpoint=router_endpoint,
+        log_dir=tmp_path,
+        env={**os.environ, "LIMITRACE_TOKEN": TOKEN},
+    )
     settings = DashboardSettings(http_port=free_port(), viser_port=free_port())
     node = DashboardNode(settings, token=TOKEN)
     zbus = ZenohBus(ZenohSettings(connect=(router_endpoint,)))
@@ -214,7 +208,7 @@ def fleet(router_endpoint: str, tmp_path: Path) -> Iterator[dict[str, Any]]:
             "node": node,
             "obs": obs,
             "url": f"http://127.0.0.1:{settings.http_port}",
-            "procs": procs,
+            "procs": procs.procs,
             "logs": tmp_path,
         }
     finally:
@@ -222,16 +216,7 @@ def fleet(router_endpoint: str, tmp_path: Path) -> Iterator[dict[str, Any]]:
         stop.set()
         runner.join(timeout=10)
         zbus.close()
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        for p in procs.values():
-            try:
-                p.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                p.kill()
-        for log in logs:
-            log.close()
+        procs.stop()
 
 
 @pytest.mark.fleet
@@ -335,24 +320,3 @@ def test_the_page_in_chromium_shows_the_fleet_and_switches_the_mode(
         finally:
             browser.close()
     assert [r.mode for r in node.desk.sent] == [Mode.degradation, Mode.emergency_stop]
-
-
-@pytest.mark.slow
-def test_the_benchmark_reports_its_rows(tmp_path: Path) -> None:
-    """A short run of `limitrace bench dashboard` without a browser: every row and the doc."""
-    import argparse
-    import json
-
-    from services import bench_dashboard
-
-    p = argparse.ArgumentParser()
-    bench_dashboard.add_arguments(p)
-    out, doc = tmp_path / "d.json", tmp_path / "d.md"
-    args = p.parse_args(
-        ["--seconds", "2", "--lidar", "--no-browser", "--json", str(out), "--doc", str(doc)]
-    )
-    assert bench_dashboard.main(args) == 0
-    m = json.loads(out.read_text())
-    assert m["scene_rate_hz"] > 0
-    assert {"scene_redraw_p95_ms", "on_lidar_p95_us", "get_state_p95_ms"} <= set(m)
-    assert "<!-- bench:dashboard-lidar -->" in doc.read_text()

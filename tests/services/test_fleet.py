@@ -1,4 +1,4 @@
-"""services.fleet: waiting for a launcher's router to listen."""
+"""services.fleet.observe: waiting for a launcher's router to listen."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import sys
 
 import pytest
 
-from services.fleet import free_port, stop_process, wait_listening
+from services.fleet.observe import free_port, stop_process, wait_listening
 
 
 def _sleeper() -> subprocess.Popen[bytes]:

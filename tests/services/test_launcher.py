@@ -15,8 +15,8 @@ from typing import Any
 import pytest
 
 from services.cli import SERVICES, build_parser
-from services.fleet import observe_fleet
-from services.launcher import ComposeError, load_compose, local_command, local_environment
+from services.fleet.compose import ComposeError, load_compose, local_command, local_environment
+from services.fleet.observe import observe_fleet
 from services.runtime import ZenohSettings
 
 from ..conftest import free_port
@@ -213,8 +213,8 @@ def test_the_operator_token_reaches_the_safety_monitor(repo_root: Path) -> None:
 @pytest.mark.skipif(os.geteuid() != 0, reason="raising a priority again needs root")
 def test_set_priority_sets_every_thread_of_a_process_and_back() -> None:
     """A swap's new instance warms up at nice 10 in the normal class and races at its slot's
-    priority: SCHED_RR for the control path (services.launcher.set_priority)."""
-    from services.launcher import set_priority
+    priority: SCHED_RR for the control path (services.fleet.launcher.set_priority)."""
+    from services.fleet.launcher import set_priority
 
     code = "import threading as th, time; th.Thread(target=time.sleep, args=(5,)).start()"
     child = subprocess.Popen([sys.executable, "-c", code])

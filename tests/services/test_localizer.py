@@ -11,6 +11,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from benchmarks.localization import errors, run, summarize
 from schemas import (
     EgoState,
     Episode,
@@ -21,8 +22,7 @@ from schemas import (
     decode,
     key,
 )
-from services.bench_localization import errors, run, summarize
-from services.localizer import parser
+from services.nodes.localizer import parser
 
 from .runtime.test_zenoh_bus import alive, wait_for
 
@@ -140,9 +140,9 @@ def test_localizer_and_perception_over_zenoh(router_endpoint: str, client_sessio
 def test_state_ego_goes_out_at_ego_hz_on_the_imu_grid() -> None:
     """Every IMU sample is fused; state/ego goes out at ``ego_hz`` (50 Hz of 100 Hz IMU)."""
     from racing.estimation.localizer import LocalizerSettings
-    from services.localizer import LocalizerNode, LocalizerServiceSettings
+    from services.nodes.localizer import LocalizerNode, LocalizerServiceSettings
+    from services.nodes.sim_bridge import SimBridge, SimBridgeSettings
     from services.runtime import LocalBus, Node
-    from services.sim_bridge import SimBridge, SimBridgeSettings
 
     class Stamps(Node):
         name = "stamps"

@@ -9,11 +9,11 @@ import pytest
 from racing.control.loop import ControlLoopSettings
 from racing.perception import EgoPose, PerceptionSettings
 from schemas import GroundTruth, SimCommand, SimControlRequest, TrackedObjects
-from services.controller import ControllerNode, ControllerSettings
-from services.perception import PerceptionNode, PerceptionServiceSettings, parser
+from services.nodes.controller import ControllerNode, ControllerSettings
+from services.nodes.echo import Echo
+from services.nodes.perception import PerceptionNode, PerceptionServiceSettings, parser
+from services.nodes.sim_bridge import SimBridge, SimBridgeSettings
 from services.runtime import LocalBus
-from services.sim_bridge import SimBridge, SimBridgeSettings
-from services.tools import Echo
 
 
 def test_objects_follow_the_opponents() -> None:

@@ -8,16 +8,9 @@ from pathlib import Path
 
 import pytest
 
-from services.bench_scenarios import (
-    FIELDS,
-    TrialSettings,
-    add_arguments,
-    main,
-    run_trial,
-    summarize,
-    wilson,
-)
-from services.planner import PlannerServiceSettings, parser
+from benchmarks.scenarios import add_arguments, main, summarize, wilson
+from services.harness.trial import FIELDS, TrialSettings, run_trial
+from services.nodes.planner import PlannerServiceSettings, parser
 
 
 def _rows(path: Path) -> list[dict[str, str]]:

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from services.record import EGO_COLUMNS, RecordSettings, add_arguments, main, record_episode
+from services.train.record import EGO_COLUMNS, RecordSettings, add_arguments, main, record_episode
 
 
 def test_an_episode_is_written_with_its_manifest(tmp_path: Path) -> None:

@@ -21,12 +21,12 @@ from schemas import (
     SimCommand,
     SimControlRequest,
 )
-from services.controller import ControllerNode, ControllerSettings
-from services.localizer import LocalizerNode, LocalizerServiceSettings
+from services.nodes.controller import ControllerNode, ControllerSettings
+from services.nodes.echo import Echo
+from services.nodes.localizer import LocalizerNode, LocalizerServiceSettings
+from services.nodes.safety_monitor import SafetyMonitorNode, SafetyServiceSettings, parser
+from services.nodes.sim_bridge import SimBridge, SimBridgeSettings
 from services.runtime import LocalBus
-from services.safety_monitor import SafetyMonitorNode, SafetyServiceSettings, parser
-from services.sim_bridge import SimBridge, SimBridgeSettings
-from services.tools import Echo
 
 TOKEN = "test-token"
 
@@ -154,7 +154,7 @@ def test_cli_options(monkeypatch: Any) -> None:
 def test_killing_the_localizer_stops_the_real_fleet(tmp_path: Any) -> None:
     """sim_bridge, localizer, controller and safety_monitor as processes over Zenoh: a
     SIGKILL of the localizer gives an Emergency stop that ends at standstill on track."""
-    from services.bench_faults import FAULTS, run_case
+    from benchmarks.faults import FAULTS, run_case
 
     from ..conftest import free_port
 

@@ -26,8 +26,8 @@ from schemas import (
     key,
     topic,
 )
+from services.nodes.sim_bridge import SimBridge, SimBridgeSettings
 from services.runtime import LocalBus
-from services.sim_bridge import SimBridge, SimBridgeSettings
 
 from .runtime.test_zenoh_bus import alive, wait_for
 
@@ -116,7 +116,7 @@ def test_sim_bridge_on_local_bus_loops_scenarios() -> None:
     node = bus.add(SimBridge(SimBridgeSettings(point_clouds=False, pause_s=0.5)))
     seen: list[Episode] = []
     truth: list[GroundTruth] = []
-    from services.tools import Echo
+    from services.nodes.echo import Echo
 
     sink = Echo([])
     sink.subscribe("sim/episode", seen.append)
@@ -144,7 +144,7 @@ def test_sim_bridge_settings_are_validated() -> None:
 
 def test_with_wait_for_driver_the_first_episode_starts_at_the_first_command() -> None:
     from schemas import ControlCommand
-    from services.tools import Echo
+    from services.nodes.echo import Echo
 
     bus = LocalBus()
     sim = bus.add(SimBridge(SimBridgeSettings(mode="practice", wait_for_driver=True)))

@@ -17,10 +17,10 @@ from typing import Any
 
 import pytest
 
+from benchmarks.hot_swap import Observer, Sample, analyse
 from schemas import ActiveInstance, Mode, SafetyMode, SwapRequest, decode, key
-from services.bench_hot_swap import Observer, Sample, analyse
-from services.fleet import wait_listening
-from services.swap import (
+from services.fleet.observe import wait_listening
+from services.fleet.swap import (
     FleetWatch,
     _Nonces,
     ask_launcher,

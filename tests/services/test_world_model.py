@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from benchmarks.world_model import bench_candidates
 from racing.track import load_track
 from racing.world_model.bundle import DEFAULT_BUNDLE, load_bundle
 from schemas import (
@@ -30,10 +31,13 @@ from schemas import (
     encode,
     key,
 )
-from services.bench_scenarios import truth_relay
-from services.bench_world_model import bench_candidates
+from services.harness.stack import TruthRelay
+from services.nodes.world_model.node import (
+    WorldModelCore,
+    WorldModelNode,
+    WorldModelServiceSettings,
+)
 from services.runtime import LocalBus, Node
-from services.world_model import WorldModelCore, WorldModelNode, WorldModelServiceSettings
 
 from ..openapi import assert_no_server_error
 from .runtime.test_zenoh_bus import alive, wait_for
@@ -86,8 +90,8 @@ def test_on_local_bus_with_the_simulator(tiny_bundle: Path, watched: bool) -> No
     publishes E_t at 10 Hz, predicts the opponents (only while someone subscribes to
     wm/prediction: the rollout is skipped otherwise) and answers wm/rollout."""
     from racing.control.loop import ControlLoopSettings
-    from services.controller import ControllerNode, ControllerSettings
-    from services.sim_bridge import SimBridge, SimBridgeSettings
+    from services.nodes.controller import ControllerNode, ControllerSettings
+    from services.nodes.sim_bridge import SimBridge, SimBridgeSettings
 
     bus = LocalBus(seed=0)
     client = _Client(predictions=watched)
@@ -99,7 +103,7 @@ def test_on_local_bus_with_the_simulator(tiny_bundle: Path, watched: bool) -> No
             ControlLoopSettings(),
         )
     )
-    bus.add(truth_relay())  # the simulator's truth as state/ego and state/objects
+    bus.add(TruthRelay())  # the simulator's truth as state/ego and state/objects
     wm = bus.add(
         WorldModelNode(WorldModelServiceSettings(models=str(tiny_bundle), http_port=0), track=TRACK)
     )
@@ -129,7 +133,7 @@ def test_on_local_bus_with_the_simulator(tiny_bundle: Path, watched: bool) -> No
 def http(core: WorldModelCore) -> Any:
     from fastapi.testclient import TestClient
 
-    from services.world_model_http import create_app
+    from services.nodes.world_model.http import create_app
 
     return TestClient(create_app(core))
 
@@ -211,7 +215,7 @@ def test_http_rejects_non_finite_numbers_and_bad_queries(http: Any) -> None:
 
 def test_schemathesis_finds_no_server_error(core: WorldModelCore) -> None:
     """Property-based requests generated from the OpenAPI document: never a 5xx."""
-    from services.world_model_http import create_app
+    from services.nodes.world_model.http import create_app
 
     assert_no_server_error(
         create_app(core),

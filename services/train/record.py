@@ -1,0 +1,214 @@
+"""``limitrace record``: collect world-model training data on LocalBus (S7.1, S8.2).
+
+Each episode is one seeded scenario of the simulator (2–4 opponents with every behaviour,
+μ and tire temperature drawn by the scenario generator) with the ego driven by the
+controller along a racing line planned under a random speed factor ρ ∈ ``--rho`` × E0 and
+a random edge margin (so the lines, speeds and offsets vary). Written per episode, in
+``--out``:
+
+* ``episode_{seed:05d}.npz`` (numpy's documented zip-of-``.npy`` format):
+
+  - ``ego`` (T, 14) at ``--ego-hz``: t, x, y, ψ, vx, vy, r, a_x, a_y, δ, s, l, a_x_cmd, δ_cmd
+    (true state, SI units, docs/conventions.md; the commands are the latest received);
+  - ``world`` (T10, 1 + 4, 5) at 10 Hz (S8.2): per agent (ego first, then up to four
+    opponents by id) s, l, v_s (speed along the track), v_l (across it), present (0/1);
+  - ``action`` (T10, 2): the ego command a_t = [a_x, δ] at the world samples;
+  - ``meta``: JSON text — seed, ρ, margin, μ, tire temperature, opponents' behaviours,
+    how the episode ended;
+
+* ``manifest.json``: the command's settings, per-episode seed, sample counts, outcome and
+  sha256, and one hash over all files (the data hash the models cite).
+
+The world rows are D_real's transitions of S7.1: (w_{t−h:t}, a_t, w_{t+1:t+H}) are
+windows of consecutive rows.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.report import progress_bar
+from racing.world_model.dataset import EGO_COLUMNS, MAX_OPPONENTS, WORLD_COLUMNS, WORLD_HZ
+from schemas import ControlCommand, Episode, GroundTruth, SimCommand
+
+__all__ = ["EGO_COLUMNS", "RecordSettings", "add_arguments", "main", "record_episode"]
+
+
+@dataclass(frozen=True)
+class RecordSettings:
+    track: str = "yas_north"  # circuit
+    duration_s: float = 20.0  # [s] at most per episode (a scenario lasts 20 s)
+    ego_hz: float = 50.0  # [Hz] ego samples for the dynamics model (50–100)
+    rho: tuple[float, float] = (0.75, 0.95)  # [-] speed factor range of the ego's line
+    margin: tuple[float, float] = (0.3, 2.5)  # [m] edge margin range of the ego's line
+
+    def __post_init__(self) -> None:
+        if not (0.1 <= self.rho[0] <= self.rho[1] <= 1.0):
+            raise ValueError(f"rho must be an interval inside [0.1, 1], got {self.rho}")
+        if not (0.0 <= self.margin[0] <= self.margin[1]):
+            raise ValueError(f"margin must be an interval ≥ 0, got {self.margin}")
+        if not (1.0 <= self.ego_hz <= 200.0) or self.duration_s <= 0:
+            raise ValueError("ego_hz must be in [1, 200] and duration_s > 0")
+
+
+def _frenet_velocity(track: Any, s: float, vx: float, vy: float, psi: float) -> tuple[float, float]:
+    psi_t = track.sample_point(s).psi
+    d = psi - psi_t
+    return vx * math.cos(d) - vy * math.sin(d), vx * math.sin(d) + vy * math.cos(d)
+
+
+def record_episode(seed: int, settings: RecordSettings, out: Path) -> dict[str, Any]:
+    """Run scenario ``seed`` and write ``episode_{seed:05d}.npz``; returns its manifest row."""
+    from racing.control.loop import ControlLoopSettings
+    from racing.track import load_track
+    from services.harness.stack import Stack, Tape
+    from services.nodes.controller import ControllerNode, ControllerSettings
+    from services.nodes.sim_bridge import SimBridgeSettings
+
+    rng = np.random.default_rng([seed, 7041])
+    rho = float(rng.uniform(*settings.rho))
+    margin = float(rng.uniform(*settings.margin))
+    cmds: list[tuple[float, float, float]] = []
+
+    def on_cmd(c: ControlCommand) -> None:
+        cmds.append((c.header.stamp, c.a_x, c.delta))
+
+    stack = Stack(
+        SimBridgeSettings(
+            track=settings.track, mode="idle", point_clouds=False, truth_hz=settings.ego_hz
+        ),
+        ControllerNode(
+            ControllerSettings(
+                reference="raceline",
+                state_source="ground_truth",
+                line_rho_dec=rho,
+                line_rho_acc=rho,
+                line_rho_y=rho,
+                line_margin=margin,
+            ),
+            ControlLoopSettings(),
+        ),
+        tape=Tape(("sim/ground_truth", "sim/episode"), on={"control/command": on_cmd}),
+        seed=seed,
+    )
+    stack.control(SimCommand.reset, seed=seed)
+    sim = stack.sim
+    stack.run(until=lambda: sim.sim.done, max_s=sim.sim.t0 + settings.duration_s, step_s=0.5)
+    truth: list[GroundTruth] = stack.tape.of("sim/ground_truth")
+    episodes: list[Episode] = stack.tape.of("sim/episode")
+    track = load_track(settings.track)
+    cmd_t = np.array([c[0] for c in cmds]) if cmds else np.zeros(0)
+    ego_rows, world_rows, actions = [], [], []
+    step = max(1, round(settings.ego_hz / WORLD_HZ))
+    for k, g in enumerate(truth):
+        e, t = g.ego, g.header.stamp
+        i = int(np.searchsorted(cmd_t, t, side="right")) - 1
+        a_cmd, d_cmd = (cmds[i][1], cmds[i][2]) if i >= 0 else (0.0, 0.0)
+        ego_rows.append(
+            (t, e.x, e.y, e.psi, e.vx, e.vy, e.r, e.a_x, e.a_y, e.delta, e.s, e.l, a_cmd, d_cmd)
+        )
+        if k % step:
+            continue
+        agents = np.zeros((1 + MAX_OPPONENTS, len(WORLD_COLUMNS)))
+        for j, v in enumerate([e, *sorted(g.opponents, key=lambda o: o.id)[:MAX_OPPONENTS]]):
+            v_s, v_l = _frenet_velocity(track, v.s, v.vx, v.vy, v.psi)
+            agents[j] = (v.s, v.l, v_s, v_l, 1.0)
+        world_rows.append(agents)
+        actions.append((a_cmd, d_cmd))
+    ep = episodes[-1] if episodes else None
+    meta = {
+        "seed": seed,
+        "track": settings.track,
+        "rho": rho,
+        "margin_m": margin,
+        "mu": ep.mu if ep else math.nan,
+        "tire_temp_c": float(np.mean(truth[0].tire_temp_c))
+        if truth and truth[0].tire_temp_c is not None
+        else math.nan,
+        "behaviours": [o.behaviour for o in truth[0].opponents] if truth else [],
+        "status": sim.sim.status.value,
+        "reason": sim.sim.reason,
+        "ego_columns": list(EGO_COLUMNS),
+        "world_columns": list(WORLD_COLUMNS),
+    }
+    path = out / f"episode_{seed:05d}.npz"
+    np.savez_compressed(
+        path,
+        ego=np.asarray(ego_rows, dtype=np.float64).reshape(-1, len(EGO_COLUMNS)),
+        world=np.asarray(world_rows, dtype=np.float64).reshape(
+            -1, 1 + MAX_OPPONENTS, len(WORLD_COLUMNS)
+        ),
+        action=np.asarray(actions, dtype=np.float64).reshape(-1, 2),
+        meta=np.array(json.dumps(meta)),
+    )
+    digest = hashlib.sha256(path.read_bytes()).hexdigest()
+    return {
+        "file": path.name,
+        "sha256": digest,
+        "ego_samples": len(ego_rows),
+        "world_samples": len(world_rows),
+        **{k: meta[k] for k in ("seed", "rho", "margin_m", "mu", "status", "reason")},
+    }
+
+
+def _job(args: tuple[int, RecordSettings, Path]) -> dict[str, Any]:
+    return record_episode(*args)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--episodes", type=int, default=20, help="number of scenarios")
+    p.add_argument("--seed", type=int, default=0, help="first scenario seed")
+    p.add_argument("--out", default="data/world_model", help="dataset folder")
+    p.add_argument("--track", default="yas_north")
+    p.add_argument("--duration-s", type=float, default=20.0, help="[s] at most per episode")
+    p.add_argument("--ego-hz", type=float, default=50.0, help="[Hz] ego sample rate")
+    p.add_argument("--workers", type=int, default=2, help="episodes recorded in parallel")
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.episodes < 1:
+        print("limitrace record: --episodes must be ≥ 1")
+        return 2
+    st = RecordSettings(track=args.track, duration_s=args.duration_s, ego_hz=args.ego_hz)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    seeds = list(range(args.seed, args.seed + args.episodes))
+    t0 = time.perf_counter()
+    rows: list[dict[str, Any]] = []
+    with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
+        for i, row in enumerate(pool.map(_job, [(s, st, out) for s in seeds]), start=1):
+            rows.append(row)
+            progress_bar(
+                i, len(seeds), f"{i}/{len(seeds)} episodes ({time.perf_counter() - t0:.0f} s)"
+            )
+    print()
+    total = hashlib.sha256("".join(r["sha256"] for r in rows).encode()).hexdigest()
+    manifest = {
+        "format": "npz",
+        "settings": {**asdict(st), "rho": list(st.rho), "margin": list(st.margin)},
+        "command": (
+            f"limitrace record --episodes {args.episodes} --seed {args.seed} --out {args.out}"
+        ),
+        "episodes": rows,
+        "ego_samples": sum(r["ego_samples"] for r in rows),
+        "world_samples": sum(r["world_samples"] for r in rows),
+        "data_hash": total,
+    }
+    (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    ended = {r["status"] for r in rows}
+    print(
+        f"wrote {len(rows)} episodes ({manifest['ego_samples']} ego, "
+        f"{manifest['world_samples']} world samples) to {out}; outcomes {sorted(ended)}; "
+        f"data hash {total[:12]}"
+    )
+    return 0

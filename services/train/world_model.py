@@ -1,0 +1,222 @@
+"""``limitrace train world-model``: rebuild the shipped world model (S7.2, DESIGN §7).
+
+1. data: the recorded episodes in ``--data`` (training) and ``--test`` (held out); a folder
+   without a manifest is recorded first (``limitrace record`` with the default seeds);
+2. ego dynamics (S4.1, eq. supp_s7_update_dyn): the model with the residual, and the
+   backbone alone (the ablation), both evaluated on the held-out episodes;
+3. E0 by Algorithm alg_nominal_ggv, checked against the recorded accelerations (the tire's
+   peak is not identifiable from driving below the limit, see ``docs/world_model.md``);
+4. interaction (S4.2, eq. supp_s7_update_int), evaluated against constant velocity;
+5. the bundle (``racing.world_model.bundle``) with metadata: the command, the seed, both
+   data hashes, every metric and the training times.
+
+Seeded and deterministic on CPU; one progress line per stage.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from dataclasses import asdict, replace
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+from benchmarks.report import progress_bar
+
+__all__ = ["add_arguments", "main", "train"]
+
+DEFAULT_TRAIN = "data/world_model/train"
+DEFAULT_TEST = "data/world_model/test"
+TRAIN_SEEDS = (0, 200)  # first seed, episodes of the default training set
+TEST_SEEDS = (100000, 30)  # ... and of the held-out set
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--data", default=DEFAULT_TRAIN, help="training episodes (recorded if absent)")
+    p.add_argument("--test", default=DEFAULT_TEST, help="held-out episodes (recorded if absent)")
+    p.add_argument("--out", default="models/world_model", help="bundle folder to write")
+    p.add_argument("--seed", type=int, default=0, help="seed of initialisation and shuffling")
+    p.add_argument("--epochs-scale", type=float, default=1.0, help="× the default epochs")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (1: bitwise reproducible)")
+
+
+def _ensure_data(folder: str, seeds: tuple[int, int]) -> dict[str, Any]:
+    from racing.world_model.dataset import load_manifest
+
+    path = Path(folder)
+    if not (path / "manifest.json").is_file():
+        from services.train import record
+
+        print(f"{folder}: no recorded data; recording {seeds[1]} episodes from seed {seeds[0]}")
+        parser = argparse.ArgumentParser()
+        record.add_arguments(parser)
+        argv = ["--episodes", str(seeds[1]), "--seed", str(seeds[0]), "--out", folder]
+        if record.main(parser.parse_args(argv)) != 0:
+            raise RuntimeError(f"recording {folder} failed")
+    return load_manifest(path)
+
+
+def _epoch_bar(label: str, total: int) -> Any:
+    t0 = time.perf_counter()
+
+    def progress(epoch: int, loss: float) -> None:
+        progress_bar(
+            epoch + 1,
+            total,
+            f"{label}: epoch {epoch + 1}/{total}, loss {loss:.4g} "
+            f"({time.perf_counter() - t0:.0f} s)",
+        )
+
+    return progress
+
+
+def train(args: argparse.Namespace) -> dict[str, Any]:
+    """Run the stages; returns the bundle's metadata."""
+    import numpy as np
+    import torch
+
+    from racing.sim.vehicle import VehicleParams
+    from racing.world_model import dynamics as dyn
+    from racing.world_model import interaction as inter
+    from racing.world_model.bundle import WorldModelBundle, save_bundle
+    from racing.world_model.dataset import EGO_COLUMNS, ego_sequence, load_episodes
+    from racing.world_model.envelope import Envelope
+    from racing.world_model.nominal import (
+        CAR_C_RULE,
+        NominalSettings,
+        dynamics_params,
+        nominal_envelope,
+    )
+
+    torch.set_num_threads(max(1, args.threads))
+    man_train = _ensure_data(args.data, TRAIN_SEEDS)
+    man_test = _ensure_data(args.test, TEST_SEEDS)
+    train_eps, test_eps = load_episodes(args.data), load_episodes(args.test)
+    t_all = time.perf_counter()
+
+    # ---- ego dynamics, with and without the residual
+    base = dyn.DynamicsSettings(seed=args.seed)
+    base = replace(base, epochs=max(1, round(base.epochs * args.epochs_scale)))
+    ablation = replace(base, use_residual=False, epochs=max(1, round(15 * args.epochs_scale)))
+    seq_train = [ego_sequence(ep, base.dt) for ep in train_eps]
+    seq_test = [ego_sequence(ep, base.dt) for ep in test_eps]
+    models: dict[str, Any] = {}
+    reports: dict[str, Any] = {}
+    for name, st in (("residual", base), ("backbone", ablation)):
+        t0 = time.perf_counter()
+        model = dyn.EgoDynamicsModel(st)
+        rep = dyn.train_dynamics(
+            model, seq_train, st, progress=_epoch_bar(f"ego dynamics ({name})", st.epochs)
+        )
+        print()
+        held = {
+            f"{horizon_s:g}s": asdict(
+                dyn.evaluate_rmse(model, seq_test, horizon=round(horizon_s / st.dt))
+            )
+            for horizon_s in (0.5, 1.0)
+        }
+        models[name] = model
+        reports[name] = {
+            "train_s": time.perf_counter() - t0,
+            "held_out_rmse": held,
+            "params": asdict(rep.params),
+            "epoch_losses": list(rep.epoch_losses),
+        }
+
+    # ---- E0 by Alg. alg_nominal_ggv. The tire's peak is not identifiable from driving below
+    # the limit (the fitted tanh tire's μ̂ comes out ~0.8): E0(μ̂) would put a tenth of the
+    # recorded, controlled samples outside it. So E0 keeps the plant's θ, and the recorded
+    # data checks it (η_env of every training sample against E0).
+    t0 = time.perf_counter()
+    mu_hat = reports["residual"]["params"]["mu"]
+    E0 = nominal_envelope(
+        dynamics_params(VehicleParams()), settings=NominalSettings(c_rule=CAR_C_RULE)
+    ).E0
+    env0 = Envelope(E0)
+    ego = np.concatenate([ep.ego for ep in train_eps])
+    vx, ax_, ay_ = (
+        ego[:, EGO_COLUMNS.index("vx")],
+        ego[:, EGO_COLUMNS.index("a_x")],
+        ego[:, EGO_COLUMNS.index("a_y")],
+    )
+    eta = env0.eta(ax_, ay_, np.maximum(vx, 1.0))
+    lim = env0.limits(np.maximum(vx, 1.0))
+    envelope_meta = {
+        "source": "Algorithm alg_nominal_ggv on the plant's theta_dyn",
+        "mu_hat_backbone": mu_hat,
+        "data_eta_env_p50": float(np.percentile(eta, 50)),
+        "data_eta_env_p99": float(np.percentile(eta, 99)),
+        "data_frac_ay_above_mu_hat_limit": float(np.mean(np.abs(ay_) > mu_hat * lim.a_y)),
+        "compute_s": time.perf_counter() - t0,
+    }
+
+    # ---- interaction
+    t0 = time.perf_counter()
+    ist = inter.InteractionSettings(seed=args.seed)
+    if hasattr(ist, "epochs"):
+        ist = replace(ist, epochs=max(1, round(ist.epochs * args.epochs_scale)))
+    imodel = inter.InteractionModel(ist)
+    irep = inter.train_interaction(
+        imodel, train_eps, ist, progress=_epoch_bar("interaction", getattr(ist, "epochs", 1))
+    )
+    print()
+    imetrics = inter.evaluate(imodel, test_eps)
+    inter_s = time.perf_counter() - t0
+
+    command = (
+        f"limitrace train world-model --data {args.data} --test {args.test} "
+        f"--out {args.out} --seed {args.seed}"
+    )
+    metadata = {
+        "version": datetime.now(UTC).strftime("%Y%m%d")
+        + f"-s{args.seed}-"
+        + man_train["data_hash"][:8],
+        "created": datetime.now(UTC).isoformat(timespec="seconds"),
+        "command": command,
+        "seed": args.seed,
+        "data": {
+            "train": {
+                "folder": args.data,
+                "data_hash": man_train["data_hash"],
+                "episodes": len(train_eps),
+            },
+            "test": {
+                "folder": args.test,
+                "data_hash": man_test["data_hash"],
+                "episodes": len(test_eps),
+            },
+        },
+        "dynamics": {
+            "settings": json.loads(json.dumps(asdict(base), default=list)),
+            **reports["residual"],
+        },
+        "dynamics_backbone_only": reports["backbone"],
+        "envelope": envelope_meta,
+        "interaction": {
+            "settings": json.loads(json.dumps(asdict(ist), default=list)),
+            "held_out": asdict(imetrics),
+            "train_s": inter_s,
+            "report": getattr(irep, "metadata", {}),
+        },
+        "total_train_s": time.perf_counter() - t_all,
+    }
+    bundle = WorldModelBundle(models["residual"], imodel, E0, metadata)
+    out = save_bundle(bundle, args.out)
+    dyn.save(models["backbone"], out / "ego_dynamics_backbone.pt", reports["backbone"])
+    return metadata
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        meta = train(args)
+    except (FileNotFoundError, ValueError, RuntimeError) as exc:
+        print(f"limitrace train world-model: {exc}")
+        return 2
+    r = meta["dynamics"]["held_out_rmse"]
+    i = meta["interaction"]["held_out"]
+    print(f"wrote {args.out} ({meta['version']}) in {meta['total_train_s']:.0f} s")
+    print(f"held-out ego RMSE: {json.dumps(r)}")
+    print(f"held-out interaction: {json.dumps(i)}")
+    return 0
