@@ -13,7 +13,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
-from racing.world_model.envelope import Envelope
+from racing.vehicle.envelope import Envelope
 
 __all__ = ["ControlProblem", "ControlSolution", "TrackingController"]
 

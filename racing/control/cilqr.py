@@ -1,7 +1,7 @@
 """Constrained iLQR with the physical-limit envelope (S6.3–S6.6, Algorithm alg:supp_cilqr_ggv).
 
 State x = [X, Y, ψ, v_x, v_y, r] (6,), input u = [a_x, δ] (2,), per
-:mod:`racing.control.dynamics`; frames and signs per docs/conventions.md.
+:mod:`racing.vehicle.single_track`; frames and signs per docs/conventions.md.
 
 **Objective** J = J_track + J_barrier (eq. supp_control_cost_decomp) over H steps::
 
@@ -59,7 +59,7 @@ readable references they are tested against (``_Objective.cost_numpy``,
 ``_Objective.derivatives_numpy``, :func:`_backward_numpy`, ``dynamics.jacobians_batch``).
 
 **Model.** By default the single-track model with linear tires (S6.1) with automatic Euler
-substeps (:func:`racing.control.dynamics.euler_substeps` at the horizon's lowest speed), so
+substeps (:func:`racing.vehicle.single_track.euler_substeps` at the horizon's lowest speed), so
 that the prediction stays stable at the dt given; any :class:`DynamicsModel` can be injected
 (the LQR tests inject :class:`LinearModel`).
 """
@@ -77,8 +77,8 @@ import numpy.typing as npt
 
 from racing.control import kernels
 from racing.control.base import ControlProblem, ControlSolution
-from racing.control.dynamics import SingleTrackParams, euler_substeps, step, theta
-from racing.world_model.envelope import Envelope
+from racing.vehicle.envelope import Envelope
+from racing.vehicle.single_track import SingleTrackParams, euler_substeps, step, theta
 
 __all__ = [
     "BARRIER_NAMES",

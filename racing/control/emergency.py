@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from racing.world_model.envelope import Envelope
+from racing.vehicle.envelope import Envelope
 
 __all__ = ["EmergencySettings", "EmergencyStop"]
 

@@ -29,11 +29,11 @@ import numpy as np
 import numpy.typing as npt
 
 from racing.track import Track
-from racing.world_model.envelope import Envelope
+from racing.vehicle.envelope import Envelope
+from racing.vehicle.single_track import SingleTrackParams, step
 from schemas import ControlCommand, ControlDiagnostics, ControlStatus, Mode, Trajectory
 
 from .base import ControlSolution, TrackingController
-from .dynamics import SingleTrackParams, step
 from .emergency import EmergencySettings, EmergencyStop
 from .reference import Path, Projection, ReferenceSettings, build_problem
 from .registry import make_controller

@@ -21,7 +21,7 @@ import numpy as np
 import numpy.typing as npt
 
 from racing.track import Track
-from racing.world_model.envelope import Envelope
+from racing.vehicle.envelope import Envelope
 
 from .base import ControlProblem
 

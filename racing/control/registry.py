@@ -11,8 +11,9 @@ import importlib
 from collections.abc import Callable
 from typing import Any
 
+from racing.vehicle.single_track import SingleTrackParams
+
 from .base import TrackingController
-from .dynamics import SingleTrackParams
 
 __all__ = ["CAR_TUNING", "CONTROLLERS", "make_controller"]
 

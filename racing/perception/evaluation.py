@@ -351,7 +351,7 @@ class _Driver:
         from racing.control.loop import ControlLoop, ControlLoopSettings
         from racing.control.reference import LineLike, line_points
         from racing.planning.raceline import RacelineSettings, racing_line
-        from racing.world_model.nominal import car_envelope
+        from racing.vehicle import car_envelope
 
         E0 = car_envelope()
         rho = (st.line_rho,) * 3

@@ -3,7 +3,7 @@
 ``speed.replan_speed`` runs three sweeps along the N nodes of K paths (forward traction,
 backward braking, braking floor); in numpy each node costs a dozen operations on (K,)
 columns, ~1 µs each. :func:`speed_passes` runs the same sweeps per path in one compiled
-loop, with E_t's limits looked up in the uniform table of ``speed._EnvelopeTable``. It
+loop, with E_t's limits looked up in the uniform table of ``racing.vehicle.EnvelopeTable``. It
 mirrors the numpy code operation for operation (same order, IEEE arithmetic, no
 fastmath), so both give the same plan to round-off (tested).
 """
@@ -22,7 +22,7 @@ __all__ = ["speed_passes"]
 def _a_x(
     a_y: float, v: float, braking: bool, T: np.ndarray, dT: np.ndarray, g: np.ndarray
 ) -> float:
-    """|a_x| available [m/s²] at lateral a_y and speed v (``_EnvelopeTable.a_x``).
+    """|a_x| available [m/s²] at lateral a_y and speed v (``EnvelopeTable.a_x``).
 
     T, dT (4, V): a_x_acc, a_x_dec, a_y, c and their steps; g = (v0, dv, v_hi)."""
     vc = min(max(v, g[0]), g[2])

@@ -34,7 +34,7 @@ import numpy.typing as npt
 from racing.planning.decision import Reference, quintic_step, soft_clip
 from racing.planning.speed import SpeedPlan, SpeedSettings, replan_speed, resample_in_time
 from racing.track import Track
-from racing.world_model.envelope import Envelope
+from racing.vehicle.envelope import Envelope
 
 __all__ = [
     "DELTA_PLANNERS",

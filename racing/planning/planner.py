@@ -49,7 +49,7 @@ from racing.planning.scoring import (
 )
 from racing.planning.speed import SpeedSettings
 from racing.track import Track
-from racing.world_model.envelope import Envelope
+from racing.vehicle.envelope import Envelope
 from racing.world_model.rollout import WorldState
 from schemas.safety import Mode
 

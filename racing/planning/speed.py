@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from racing.world_model.envelope import Envelope
+from racing.vehicle.envelope import Envelope, EnvelopeTable
 
 __all__ = ["SpeedPlan", "SpeedSettings", "TimeSamples", "replan_speed", "resample_in_time"]
 
@@ -58,59 +58,6 @@ class SpeedSettings:
                 raise ValueError(f"SpeedSettings.{name} must be > 0")
         if self.lateral_iterations < 1:
             raise ValueError("SpeedSettings.lateral_iterations must be >= 1")
-
-
-class _EnvelopeTable:
-    """E_t's limits on a uniform speed grid, evaluated by index arithmetic (no search).
-
-    The grid is E0's own when it is uniform (then exactly what ``Envelope.limits`` gives),
-    else a 0.25 m/s resampling of it.
-    """
-
-    def __init__(self, envelope: Envelope) -> None:
-        g = np.asarray(envelope.E0.speeds, dtype=np.float64)
-        steps = np.diff(g)
-        if np.allclose(steps, steps[0], rtol=1e-9, atol=1e-12):
-            v = g
-        else:
-            v = np.arange(g[0], g[-1] + 0.125, 0.25)
-        lim = envelope.limits(v)
-        self.v0, self.dv, self.n = float(v[0]), float(v[1] - v[0]), v.size
-        self.v_hi = float(v[-1])
-        T = np.stack((lim.a_x_acc, lim.a_x_dec, lim.a_y, lim.c), axis=-1)  # (V, 4)
-        T = np.concatenate((T, T[-1:]), axis=0)  # one more row: index n-1 is valid
-        dT = np.diff(T, axis=0)  # (V, 4)
-        self._T = [np.ascontiguousarray(T[:-1, j]) for j in range(4)]
-        self._dT = [np.ascontiguousarray(dT[:, j]) for j in range(4)]
-        self.T = np.ascontiguousarray(T[:-1].T)  # (4, V) for the compiled passes
-        self.dT = np.ascontiguousarray(dT.T)  # (4, V)
-        self.grid = np.array([self.v0, self.dv, self.v_hi])  # (3,)
-
-    def _index(self, v: FloatArray) -> tuple[npt.NDArray[np.intp], FloatArray]:
-        x = (np.minimum(np.maximum(v, self.v0), self.v_hi) - self.v0) / self.dv
-        i = x.astype(np.intp)
-        return i, x - i
-
-    def _get(self, j: int, i: npt.NDArray[np.intp], f: FloatArray) -> FloatArray:
-        return np.asarray(self._T[j][i] + f * self._dT[j][i], dtype=np.float64)
-
-    def __call__(self, v: FloatArray) -> FloatArray:
-        """(…, 4) a_x_acc, a_x_dec, a_y, c at speeds v (clamped to the grid's ends)."""
-        i, f = self._index(v)
-        return np.stack([self._get(j, i, f) for j in range(4)], axis=-1)
-
-    def a_x(self, a_y: FloatArray, v: FloatArray, braking: bool) -> FloatArray:
-        """|a_x| available [m/s²] at lateral a_y and speed v (Envelope.a_x_available)."""
-        i, f = self._index(v)
-        c = self._get(3, i, f)
-        frac = np.maximum(1.0 - (np.abs(a_y) / self._get(2, i, f)) ** c, 0.0)
-        return np.asarray(
-            self._get(1 if braking else 0, i, f) * frac ** (1.0 / c), dtype=np.float64
-        )
-
-    def a_y(self, v: FloatArray) -> FloatArray:
-        i, f = self._index(v)
-        return self._get(2, i, f)
 
 
 @dataclass(frozen=True)
@@ -151,7 +98,7 @@ def replan_speed(
     K, N = kap.shape
     if ds_a.shape != (K, N - 1) or cap.shape != (K, N):
         raise ValueError(f"need ds (K, N-1), kappa and v_cap (K, N); got {ds_a.shape}, {cap.shape}")
-    env = _EnvelopeTable(envelope)
+    env = EnvelopeTable(envelope)
     v0 = max(float(v0), 0.0)
     k_abs = np.maximum(np.abs(kap), st.eps_kappa)
     # the largest |κ| over each segment and around each node: the checks below then bound
@@ -192,7 +139,7 @@ def replan_speed(
     )
 
 
-def _speed_passes(v: FloatArray, ds_a: FloatArray, k_seg: FloatArray, env: _EnvelopeTable) -> None:
+def _speed_passes(v: FloatArray, ds_a: FloatArray, k_seg: FloatArray, env: EnvelopeTable) -> None:
     """Steps 2–4 of :func:`replan_speed` on v (K, N) in place, batched over the paths."""
     N = v.shape[1]
     # 2. forward (traction) pass: v_h+1 ≤ √(v_h² + 2 Δs_h a_x^+(v_h+1² κ_seg)), implicit in v_h+1

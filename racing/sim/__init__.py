@@ -7,53 +7,31 @@ Public surface::
     Opponents, OpponentSettings, POLICIES         virtual opponents and their policies
     SensorSuite, SensorSettings, TruthFrame       simulated sensors with faults
 
-    Vehicle, VehicleParams, VehicleStepResult   the plant (racing.sim.vehicle)
-    SingleTrackFit, single_track_fit             matching S6.1 single-track parameters
-    GGVEnvelope, ggv_envelope                     quasi-steady a_x-a_y envelope by speed
+    Vehicle, VehicleStepResult                    the double-track plant (racing.sim.vehicle)
     STATE_NAMES, N_X                              plant state layout
-    wheel_loads                                   quasi-static normal loads (fl, fr, rl, rr)
+    GGVEnvelope, ggv_envelope, measure_plant_limits
+                                                  the plant's quasi-steady a_x-a_y envelope by
+                                                  speed and its open-loop manoeuvres (ggv)
+    Box, boxes_overlap                            the referee's oriented boxes (simulator)
 
-Also ``racing.sim.ggv.measure_plant_limits`` (open-loop manoeuvres) and ``racing.sim.tire``.
+The car's parameters, wheel loads and tire (``VehicleParams``, ``wheel_loads``,
+``racing.vehicle.tire``) are :mod:`racing.vehicle`'s; the plant steps them.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
-
+from racing.sim.ggv import GGVEnvelope, ggv_envelope, measure_plant_limits
 from racing.sim.opponents import POLICIES, Opponents, OpponentSettings
 from racing.sim.scenario import Scenario, ScenarioSettings, generate_scenario, practice
 from racing.sim.sensors import SensorSettings, SensorSuite, TruthFrame
-from racing.sim.simulator import OutcomeSettings, SimSettings, Simulator
-from racing.sim.vehicle import (
-    N_X,
-    STATE_NAMES,
-    SingleTrackFit,
-    Vehicle,
-    VehicleParams,
-    VehicleStepResult,
-    single_track_fit,
-    wheel_loads,
-)
-
-if TYPE_CHECKING:
-    from racing.sim.ggv import GGVEnvelope, ggv_envelope
-
-_LAZY = ("GGVEnvelope", "ggv_envelope")
-
-
-def __getattr__(name: str) -> Any:
-    # racing.sim.ggv is imported on first use so that `python -m racing.sim.ggv` runs cleanly
-    if name in _LAZY:
-        from racing.sim import ggv
-
-        return getattr(ggv, name)
-    raise AttributeError(f"module 'racing.sim' has no attribute {name!r}")
-
+from racing.sim.simulator import Box, OutcomeSettings, SimSettings, Simulator, boxes_overlap
+from racing.sim.vehicle import N_X, STATE_NAMES, Vehicle, VehicleStepResult
 
 __all__ = [
     "N_X",
     "POLICIES",
     "STATE_NAMES",
+    "Box",
     "GGVEnvelope",
     "OpponentSettings",
     "Opponents",
@@ -64,14 +42,12 @@ __all__ = [
     "SensorSuite",
     "SimSettings",
     "Simulator",
-    "SingleTrackFit",
     "TruthFrame",
     "Vehicle",
-    "VehicleParams",
     "VehicleStepResult",
+    "boxes_overlap",
     "generate_scenario",
     "ggv_envelope",
+    "measure_plant_limits",
     "practice",
-    "single_track_fit",
-    "wheel_loads",
 ]

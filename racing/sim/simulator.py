@@ -17,12 +17,13 @@ from typing import Protocol
 import numpy as np
 
 from racing.track import Track
+from racing.vehicle import VehicleParams
 from schemas import Episode, EpisodeStatus, GroundTruth, Message, SensorFault, VehicleTruth
 
 from .opponents import Opponents, OpponentSettings
 from .scenario import Scenario
 from .sensors import BoxTruth, SensorSettings, SensorSuite, TruthFrame
-from .vehicle import Vehicle, VehicleParams, VehicleStepResult
+from .vehicle import Vehicle, VehicleStepResult
 
 __all__ = ["Box", "OutcomeSettings", "Rect", "SimSettings", "Simulator", "boxes_overlap"]
 

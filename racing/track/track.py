@@ -25,13 +25,10 @@ import numpy.typing as npt
 from scipy.interpolate import CubicSpline
 from scipy.spatial import cKDTree
 
+from racing.geometry import arc_length_table
+
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
-
-# 5-point Gauss-Legendre rule on [0, 1], used to integrate the spline's speed |r'(u)|.
-_GL_X, _GL_W = np.polynomial.legendre.leggauss(5)
-_GL_X = 0.5 * (_GL_X + 1.0)
-_GL_W = 0.5 * _GL_W
 
 
 class TrackError(ValueError):
@@ -152,15 +149,6 @@ def _first_bad(mask: BoolArray) -> int:
     return int(np.flatnonzero(mask)[0])
 
 
-def _arc_lengths(spline: CubicSpline, u: FloatArray) -> FloatArray:
-    """Arc length of each spline piece [u_i, u_i+1], (n,), by 5-point Gauss-Legendre."""
-    du = np.diff(u)
-    uq = u[:-1, None] + du[:, None] * _GL_X[None, :]
-    d = spline(uq, 1)  # (n, 5, 2)
-    speed = np.hypot(d[..., 0], d[..., 1])
-    return np.asarray(du * (speed @ _GL_W), dtype=np.float64)
-
-
 class Track:
     """A closed track: centerline, widths and Frenet projection (DESIGN §9, S10.4).
 
@@ -197,7 +185,7 @@ class Track:
         # 2. Re-parameterise by arc length: resample uniformly and refit (twice: the second
         #    pass makes the parameter equal the arc length to ~1e-7 relative).
         for _ in range(2):
-            s_fine, u_fine = _fine_arc_table(spline, u)
+            s_fine, u_fine = arc_length_table(spline, u)
             L = float(s_fine[-1])
             n = max(cfg.min_points, round(L / cfg.ds_m))
             s_k = np.linspace(0.0, L, n + 1)
@@ -616,15 +604,6 @@ class Track:
             f"{w:.2f} m reaches the turn's radius of curvature {1.0 / abs(kappa[i]):.2f} m "
             f"(w·|κ| = {inner[i]:.2f} > {lim}), so the inner edge folds over itself"
         )
-
-
-def _fine_arc_table(spline: CubicSpline, u: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """Arc length at 8 sub-points per spline piece: (s_fine, u_fine), both (8n+1,)."""
-    sub = 8
-    du = np.diff(u)
-    uf = (u[:-1, None] + du[:, None] * (np.arange(sub) / sub)[None, :]).ravel()
-    uf = np.append(uf, u[-1])
-    return np.concatenate([[0.0], np.cumsum(_arc_lengths(spline, uf))]), uf
 
 
 def _validated(

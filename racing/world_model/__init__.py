@@ -1,21 +1,37 @@
-"""The world model (S4): physical-limit envelope; ego dynamics and interaction come later.
+"""The world model (S4): physical-limit indicators, ego dynamics, interaction and rollouts.
 
 Public surface::
 
-    Envelope, EnvelopeGrid, EnvelopeLimits       E_t = ρ_a ρ_e ⊙ E0 and its grid (envelope)
     LimitSettings, LimitUtilization, limit_utilization, eta_env, eta_tire, eta_control,
     eta_stability, eta_lim, r_des, stability_factor          S3.2 indicators (limits)
-    DynamicsParams, dynamics_params, NominalSettings, NominalEnvelope, BoundaryPoints,
-    nominal_envelope                                          E0 by Alg. alg_nominal_ggv
-    AdaptiveFactor, TireTemperatureWindow, adaptive_factor, rho_a, online_envelope
-                                                              ρ_a and E_t (nominal)
+    WorldModel, WorldState, Futures, RolloutSettings, frenet_velocity
+                                                              closed-loop rollouts S5.4 (rollout)
+    OnlineWorldState, OnlineSettings, objects_from_opponents, opponents_from_objects, steady_history
+                                                              live inputs of the rollout (online)
+    WorldModelBundle, DEFAULT_BUNDLE, load_bundle, save_bundle
+                                                              the trained models on disk (bundle)
+    EGO_COLUMNS, WORLD_COLUMNS, MAX_OPPONENTS, WORLD_HZ, RecordedEpisode, ego_sequence,
+    load_episodes, load_manifest                              recorded episodes (dataset)
+
+The learned models are modules of their own, imported where trained or loaded (they need
+torch): :mod:`racing.world_model.dynamics` (ego dynamics S4.1) and
+:mod:`racing.world_model.interaction` (opponents S4.2), with their training, evaluation and
+persistence beside them. The envelope E0/E_t and θ_dyn are the car's: :mod:`racing.vehicle`.
 """
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
-
-from racing.world_model.envelope import Envelope, EnvelopeGrid, EnvelopeLimits
+from racing.world_model.bundle import DEFAULT_BUNDLE, WorldModelBundle, load_bundle, save_bundle
+from racing.world_model.dataset import (
+    EGO_COLUMNS,
+    MAX_OPPONENTS,
+    WORLD_COLUMNS,
+    WORLD_HZ,
+    RecordedEpisode,
+    ego_sequence,
+    load_episodes,
+    load_manifest,
+)
 from racing.world_model.limits import (
     LimitSettings,
     LimitUtilization,
@@ -28,73 +44,52 @@ from racing.world_model.limits import (
     r_des,
     stability_factor,
 )
-
-if TYPE_CHECKING:
-    from racing.world_model.nominal import (
-        AdaptiveFactor,
-        BoundaryPoints,
-        DynamicsParams,
-        NominalEnvelope,
-        NominalSettings,
-        TireTemperatureWindow,
-        adaptive_factor,
-        car_envelope,
-        dynamics_params,
-        nominal_envelope,
-        online_envelope,
-        rho_a,
-    )
-
-_LAZY = (
-    "AdaptiveFactor",
-    "BoundaryPoints",
-    "DynamicsParams",
-    "NominalEnvelope",
-    "NominalSettings",
-    "TireTemperatureWindow",
-    "adaptive_factor",
-    "car_envelope",
-    "dynamics_params",
-    "nominal_envelope",
-    "online_envelope",
-    "rho_a",
+from racing.world_model.online import (
+    OnlineSettings,
+    OnlineWorldState,
+    objects_from_opponents,
+    opponents_from_objects,
+    steady_history,
+)
+from racing.world_model.rollout import (
+    Futures,
+    RolloutSettings,
+    WorldModel,
+    WorldState,
+    frenet_velocity,
 )
 
-
-def __getattr__(name: str) -> Any:
-    # racing.world_model.nominal is imported on first use so that
-    # `python -m racing.world_model.nominal` runs cleanly
-    if name in _LAZY:
-        from racing.world_model import nominal
-
-        return getattr(nominal, name)
-    raise AttributeError(f"module 'racing.world_model' has no attribute {name!r}")
-
-
 __all__ = [
-    "AdaptiveFactor",
-    "BoundaryPoints",
-    "DynamicsParams",
-    "Envelope",
-    "EnvelopeGrid",
-    "EnvelopeLimits",
+    "DEFAULT_BUNDLE",
+    "EGO_COLUMNS",
+    "MAX_OPPONENTS",
+    "WORLD_COLUMNS",
+    "WORLD_HZ",
+    "Futures",
     "LimitSettings",
     "LimitUtilization",
-    "NominalEnvelope",
-    "NominalSettings",
-    "TireTemperatureWindow",
-    "adaptive_factor",
-    "car_envelope",
-    "dynamics_params",
+    "OnlineSettings",
+    "OnlineWorldState",
+    "RecordedEpisode",
+    "RolloutSettings",
+    "WorldModel",
+    "WorldModelBundle",
+    "WorldState",
+    "ego_sequence",
     "eta_control",
     "eta_env",
     "eta_lim",
     "eta_stability",
     "eta_tire",
+    "frenet_velocity",
     "limit_utilization",
-    "nominal_envelope",
-    "online_envelope",
+    "load_bundle",
+    "load_episodes",
+    "load_manifest",
+    "objects_from_opponents",
+    "opponents_from_objects",
     "r_des",
-    "rho_a",
+    "save_bundle",
     "stability_factor",
+    "steady_history",
 ]

@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from racing.world_model.envelope import EnvelopeGrid
+from racing.vehicle.envelope import EnvelopeGrid
 
 __all__ = ["BUNDLE_FILES", "DEFAULT_BUNDLE", "WorldModelBundle", "load_bundle", "save_bundle"]
 

@@ -6,7 +6,7 @@ Eq. supp_wm_dyn::
 
 trained on next-state and multi-step prediction error, eq. supp_s7_update_dyn.
 
-State and input as in S6.1 (``racing.control.dynamics``, frames per ``docs/conventions.md``)::
+State and input as in S6.1 (``racing.vehicle.single_track``, frames per ``docs/conventions.md``)::
 
     x = [X, Y, psi, vx, vy, r]   world position [m], heading ψ [rad], body velocities [m/s],
                                  yaw rate [rad/s]                                   (..., 6)
@@ -15,7 +15,7 @@ State and input as in S6.1 (``racing.control.dynamics``, frames per ``docs/conve
 
 Backbone f_dyn (:class:`SingleTrackTorch`) is eq. supp_dyn_system integrated by explicit Euler
 (eq. supp_euler) in ``substeps`` steps of ``dt / substeps``, exactly
-:func:`racing.control.dynamics.step` at the nominal parameters with the "linear" tire, no
+:func:`racing.vehicle.single_track.step` at the nominal parameters with the "linear" tire, no
 aero load and no actuator, extended by terms that are the identity there::
 
     a_x,eff = k_ax a_x − c_x v_x |v_x|                    longitudinal gain, speed² term
@@ -65,8 +65,7 @@ import numpy.typing as npt
 import torch
 from torch import Tensor, nn
 
-from racing.control.dynamics import VX_MIN, SingleTrackParams
-from racing.sim.vehicle import VehicleParams, single_track_fit
+from racing.vehicle import VX_MIN, SingleTrackParams, plant_nominal
 
 __all__ = [
     "ACTUATOR_MODELS",
@@ -211,7 +210,7 @@ class BackboneParams:
     delay: float  # [s] command delay d
 
     def single_track(self) -> SingleTrackParams:
-        """The :class:`racing.control.dynamics.SingleTrackParams` part (the linear f_c at
+        """The :class:`racing.vehicle.single_track.SingleTrackParams` part (the linear f_c at
         v_x = 0)."""
         return SingleTrackParams(
             m=self.m, I_z=self.I_z, l_f=self.l_f, l_r=self.l_r, C_f=self.C_f, C_r=self.C_r
@@ -465,8 +464,8 @@ class SingleTrackTorch(nn.Module):
     (eq. supp_euler), batched over leading axes.
 
     At the nominal parameters with the "linear" tire and zero aero gains, :meth:`f_c` and
-    :meth:`forward` compute :func:`racing.control.dynamics.f_c` and
-    :func:`~racing.control.dynamics.step` (the actuator is bypassed there).
+    :meth:`forward` compute :func:`racing.vehicle.single_track.f_c` and
+    :func:`~racing.vehicle.single_track.step` (the actuator is bypassed there).
     """
 
     def __init__(
@@ -621,7 +620,7 @@ class EgoDynamicsModel(nn.Module):
         s = settings or DynamicsSettings()
         self.settings = s
         if nominal is None:
-            nominal, F_fit, aero_fit = _plant_nominal(s.fit_vx)
+            nominal, F_fit, aero_fit = plant_nominal(s.fit_vx)
             F_y_max = F_y_max or F_fit
             aero = aero or aero_fit
         self.nominal = nominal
@@ -805,18 +804,6 @@ class FusedDynamics:
     tire_sat: bool  # "saturating" tire (else "linear")
     act_lag: bool  # "lag" actuator (else "none")
     use_res: bool  # the residual f_res is on
-
-
-def _plant_nominal(
-    vx: float, vehicle: VehicleParams | None = None
-) -> tuple[SingleTrackParams, tuple[float, float], tuple[float, float]]:
-    """Nominal θ_dyn from the plant: the single-track fit at v_x = 0, its peak forces, and the
-    load growth k_i = (C_i(vx) / C_i(0) − 1) / vx² [s²/m²] of the fit at ``vx`` [m/s]."""
-    f0 = single_track_fit(vehicle, vx=0.0)
-    f1 = single_track_fit(vehicle, vx=vx)
-    nominal = SingleTrackParams(m=f0.m, I_z=f0.I_z, l_f=f0.l_f, l_r=f0.l_r, C_f=f0.C_f, C_r=f0.C_r)
-    aero = ((f1.C_f / f0.C_f - 1.0) / vx**2, (f1.C_r / f0.C_r - 1.0) / vx**2)
-    return nominal, (f0.F_yf_max, f0.F_yr_max), aero
 
 
 # ---- training (S7, eq. supp_s7_update_dyn) ---------------------------------------------------

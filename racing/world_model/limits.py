@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from racing.world_model.envelope import Envelope
+from racing.vehicle.envelope import Envelope
 
 __all__ = [
     "LimitSettings",

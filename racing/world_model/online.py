@@ -27,8 +27,8 @@ import numpy as np
 import numpy.typing as npt
 
 from racing.track import Track
-from racing.world_model.envelope import Envelope, EnvelopeGrid
-from racing.world_model.nominal import adaptive_factor, online_envelope
+from racing.vehicle import adaptive_factor, online_envelope
+from racing.vehicle.envelope import Envelope, EnvelopeGrid
 from racing.world_model.rollout import DynamicsStepper, WorldState, frenet_velocity
 from schemas import EgoState, TrackedObject, TrackedObjects
 

@@ -37,7 +37,7 @@ import numpy as np
 import numpy.typing as npt
 
 from racing.track import Track
-from racing.world_model.envelope import Envelope
+from racing.vehicle.envelope import Envelope
 from racing.world_model.limits import LimitSettings, eta_control, eta_stability, eta_tire
 
 __all__ = [

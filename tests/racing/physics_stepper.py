@@ -1,5 +1,5 @@
 """A known-answer ego-dynamics kernel for the rollout and planner tests: the nominal
-single-track model (racing.control.dynamics) behind the DynamicsStepper interface."""
+single-track model (racing.vehicle.single_track) behind the DynamicsStepper interface."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ from typing import Any
 
 import numpy as np
 
-from racing.control.dynamics import SingleTrackParams, step
-from racing.sim.vehicle import single_track_fit
+from racing.vehicle import single_track_fit
+from racing.vehicle.single_track import SingleTrackParams, step
 
 FIT = single_track_fit(vx=40.0)
 PARAMS = SingleTrackParams(m=FIT.m, I_z=FIT.I_z, l_f=FIT.l_f, l_r=FIT.l_r, C_f=FIT.C_f, C_r=FIT.C_r)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from racing.world_model.envelope import Envelope, EnvelopeGrid
+from racing.vehicle.envelope import Envelope, EnvelopeGrid
 
 
 def linear_envelope() -> Envelope:

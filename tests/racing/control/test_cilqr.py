@@ -18,8 +18,8 @@ from racing.control.cilqr import (
     SingleTrackModel,
     exp_barrier,
 )
-from racing.control.dynamics import SingleTrackParams, f_c, rollout, step
-from racing.world_model.envelope import Envelope, EnvelopeGrid
+from racing.vehicle.envelope import Envelope, EnvelopeGrid
+from racing.vehicle.single_track import SingleTrackParams, f_c, rollout, step
 
 P = SingleTrackParams.from_vehicle()
 

@@ -23,7 +23,8 @@ from racing.control.cilqr import (
     _stack,
     envelope_grid,
 )
-from racing.control.dynamics import (
+from racing.vehicle.envelope import Envelope, EnvelopeGrid
+from racing.vehicle.single_track import (
     VX_MIN,
     SingleTrackParams,
     f_c,
@@ -31,7 +32,6 @@ from racing.control.dynamics import (
     rollout,
     theta,
 )
-from racing.world_model.envelope import Envelope, EnvelopeGrid
 
 from .test_cilqr import _barrier_problem, closed_loop, flat_envelope, reference_problem
 

@@ -9,7 +9,7 @@ from racing.control.loop import ControlLoop, ControlLoopSettings, EgoSample
 from racing.sim.scenario import practice
 from racing.sim.simulator import SimSettings, Simulator
 from racing.track import load_track
-from racing.world_model.nominal import car_envelope
+from racing.vehicle import car_envelope
 from schemas import ControlStatus, Mode, Trajectory
 
 

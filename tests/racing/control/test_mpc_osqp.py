@@ -13,10 +13,10 @@ import pytest
 from scipy.optimize import root
 
 from racing.control.base import ControlProblem, ControlSolution
-from racing.control.dynamics import SingleTrackParams, f_c, jacobians_batch, rollout, step
 from racing.control.mpc_osqp import MPCSettings, OsqpMPC
 from racing.control.registry import make_controller
-from racing.world_model.envelope import Envelope, EnvelopeGrid
+from racing.vehicle.envelope import Envelope, EnvelopeGrid
+from racing.vehicle.single_track import SingleTrackParams, f_c, jacobians_batch, rollout, step
 
 FloatArray = npt.NDArray[np.float64]
 

@@ -14,7 +14,7 @@ from racing.planning.decision import ReferenceLine
 from racing.planning.planner import PLANNERS, PlannerSettings, make_planner
 from racing.planning.scoring import PredictedFutures
 from racing.track import load_track
-from racing.world_model.nominal import car_envelope
+from racing.vehicle import car_envelope
 from racing.world_model.rollout import WorldModel, WorldState
 from schemas import TRAJECTORY_COLUMNS, Mode
 from tests.racing.physics_stepper import PhysicsStepper

@@ -34,7 +34,7 @@ from racing.planning import (
     speed_profile,
 )
 from racing.track import Track, load_track
-from racing.world_model import Envelope, EnvelopeGrid
+from racing.vehicle import Envelope, EnvelopeGrid
 
 REPO = Path(__file__).resolve().parents[3]
 SHARED_TRACKS = REPO / ".." / "shared" / "tracks"
@@ -378,7 +378,7 @@ def test_a_second_process_reads_the_cache(
         "import numpy as np\n"
         "from racing.planning import racing_line\n"
         "from racing.track import load_track\n"
-        "from racing.world_model import Envelope, EnvelopeGrid\n"
+        "from racing.vehicle import Envelope, EnvelopeGrid\n"
         f"g = EnvelopeGrid(**{{k: np.array(v) for k, v in {A2RL!r}.items()}})\n"
         "print(repr(racing_line(load_track('yas_north'), Envelope(g)).lap_time))\n"
     )
@@ -428,13 +428,3 @@ def test_bad_inputs() -> None:
         line_from_offsets(tr, tr.s[::-1], np.zeros(tr.N))
     with pytest.raises(RacelineError, match="LineGeometry"):
         speed_profile(tr, ENV)  # type: ignore[arg-type]
-
-
-# --------------------------------------------------------------------------- command line
-def test_command_line_plots_and_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    png = tmp_path / "img" / "raceline_yas_north.png"
-    assert rl.main(["--track", "yas_north", "--plot", str(png)]) == 0
-    assert png.stat().st_size > 10_000
-    assert (tmp_path / "img" / "raceline_yas_north_speed.png").stat().st_size > 10_000
-    out = capsys.readouterr().out
-    assert "| yas_north | 3002 |" in out

@@ -4,23 +4,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from racing.sim import (
-    N_X,
-    STATE_NAMES,
-    Vehicle,
-    VehicleParams,
-    VehicleStepResult,
-    ggv_envelope,
-    single_track_fit,
-    wheel_loads,
-)
-from racing.sim.ggv import main as ggv_main
-from racing.sim.tire import (
+from racing.sim import N_X, STATE_NAMES, Vehicle, VehicleStepResult, ggv_envelope
+from racing.vehicle import VehicleParams, single_track_fit, wheel_loads
+from racing.vehicle.tire import (
     combined_slip_forces,
     grip_temperature_factor,
     load_sensitive_mu,
@@ -422,9 +412,3 @@ def test_ggv_envelope_shape_and_trends(ramp_peaks: dict[float, float]) -> None:
     for i, v in enumerate(env.speeds):
         assert 1.0 <= env.a_y_max[i] / ramp_peaks[float(v)] < 1.10
     assert np.all((env.c > 1.0) & (env.c < 5.0))
-
-
-def test_ggv_command_writes_png(tmp_path: Path) -> None:
-    out = tmp_path / "ggv.png"
-    assert ggv_main(["--out", str(out), "--angles", "12"]) == 0
-    assert out.stat().st_size > 1000

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from racing.control import dynamics as cd
+from racing.vehicle import single_track as cd
 from racing.world_model.dynamics import (
     BackboneParams,
     DynamicsSettings,

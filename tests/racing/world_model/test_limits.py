@@ -7,10 +7,9 @@ import math
 import numpy as np
 import pytest
 
-from racing.sim import Vehicle, VehicleParams, single_track_fit
+from racing.sim import Vehicle
+from racing.vehicle import Envelope, EnvelopeGrid, VehicleParams, single_track_fit
 from racing.world_model import (
-    Envelope,
-    EnvelopeGrid,
     LimitSettings,
     eta_control,
     eta_env,

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from racing.control.dynamics import step
 from racing.track import load_track
-from racing.world_model.nominal import car_envelope
+from racing.vehicle import car_envelope
+from racing.vehicle.single_track import step
 from racing.world_model.rollout import (
     RolloutSettings,
     WorldModel,

@@ -10,11 +10,13 @@ the reference friction μ_ref) and scaled online: E_t = ρ_a(w_t) ρ_e ⊙ E0
 (eq. supp_online_envelope). ρ_e = (ρ_e,x^dec, ρ_e,x^acc, ρ_e,y) scales braking,
 acceleration and lateral limits (eq. supp_exploration_action order); ρ_a scales all
 three. One :class:`Envelope` serves the planner and the controller and travels as the
-``wm/envelope`` message.
+``wm/envelope`` message; :class:`EnvelopeTable` is its lookup table for the speed planners'
+inner loops.
 """
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -22,7 +24,7 @@ import numpy.typing as npt
 
 from schemas import Envelope as EnvelopeMsg
 
-__all__ = ["Envelope", "EnvelopeGrid", "EnvelopeLimits"]
+__all__ = ["Envelope", "EnvelopeGrid", "EnvelopeLimits", "EnvelopeTable"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -195,3 +197,87 @@ class Envelope:
             tire_temp_c=msg.tire_temp_c,
             eps_wm=msg.eps_wm,
         )
+
+
+class EnvelopeTable:
+    """E_t's limits tabulated on a uniform speed grid, for the speed planners' inner loops.
+
+    The grid is E0's own when it is uniform (then the table is exactly what
+    :meth:`Envelope.limits` gives: E0 interpolated linearly and scaled, so the scaled values
+    at the grid speeds, interpolated linearly and clamped at the ends, are the same
+    function), else a 0.25 m/s resampling of it. Three ways to read it: vectorised by index
+    arithmetic (:meth:`__call__`, :meth:`a_x`, :meth:`a_y`), one point as plain floats
+    (:meth:`a_x_at`), and as arrays for compiled code (``T`` (4, V), ``dT`` (4, V), ``grid``
+    (3,) = v0, dv, v_hi [m/s]).
+    """
+
+    def __init__(self, envelope: Envelope) -> None:
+        g = np.asarray(envelope.E0.speeds, dtype=np.float64)
+        steps = np.diff(g)
+        if np.allclose(steps, steps[0], rtol=1e-9, atol=1e-12):
+            v = g
+        else:
+            v = np.arange(g[0], g[-1] + 0.125, 0.25)
+        lim = envelope.limits(v)
+        self.v: FloatArray = v  # (V,) [m/s] grid speeds
+        self.v0, self.dv, self.n = float(v[0]), float(v[1] - v[0]), v.size
+        self.v_hi = float(v[-1])
+        T = np.stack((lim.a_x_acc, lim.a_x_dec, lim.a_y, lim.c), axis=-1)  # (V, 4)
+        T = np.concatenate((T, T[-1:]), axis=0)  # one more row: index n-1 is valid
+        dT = np.diff(T, axis=0)  # (V, 4)
+        self._T = [np.ascontiguousarray(T[:-1, j]) for j in range(4)]
+        self._dT = [np.ascontiguousarray(dT[:, j]) for j in range(4)]
+        self.T = np.ascontiguousarray(T[:-1].T)  # (4, V) for the compiled passes
+        self.dT = np.ascontiguousarray(dT.T)  # (4, V)
+        self.grid = np.array([self.v0, self.dv, self.v_hi])  # (3,)
+        # the same columns as lists, for the one-point reads
+        self._v_list: list[float] = v.tolist()
+        self._acc, self._dec, self._lat, self._c = (self._T[j].tolist() for j in range(4))
+
+    # ---- vectorised ---------------------------------------------------------------------------
+    def _index(self, v: FloatArray) -> tuple[npt.NDArray[np.intp], FloatArray]:
+        x = (np.minimum(np.maximum(v, self.v0), self.v_hi) - self.v0) / self.dv
+        i = x.astype(np.intp)
+        return i, x - i
+
+    def _get(self, j: int, i: npt.NDArray[np.intp], f: FloatArray) -> FloatArray:
+        return np.asarray(self._T[j][i] + f * self._dT[j][i], dtype=np.float64)
+
+    def __call__(self, v: FloatArray) -> FloatArray:
+        """(…, 4) a_x_acc, a_x_dec, a_y, c at speeds v (clamped to the grid's ends)."""
+        i, f = self._index(v)
+        return np.stack([self._get(j, i, f) for j in range(4)], axis=-1)
+
+    def a_x(self, a_y: FloatArray, v: FloatArray, braking: bool) -> FloatArray:
+        """|a_x| available [m/s²] at lateral a_y and speed v (Envelope.a_x_available)."""
+        i, f = self._index(v)
+        c = self._get(3, i, f)
+        frac = np.maximum(1.0 - (np.abs(a_y) / self._get(2, i, f)) ** c, 0.0)
+        return np.asarray(
+            self._get(1 if braking else 0, i, f) * frac ** (1.0 / c), dtype=np.float64
+        )
+
+    def a_y(self, v: FloatArray) -> FloatArray:
+        """a_y,max [m/s²] of E_t at speeds v."""
+        i, f = self._index(v)
+        return self._get(2, i, f)
+
+    # ---- one point, plain floats --------------------------------------------------------------
+    def _at(self, v: float) -> tuple[int, float]:
+        sv = self._v_list
+        if v <= sv[0]:
+            return 0, 0.0
+        if v >= sv[-1]:
+            return len(sv) - 2, 1.0
+        j = bisect.bisect_right(sv, v) - 1
+        return j, (v - sv[j]) / (sv[j + 1] - sv[j])
+
+    def a_x_at(self, v: float, a_y: float, braking: bool) -> float:
+        """``Envelope.a_x_available(a_y, v, braking=...)`` [m/s²] for one point."""
+        j, t = self._at(v)
+        lat = self._lat[j] + t * (self._lat[j + 1] - self._lat[j])
+        c = self._c[j] + t * (self._c[j + 1] - self._c[j])
+        tab = self._dec if braking else self._acc
+        a = tab[j] + t * (tab[j + 1] - tab[j])
+        frac = 1.0 - (abs(a_y) / lat) ** c
+        return a * frac ** (1.0 / c) if frac > 0.0 else 0.0

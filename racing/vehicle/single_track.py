@@ -1,4 +1,4 @@
-"""Control-oriented single-track model (S6.1), its Euler discretisation and Jacobians (S6.2).
+"""Control-oriented single-track model (S6.1), its fit to the car, Euler steps and Jacobians (S6.2).
 
 State and input (eqs. supp_control_state, supp_control_input; frames and signs per
 ``docs/conventions.md``)::
@@ -45,14 +45,16 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from racing.control import kernels
-from racing.control.kernels import VX_MIN
-from racing.sim.vehicle import VehicleParams, single_track_fit
+from racing.vehicle import _kernels as kernels
+from racing.vehicle._kernels import VX_MIN
+from racing.vehicle.params import VehicleParams, wheel_loads
+from racing.vehicle.tire import load_sensitive_mu, mf_B_from_peak
 
 __all__ = [
     "INPUT_NAMES",
     "STATE_NAMES",
     "VX_MIN",
+    "SingleTrackFit",
     "SingleTrackParams",
     "euler_substeps",
     "f_c",
@@ -61,6 +63,7 @@ __all__ = [
     "jacobians_c",
     "lateral_rate",
     "rollout",
+    "single_track_fit",
     "step",
     "theta",
 ]
@@ -70,7 +73,7 @@ FloatArray = npt.NDArray[np.float64]
 STATE_NAMES: tuple[str, ...] = ("X", "Y", "psi", "vx", "vy", "r")
 INPUT_NAMES: tuple[str, ...] = ("a_x", "delta")
 # VX_MIN [m/s], the floor of the slip-angle denominator v̄_x = max(v_x, VX_MIN), is defined
-# beside the compiled model (racing.control.kernels) and re-exported here
+# beside the compiled model (racing.vehicle._kernels) and re-exported here
 
 
 @dataclass(frozen=True, slots=True)
@@ -95,9 +98,68 @@ class SingleTrackParams:
         cls, params: VehicleParams | None = None, *, vx: float = 40.0, mu: float = 1.0
     ) -> SingleTrackParams:
         """The best single-track fit of the simulator plant at speed ``vx`` [m/s] and friction
-        ``mu`` [-] (:func:`racing.sim.vehicle.single_track_fit`)."""
+        ``mu`` [-] (:func:`single_track_fit`)."""
         fit = single_track_fit(params, vx=vx, mu=mu)
         return cls(m=fit.m, I_z=fit.I_z, l_f=fit.l_f, l_r=fit.l_r, C_f=fit.C_f, C_r=fit.C_r)
+
+
+# ---- the fit to the car ---------------------------------------------------------------------
+@dataclass(frozen=True, slots=True)
+class SingleTrackFit:
+    """Parameters of the control-oriented single-track model (S6.1) that match the plant.
+
+    ``F_yf = C_f alpha_f`` and ``F_yr = C_r alpha_r`` in the linear range, with the slip
+    angles of ``docs/conventions.md``. ``F_yf_max, F_yr_max`` are the axles' peak lateral
+    forces (pure slip, no lateral load transfer) at the fitted speed.
+    """
+
+    m: float  # [kg] mass
+    I_z: float  # [kg m²] yaw inertia
+    l_f: float  # [m] CG to front axle
+    l_r: float  # [m] CG to rear axle
+    C_f: float  # [N/rad] front axle cornering stiffness (two tires)
+    C_r: float  # [N/rad] rear axle cornering stiffness (two tires)
+    F_yf_max: float  # [N] front axle peak lateral force
+    F_yr_max: float  # [N] rear axle peak lateral force
+    vx: float  # [m/s] speed the aero load was taken at
+    mu: float  # [-] road friction the fit assumes
+
+
+def single_track_fit(
+    params: VehicleParams | None = None, *, vx: float = 40.0, mu: float = 1.0
+) -> SingleTrackFit:
+    """Single-track (S6.1) parameters that best match the plant around speed ``vx``.
+
+    Axle cornering stiffness is the sum of the two tires' initial slopes ``B_y C_y D_y`` at the
+    static + aero axle load (split evenly left/right), optimum temperature and road friction
+    ``mu``; mass, yaw inertia and axle distances are the plant's.
+
+    Args:
+        params: plant parameters (defaults if None).
+        vx: speed for the downforce share of the load [m/s].
+        mu: road friction coefficient [-].
+    """
+    p = params or VehicleParams()
+    B_y = mf_B_from_peak(p.C_y, p.E_y, p.alpha_peak)
+    # constant speed: a_x = 0, the drive force balancing drag pitches by F_drag h_drag / L
+    fl, _, rl, _ = wheel_loads(p, vx, 0.0, 0.0)
+    out = []
+    for F_z in (fl, rl):
+        D_y = mu * load_sensitive_mu(F_z, p.mu0, p.p_D2, p.F_z0) * F_z
+        out.append((2.0 * B_y * p.C_y * D_y, 2.0 * D_y))
+    (C_f, F_yf_max), (C_r, F_yr_max) = out
+    return SingleTrackFit(
+        m=p.m,
+        I_z=p.I_z,
+        l_f=p.l_f,
+        l_r=p.l_r,
+        C_f=C_f,
+        C_r=C_r,
+        F_yf_max=F_yf_max,
+        F_yr_max=F_yr_max,
+        vx=vx,
+        mu=mu,
+    )
 
 
 # ---- continuous dynamics ---------------------------------------------------------------------
@@ -164,7 +226,7 @@ def rollout(
 
 def theta(p: SingleTrackParams) -> FloatArray:
     """θ (6,) = [m, I_z, l_f, l_r, C_f, C_r] of ``p``, the compiled kernels' layout
-    (:data:`racing.control.kernels.THETA`)."""
+    (:data:`racing.vehicle._kernels.THETA`)."""
     return np.array([p.m, p.I_z, p.l_f, p.l_r, p.C_f, p.C_r])
 
 

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from racing.world_model.envelope import Envelope, EnvelopeGrid
+from racing.vehicle.envelope import Envelope, EnvelopeGrid
 from schemas import Envelope as EnvelopeMsg
 from schemas import decode, encode
 

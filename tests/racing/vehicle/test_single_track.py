@@ -7,7 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from racing.control.dynamics import (
+from racing.vehicle import VehicleParams, single_track_fit
+from racing.vehicle.single_track import (
     INPUT_NAMES,
     STATE_NAMES,
     VX_MIN,
@@ -21,7 +22,6 @@ from racing.control.dynamics import (
     rollout,
     step,
 )
-from racing.sim.vehicle import VehicleParams, single_track_fit
 
 P = SingleTrackParams.from_vehicle()
 

@@ -4,34 +4,37 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from racing.sim import VehicleParams, ggv_envelope, wheel_loads
+from racing.sim import ggv_envelope
 from racing.sim.ggv import GGVEnvelope
-from racing.sim.tire import grip_temperature_factor
-from racing.world_model import Envelope, EnvelopeGrid
-from racing.world_model.nominal import (
-    C_RULES,
+from racing.vehicle import (
     AdaptiveFactor,
     DynamicsParams,
+    Envelope,
+    EnvelopeGrid,
     NominalEnvelope,
     NominalSettings,
     TireTemperatureWindow,
+    VehicleParams,
     adaptive_factor,
-    brake_limit,
     dynamics_params,
-    engine_limit,
-    f_drag,
-    main,
     nominal_envelope,
     online_envelope,
     rho_a,
+    wheel_loads,
+)
+from racing.vehicle.nominal import (
+    C_RULES,
+    brake_limit,
+    engine_limit,
+    f_drag,
     tire_limit,
     vehicle_dynamics,
 )
+from racing.vehicle.tire import grip_temperature_factor
 
 G = 9.81
 PLANT_SPEEDS = np.arange(10.0, 71.0, 10.0)
@@ -232,13 +235,6 @@ def test_settings_fail_loudly() -> None:
         nominal_envelope(speeds=[10.0, 5.0])
     with pytest.raises(ValueError):
         dataclasses.replace(dynamics_params(), brake_balance_f=1.5)
-
-
-def test_command_writes_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    out = tmp_path / "e0.png"
-    assert main(["--plot", str(out)]) == 0
-    assert out.stat().st_size > 10_000
-    assert "| 70 |" in capsys.readouterr().out
 
 
 # ---- ρ_a and E_t --------------------------------------------------------------------------------

@@ -1,0 +1,16 @@
+"""``python -m benchmarks.raceline``: the table and the pictures of docs/raceline.md."""
+
+from pathlib import Path
+
+import pytest
+
+from benchmarks import raceline as rl
+
+
+def test_command_line_plots_and_table(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    png = tmp_path / "img" / "raceline_yas_north.png"
+    assert rl.main(["--track", "yas_north", "--plot", str(png)]) == 0
+    assert png.stat().st_size > 10_000
+    assert (tmp_path / "img" / "raceline_yas_north_speed.png").stat().st_size > 10_000
+    out = capsys.readouterr().out
+    assert "| yas_north | 3002 |" in out
