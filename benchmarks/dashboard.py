@@ -27,9 +27,9 @@ import numpy as np
 
 from benchmarks.report import format_table, progress_bar, update_doc_section, write_json
 from dashboard import OperatorDesk, SceneInfo, Store, create_app
-from racing.planning.raceline import racing_line
+from racing.planning import racing_line
 from racing.track import Track, load_track
-from racing.world_model.nominal import car_envelope
+from racing.vehicle import car_envelope
 from schemas import Candidates, EgoState, GroundTruth, LidarScan, VehicleTruth
 from services.fleet.observe import free_port
 from services.harness.browser import CHROMIUM, launch_chromium

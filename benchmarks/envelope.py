@@ -18,7 +18,7 @@ from dataclasses import replace
 import numpy as np
 import numpy.typing as npt
 
-from racing.sim.ggv import GGVEnvelope, ggv_envelope
+from racing.sim import GGVEnvelope, ggv_envelope
 from racing.vehicle import (
     Envelope,
     EnvelopeGrid,

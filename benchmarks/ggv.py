@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from racing.sim.ggv import GGVEnvelope, ggv_envelope, measure_plant_limits
+from racing.sim import GGVEnvelope, ggv_envelope, measure_plant_limits
 
 
 def plot_ggv(env: GGVEnvelope, out: str) -> None:

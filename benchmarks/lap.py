@@ -84,7 +84,7 @@ def run_laps(
 ) -> tuple[LapRecord, list[float], SimBridge, ControllerNode]:
     """Run out-lap + ``laps`` on LocalBus; returns the record, lap times, and the nodes.
     ``overrides`` are ControllerSettings fields (e.g. the racing line's ρ_e)."""
-    from racing.control.loop import ControlLoopSettings
+    from racing.control import ControlLoopSettings
     from services.harness.stack import Stack
     from services.nodes.controller import ControllerNode, ControllerSettings
     from services.nodes.sim_bridge import SimBridgeSettings

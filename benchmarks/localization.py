@@ -35,7 +35,7 @@ from schemas import (
 )
 
 if TYPE_CHECKING:
-    from racing.estimation.localizer import LocalizerSettings
+    from racing.estimation import LocalizerSettings
     from services.harness.stack import Tape
 
 __all__ = ["Run", "add_arguments", "errors", "main", "run", "summarize"]
@@ -113,8 +113,8 @@ def run(
 ) -> Run:
     """One run on LocalBus: an out-lap plus ``laps`` laps, or ``duration_s`` seconds.
     ``record`` keeps the localizer's input messages (for :func:`replay_timing`)."""
-    from racing.control.loop import ControlLoopSettings
-    from racing.estimation.localizer import LocalizerSettings
+    from racing.control import ControlLoopSettings
+    from racing.estimation import LocalizerSettings
     from services.harness.stack import Stack
     from services.nodes.controller import ControllerNode, ControllerSettings
     from services.nodes.localizer import LocalizerNode, LocalizerServiceSettings
@@ -150,7 +150,7 @@ def run(
 def replay_timing(r: Run, settings: LocalizerSettings | None = None) -> np.ndarray:
     """The filter's time per IMU sample [ms], replaying the recorded inputs of ``r`` into
     a fresh localizer in this process alone (no simulator or controller beside it)."""
-    from racing.estimation.localizer import Localizer
+    from racing.estimation import Localizer
 
     loc = Localizer(settings)
     handlers = {

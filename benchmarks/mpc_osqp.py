@@ -15,8 +15,8 @@ import sys
 
 import numpy as np
 
+from racing.control import make_controller
 from racing.control.reference import Path, build_problem
-from racing.control.registry import make_controller
 from racing.sim.opponents import OpponentSettings, speed_profile
 from racing.track import load_track
 from racing.vehicle import Envelope, EnvelopeGrid, SingleTrackParams, step

@@ -134,7 +134,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from racing.planning.planner import PLANNERS
+    from racing.planning import PLANNERS
 
     bad = [n for n in args.planner if n not in PLANNERS]
     if bad or args.trials < 1:

@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING
 from benchmarks.report import format_table, update_doc_section, write_json
 
 if TYPE_CHECKING:
-    from racing.sim.simulator import SimSettings
+    from racing.sim import SimSettings
 
 CONTROL_EVERY = 4  # physics steps per driver command (100 Hz)
 
@@ -32,9 +32,8 @@ def run_sim(settings: SimSettings, seconds: float, seed: int) -> tuple[float, fl
     """(simulated seconds, wall seconds inside ``Simulator.step``) of a drive; the driver's
     own time is not counted."""
     from racing.control import PurePursuit
+    from racing.sim import Simulator, generate_scenario
     from racing.sim.opponents import OpponentSettings, speed_profile
-    from racing.sim.scenario import generate_scenario
-    from racing.sim.simulator import Simulator
     from racing.track import load_track
 
     track = load_track("yas_north")
@@ -103,8 +102,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from racing.sim.sensors import SensorSettings
-    from racing.sim.simulator import SimSettings
+    from racing.sim import SensorSettings, SimSettings
 
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # one core

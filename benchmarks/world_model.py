@@ -65,8 +65,7 @@ def bench_candidates(s0: float, l0: float, v0: float, H: int = 30, dt: float = 0
 
 def bench_states(episodes: list[Any], h: int, dt: float, n: int, seed: int) -> list[Any]:
     """Held-out world states with four opponents: WorldState, the episode's track name."""
-    from racing.world_model.dataset import WORLD_HZ, ego_sequence
-    from racing.world_model.rollout import WorldState
+    from racing.world_model import WORLD_HZ, WorldState, ego_sequence
 
     rng = np.random.default_rng(seed)
     pool = []
@@ -124,7 +123,7 @@ def _service_paths(
     """Time wm/rollout and POST /v1/rollout of a world_model process."""
     import zenoh
 
-    from racing.world_model.online import objects_from_opponents
+    from racing.world_model import objects_from_opponents
     from schemas import RolloutReply, RolloutRequest, decode, encode, key
     from services.runtime import ZenohSettings, zenoh_config
 
@@ -250,8 +249,8 @@ def _plots(folder: str, model: Any, backbone: Any, episodes: list[Any], imodel: 
     import matplotlib.pyplot as plt
     import torch
 
+    from racing.world_model import ego_sequence
     from racing.world_model import interaction as inter
-    from racing.world_model.dataset import ego_sequence
 
     out = Path(folder)
     out.mkdir(parents=True, exist_ok=True)
@@ -314,9 +313,8 @@ def main(args: argparse.Namespace) -> int:
 
     from racing.track import load_track
     from racing.world_model import dynamics as dyn
+    from racing.world_model import ego_sequence, load_bundle, load_episodes
     from racing.world_model import interaction as inter
-    from racing.world_model.bundle import load_bundle
-    from racing.world_model.dataset import ego_sequence, load_episodes
     from services.nodes.world_model.node import WorldModelCore
 
     torch.set_num_threads(1)

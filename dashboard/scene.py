@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from racing.perception.ground import sensor_to_body
+from racing.perception import sensor_to_body
 from racing.track import Track
 
 from .app import SceneInfo

@@ -20,7 +20,7 @@ from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from racing.world_model.envelope import Envelope
+from racing.vehicle import Envelope
 from schemas import (
     Candidates,
     Clock,

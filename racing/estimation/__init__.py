@@ -1,7 +1,9 @@
 """Ego-state estimation (S2.1–S2.4): an error-state EKF over IMU propagation with
 delayed, robust, square-root updates, and the localizer that feeds it sensor messages.
 
-    from racing.estimation import Eskf, EskfSettings
+    from racing.estimation import Localizer, LocalizerSettings
+
+    localizer = Localizer(LocalizerSettings())
 
 Frames and units: docs/conventions.md; design and results: docs/localization.md.
 """
@@ -10,6 +12,7 @@ from __future__ import annotations
 
 from racing.estimation.eskf import ChannelReport, Eskf, EskfSettings, Node, huber_weight, propagate
 from racing.estimation.factor import Covariance, FullCovariance, SqrtCovariance, qr_r
+from racing.estimation.localizer import Localizer, LocalizerSettings
 from racing.estimation.measurements import N_ERR, Kind, Measurement, NavState, predict, residual
 
 __all__ = [
@@ -20,6 +23,8 @@ __all__ = [
     "EskfSettings",
     "FullCovariance",
     "Kind",
+    "Localizer",
+    "LocalizerSettings",
     "Measurement",
     "NavState",
     "Node",

@@ -151,7 +151,7 @@ class TruthRelay(Node):
         self._n = 0
 
     def on_truth(self, g: GroundTruth) -> None:
-        from racing.world_model.rollout import frenet_velocity
+        from racing.world_model import frenet_velocity
 
         e, t = g.ego, g.header.stamp
         self.ego_out.put(

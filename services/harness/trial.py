@@ -31,7 +31,7 @@ FIELDS = (
 
 
 def _truth_sensors() -> Any:
-    from racing.sim.sensors import SensorSettings
+    from racing.sim import SensorSettings
 
     off = 1e-9  # [Hz] one sample at the start of an episode, then none
     return SensorSettings(
@@ -56,8 +56,8 @@ class TrialSettings:
 
 def run_trial(seed: int, st: TrialSettings) -> dict[str, Any]:
     """One scenario ``seed`` with the stack in the loop; returns its CSV row."""
-    from racing.control.loop import ControlLoopSettings
-    from racing.sim.simulator import SimSettings, Simulator
+    from racing.control import ControlLoopSettings
+    from racing.sim import SimSettings, Simulator
     from racing.track import load_track
     from schemas import EpisodeStatus
     from services.nodes.controller import ControllerNode, ControllerSettings
@@ -74,8 +74,8 @@ def run_trial(seed: int, st: TrialSettings) -> dict[str, Any]:
     )
     nodes: list[Node] = []
     if stack:
-        from racing.estimation.localizer import LocalizerSettings
-        from racing.perception.pipeline import PerceptionSettings
+        from racing.estimation import LocalizerSettings
+        from racing.perception import PerceptionSettings
         from services.nodes.localizer import LocalizerNode, LocalizerServiceSettings
         from services.nodes.perception import PerceptionNode, PerceptionServiceSettings
 

@@ -15,11 +15,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from racing.control.loop import ControlLoop, ControlLoopSettings, EgoSample
-from racing.control.reference import line_points
-from racing.planning.raceline import RacelineSettings, racing_line
-from racing.world_model.envelope import Envelope
-from racing.world_model.nominal import car_envelope
+from racing.control import ControlLoop, ControlLoopSettings, EgoSample, line_points
+from racing.planning import RacelineSettings, racing_line
+from racing.vehicle import Envelope, car_envelope
 from schemas import EgoState, GroundTruth, SafetyMode, Trajectory
 from schemas import Envelope as EnvelopeMsg
 from services.runtime import Node, add_fleet_args, run_node, setup_logging

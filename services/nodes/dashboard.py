@@ -159,8 +159,8 @@ class DashboardNode(Node):
             self.log.info("no answer on sim/track: drawing %s", self.settings.track)
             track = load_track(self.settings.track)
         if raceline is None:
-            from racing.planning.raceline import racing_line
-            from racing.world_model.nominal import car_envelope
+            from racing.planning import racing_line
+            from racing.vehicle import car_envelope
 
             line = racing_line(track, car_envelope())
             raceline = np.column_stack([line.x, line.y])

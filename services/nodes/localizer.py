@@ -18,8 +18,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from racing.estimation.eskf import EskfSettings
-from racing.estimation.localizer import Localizer, LocalizerSettings
+from racing.estimation import EskfSettings, Localizer, LocalizerSettings
 from schemas import Episode, Imu
 from services.runtime import Node, add_fleet_args, run_node, setup_logging
 from services.runtime.settings import add_settings_args, settings_from_args

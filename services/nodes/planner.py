@@ -19,15 +19,17 @@ from typing import Any
 
 import numpy as np
 
-from racing.planning.decision import ReferenceLine
-from racing.planning.planner import PLANNERS, PlanResult, make_planner
-from racing.planning.raceline import racing_line
-from racing.planning.scoring import PredictedFutures
+from racing.planning import (
+    PLANNERS,
+    PlanResult,
+    PredictedFutures,
+    ReferenceLine,
+    make_planner,
+    racing_line,
+)
 from racing.track import Track
-from racing.world_model.envelope import Envelope
-from racing.world_model.nominal import car_envelope
-from racing.world_model.online import opponents_from_objects, steady_history
-from racing.world_model.rollout import WorldState
+from racing.vehicle import Envelope, car_envelope
+from racing.world_model import WorldState, opponents_from_objects, steady_history
 from schemas import (
     Candidates,
     EgoState,

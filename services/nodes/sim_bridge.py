@@ -19,9 +19,14 @@ from typing import Any, Literal
 
 import numpy as np
 
-from racing.sim.scenario import ScenarioSettings, generate_scenario, practice
-from racing.sim.sensors import SensorSettings
-from racing.sim.simulator import SimSettings, Simulator
+from racing.sim import (
+    ScenarioSettings,
+    SensorSettings,
+    SimSettings,
+    Simulator,
+    generate_scenario,
+    practice,
+)
 from racing.track import Track, load_track
 from schemas import (
     Clock,

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.report import progress_bar
-from racing.world_model.dataset import EGO_COLUMNS, MAX_OPPONENTS, WORLD_COLUMNS, WORLD_HZ
+from racing.world_model import EGO_COLUMNS, MAX_OPPONENTS, WORLD_COLUMNS, WORLD_HZ
 from schemas import ControlCommand, Episode, GroundTruth, SimCommand
 
 __all__ = ["EGO_COLUMNS", "RecordSettings", "add_arguments", "main", "record_episode"]
@@ -69,7 +69,7 @@ def _frenet_velocity(track: Any, s: float, vx: float, vy: float, psi: float) -> 
 
 def record_episode(seed: int, settings: RecordSettings, out: Path) -> dict[str, Any]:
     """Run scenario ``seed`` and write ``episode_{seed:05d}.npz``; returns its manifest row."""
-    from racing.control.loop import ControlLoopSettings
+    from racing.control import ControlLoopSettings
     from racing.track import load_track
     from services.harness.stack import Stack, Tape
     from services.nodes.controller import ControllerNode, ControllerSettings

@@ -43,7 +43,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _ensure_data(folder: str, seeds: tuple[int, int]) -> dict[str, Any]:
-    from racing.world_model.dataset import load_manifest
+    from racing.world_model import load_manifest
 
     path = Path(folder)
     if not (path / "manifest.json").is_file():
@@ -77,18 +77,23 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     import numpy as np
     import torch
 
-    from racing.sim.vehicle import VehicleParams
-    from racing.world_model import dynamics as dyn
-    from racing.world_model import interaction as inter
-    from racing.world_model.bundle import WorldModelBundle, save_bundle
-    from racing.world_model.dataset import EGO_COLUMNS, ego_sequence, load_episodes
-    from racing.world_model.envelope import Envelope
-    from racing.world_model.nominal import (
+    from racing.vehicle import (
         CAR_C_RULE,
+        Envelope,
         NominalSettings,
+        VehicleParams,
         dynamics_params,
         nominal_envelope,
     )
+    from racing.world_model import (
+        EGO_COLUMNS,
+        WorldModelBundle,
+        ego_sequence,
+        load_episodes,
+        save_bundle,
+    )
+    from racing.world_model import dynamics as dyn
+    from racing.world_model import interaction as inter
 
     torch.set_num_threads(max(1, args.threads))
     man_train = _ensure_data(args.data, TRAIN_SEEDS)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from dashboard import OperatorDesk, SceneInfo, Store
-from racing.world_model.nominal import car_envelope
+from racing.vehicle import car_envelope
 from schemas import (
     Candidates,
     Clock,

@@ -6,9 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from racing.world_model import dynamics, interaction
-from racing.world_model.bundle import WorldModelBundle, save_bundle
-from racing.world_model.nominal import car_envelope
+from racing.vehicle import car_envelope
+from racing.world_model import WorldModelBundle, dynamics, interaction, save_bundle
 
 
 @pytest.fixture(scope="session")

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from racing.control.loop import ControlLoopSettings
+from racing.control import ControlLoopSettings
 from schemas import ControlCommand, ControlDiagnostics, ControlStatus, SimCommand, SimControlRequest
 from services.nodes.controller import ControllerNode, ControllerSettings
 from services.nodes.echo import Echo

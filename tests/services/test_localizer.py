@@ -62,12 +62,14 @@ def test_cli_options() -> None:
 
 @pytest.mark.fleet
 def test_localizer_and_perception_over_zenoh(router_endpoint: str, client_session: Any) -> None:
-    egos: list[EgoState] = []
-    truths: list[GroundTruth] = []
+    # (the episode id when it arrived, message): a new episode places the car elsewhere and
+    # may restart the clock, so estimates and truth are compared within the current one
+    egos: list[tuple[int | None, EgoState]] = []
+    truths: list[tuple[int | None, GroundTruth]] = []
     residuals: list[Residuals] = []
     episodes: list[Episode] = []
     objects: list[TrackedObjects] = []
-    lock = threading.Lock()
+    lock = threading.RLock()  # settled() takes it inside a held block
 
     def cb(cls: type, sink: Any) -> Any:
         def f(sample: Any) -> None:
@@ -76,12 +78,15 @@ def test_localizer_and_perception_over_zenoh(router_endpoint: str, client_sessio
 
         return f
 
+    def episode_id() -> int | None:
+        return episodes[-1].episode_id if episodes else None
+
+    def tagged(sink: list[Any]) -> Any:
+        return lambda m: sink.append((episode_id(), m))
+
     subs = [
-        client_session.declare_subscriber(key("state/ego"), cb(EgoState, egos.append)),
-        client_session.declare_subscriber(
-            key("sim/ground_truth"),
-            cb(GroundTruth, truths.append),
-        ),
+        client_session.declare_subscriber(key("state/ego"), cb(EgoState, tagged(egos))),
+        client_session.declare_subscriber(key("sim/ground_truth"), cb(GroundTruth, tagged(truths))),
         client_session.declare_subscriber(key("state/residuals"), cb(Residuals, residuals.append)),
         client_session.declare_subscriber(key("sim/episode"), cb(Episode, episodes.append)),
         client_session.declare_subscriber(key("state/objects"), cb(TrackedObjects, objects.append)),
@@ -91,8 +96,9 @@ def test_localizer_and_perception_over_zenoh(router_endpoint: str, client_sessio
         """Valid estimates from 1 s after the current episode began (a new episode places
         the car elsewhere and the localizer starts again)."""
         with lock:
+            n = episode_id()
             start = episodes[-1].header.stamp - episodes[-1].t if episodes else 0.0
-            return [e for e in egos if e.valid and e.header.stamp > start + 1.0]
+            return [e for k, e in egos if k == n and e.valid and e.header.stamp > start + 1.0]
 
     common = ["--connect", router_endpoint]
     procs = [
@@ -111,9 +117,9 @@ def test_localizer_and_perception_over_zenoh(router_endpoint: str, client_sessio
     try:
         wait_for(lambda: alive(client_session, "localizer"), 30, "the localizer's token")
         wait_for(lambda: len(settled()) > 150, 40, "1.5 s of settled estimates (100 Hz)")
-        est = settled()[-200:]
         with lock:
-            tru = sorted(truths, key=lambda m: m.header.stamp)
+            est = settled()[-200:]
+            tru = sorted((m for k, m in truths if k == episode_id()), key=lambda m: m.header.stamp)
             last_res = residuals[-1]
         # the truth's stamps come from the sim's clock, the estimate's from the IMU samples:
         # compare at the estimate's stamps, interpolating the truth (200 Hz)
@@ -139,7 +145,7 @@ def test_localizer_and_perception_over_zenoh(router_endpoint: str, client_sessio
 
 def test_state_ego_goes_out_at_ego_hz_on_the_imu_grid() -> None:
     """Every IMU sample is fused; state/ego goes out at ``ego_hz`` (50 Hz of 100 Hz IMU)."""
-    from racing.estimation.localizer import LocalizerSettings
+    from racing.estimation import LocalizerSettings
     from services.nodes.localizer import LocalizerNode, LocalizerServiceSettings
     from services.nodes.sim_bridge import SimBridge, SimBridgeSettings
     from services.runtime import LocalBus, Node

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from racing.control.loop import ControlLoopSettings
+from racing.control import ControlLoopSettings
 from racing.perception import EgoPose, PerceptionSettings
 from schemas import GroundTruth, SimCommand, SimControlRequest, TrackedObjects
 from services.nodes.controller import ControllerNode, ControllerSettings

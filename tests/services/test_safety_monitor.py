@@ -7,8 +7,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from racing.control.loop import ControlLoopSettings
-from racing.estimation.localizer import LocalizerSettings
+from racing.control import ControlLoopSettings
+from racing.estimation import LocalizerSettings
 from racing.safety import SafetySettings, sign_request
 from schemas import (
     ControlCommand,

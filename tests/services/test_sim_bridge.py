@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 from numpy.random import default_rng
 
-from racing.sim.sensors import SensorSettings, SensorSuite
+from racing.sim import SensorSettings, SensorSuite
 from schemas import (
     Episode,
     GroundTruth,

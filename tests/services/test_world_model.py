@@ -18,7 +18,7 @@ import pytest
 
 from benchmarks.world_model import bench_candidates
 from racing.track import load_track
-from racing.world_model.bundle import DEFAULT_BUNDLE, load_bundle
+from racing.world_model import DEFAULT_BUNDLE, load_bundle
 from schemas import (
     ControlCommand,
     EgoState,
@@ -89,7 +89,7 @@ def test_on_local_bus_with_the_simulator(tiny_bundle: Path, watched: bool) -> No
     """Fed by the simulator's truth (as state/ego) and the controller's commands, the node
     publishes E_t at 10 Hz, predicts the opponents (only while someone subscribes to
     wm/prediction: the rollout is skipped otherwise) and answers wm/rollout."""
-    from racing.control.loop import ControlLoopSettings
+    from racing.control import ControlLoopSettings
     from services.nodes.controller import ControllerNode, ControllerSettings
     from services.nodes.sim_bridge import SimBridge, SimBridgeSettings
 

@@ -26,7 +26,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, Response
 from pydantic import BaseModel, ConfigDict, Field
 
-from racing.world_model.rollout import WorldState
+from racing.world_model import WorldState
 from schemas import EgoState
 
 if TYPE_CHECKING:

@@ -26,10 +26,18 @@ from typing import Any
 import numpy as np
 
 from racing.track import Track, load_track
-from racing.world_model.bundle import WorldModelBundle, load_bundle
-from racing.world_model.envelope import Envelope
-from racing.world_model.online import OnlineWorldState, opponents_from_objects, steady_history
-from racing.world_model.rollout import Futures, RolloutSettings, WorldModel, WorldState
+from racing.vehicle import Envelope
+from racing.world_model import (
+    Futures,
+    OnlineWorldState,
+    RolloutSettings,
+    WorldModel,
+    WorldModelBundle,
+    WorldState,
+    load_bundle,
+    opponents_from_objects,
+    steady_history,
+)
 from schemas import (
     ControlCommand,
     EgoState,
