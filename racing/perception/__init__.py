@@ -11,8 +11,8 @@ tracked opponents (``schemas.TrackedObject``) out. No transport: the service fee
 Stages, each with its own settings: :mod:`.ground` (body frame, elevation-consistency
 ground removal), :mod:`.clustering` (spherical-voxel connected components),
 :mod:`.boxes` (merge, reject, oriented boxes), :mod:`.tracker` (EKF, gating, Hungarian,
-lifecycle), :mod:`.pipeline` (the whole), :mod:`.evaluation` (scores on seeded simulator
-scenarios: ``limitrace bench perception``). Choices and numbers:
+lifecycle), :mod:`.pipeline` (the whole). Its scores on seeded simulator scenarios are
+``limitrace bench perception`` (:mod:`benchmarks.perception`); choices and numbers:
 ``docs/perception.md``.
 """
 

@@ -173,6 +173,22 @@ def _slab(
     return np.where((tmax >= tmin) & (tmin > 0.0), tmin, np.inf)
 
 
+def lidar_rays(st: LidarSettings) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The sweep's ray directions (N, 3) in the sensor frame and their azimuths (N,) [rad]:
+    ``channels`` elevations × ``columns`` azimuths, elevation-major."""
+    el = np.deg2rad(np.linspace(st.el_min_deg, st.el_max_deg, st.channels))
+    az = np.linspace(-math.pi, math.pi, st.columns, endpoint=False)
+    E, A = np.meshgrid(el, az, indexing="ij")
+    dirs = np.column_stack(
+        (
+            np.cos(E).ravel() * np.cos(A).ravel(),
+            np.cos(E).ravel() * np.sin(A).ravel(),
+            np.sin(E).ravel(),
+        )
+    )
+    return dirs, A.ravel().copy()
+
+
 def raycast_scene(
     origin: NDArray[np.float64],
     dirs: NDArray[np.float64],
@@ -260,18 +276,7 @@ class SensorSuite:
         self.b_acc = rng.normal(0.0, st.imu_bias0_acc, 3)
         self.b_gyro = rng.normal(0.0, st.imu_bias0_gyro, 3)
         self._t_last_bias: float | None = None
-        lid = st.lidar
-        el = np.deg2rad(np.linspace(lid.el_min_deg, lid.el_max_deg, lid.channels))
-        az = np.linspace(-math.pi, math.pi, lid.columns, endpoint=False)
-        E, A = np.meshgrid(el, az, indexing="ij")
-        self._lidar_az = A.ravel().copy()
-        self._lidar_dirs = np.column_stack(
-            (
-                np.cos(E).ravel() * np.cos(A).ravel(),
-                np.cos(E).ravel() * np.sin(A).ravel(),
-                np.sin(E).ravel(),
-            )
-        )
+        self._lidar_dirs, self._lidar_az = lidar_rays(st.lidar)
 
     # ---- faults -------------------------------------------------------------------------
     def inject(self, fault: SensorFault) -> None:

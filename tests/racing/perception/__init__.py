@@ -7,8 +7,8 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from racing.perception import evaluation
 from racing.sim.sensors import LidarSettings, raycast_scene
+from racing.sim.sensors import lidar_rays as sim_lidar_rays
 
 MOUNT = np.array([0.5, 0.0, 1.1, 0.0])  # the simulator's LiDAR mount: x, y, z [m], yaw [rad]
 BoxSpec = tuple[float, float, float, float, float, float]  # x, y, psi, length, width, height
@@ -16,7 +16,7 @@ BoxSpec = tuple[float, float, float, float, float, float]  # x, y, psi, length, 
 
 def lidar_rays() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The 32 × 1024 ray pattern of the simulator's LiDAR: dirs (N, 3), az (N,)."""
-    return evaluation.lidar_rays(LidarSettings())
+    return sim_lidar_rays(LidarSettings())
 
 
 def lidar_cloud(

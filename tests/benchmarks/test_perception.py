@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from racing.perception.evaluation import EvaluationSettings, evaluate
+from benchmarks.perception import EvaluationSettings, evaluate
 
 TIMINGS = {"latency_ms", "frame_p50_ms", "frame_p95_ms", "radar_p95_ms"}
 REQUIRED = {
