@@ -29,8 +29,11 @@ from racing.safety.logic import (
 )
 from racing.safety.monitor import Availability, SafetyDecision, SafetyMonitor
 from racing.safety.request import (
+    NonceMemory,
     RequestCheck,
     RequestVerifier,
+    check_signed,
+    hmac_hex,
     request_payload,
     sign_request,
     verify_request,
@@ -44,6 +47,7 @@ __all__ = [
     "ChannelTest",
     "CheckResult",
     "ModeArbiter",
+    "NonceMemory",
     "RequestCheck",
     "RequestVerifier",
     "ResidualIndicators",
@@ -53,10 +57,12 @@ __all__ = [
     "SafetySettings",
     "ServiceSeen",
     "WindowedExceedance",
+    "check_signed",
     "dropout_mode",
     "e_ke",
     "e_kw",
     "fleet_check",
+    "hmac_hex",
     "merge",
     "request_payload",
     "residual_indicators",

@@ -267,8 +267,9 @@ class Launcher:
         """A client session on the router: ``fleet/swap`` and the launcher's liveliness."""
         import zenoh
 
+        from racing.safety import NonceMemory
         from schemas import alive_key, key
-        from services.fleet.swap import _Nonces
+        from services.fleet.swap import MAX_AGE_S
         from services.runtime.node import package_version
         from services.runtime.zenoh_bus import ZenohSettings, zenoh_config
 
@@ -279,7 +280,7 @@ class Launcher:
         except Exception as exc:  # no router reachable: the fleet still runs, without swaps
             self._emit("launcher", f"no control session ({exc}): swaps unavailable")
             return
-        self._nonces = _Nonces()
+        self._nonces = NonceMemory(MAX_AGE_S)
         self._car = car
         # the callback only hands the query to a thread: a swap takes seconds
         q = self._control.declare_queryable(

@@ -21,20 +21,18 @@ stays active and the reply says why. Requests are signed with the operator token
 from __future__ import annotations
 
 import argparse
-import hashlib
-import hmac
-import math
 import os
 import secrets
 import sys
 import threading
 import time
-from collections import defaultdict, deque
+from collections import defaultdict
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 
 import zenoh
 
+from racing.safety import NonceMemory, check_signed, hmac_hex
 from schemas import (
     PREFIX,
     TOPICS,
@@ -75,34 +73,35 @@ def sign_swap(
     service: str, to: str, operator: str, nonce: str, wall_stamp: float, token: str
 ) -> str:
     """HMAC-SHA256 hex of :func:`swap_payload` keyed by the operator token."""
-    payload = swap_payload(service, to, operator, nonce, wall_stamp).encode()
-    return hmac.new(token.encode(), payload, hashlib.sha256).hexdigest()
+    return hmac_hex(swap_payload(service, to, operator, nonce, wall_stamp), token)
 
 
-class _Nonces:
-    def __init__(self, keep: int = 1000) -> None:
-        self._seen: deque[str] = deque(maxlen=keep)
-
-    def __contains__(self, nonce: object) -> bool:
-        return nonce in self._seen
-
-    def add(self, nonce: str) -> None:
-        self._seen.append(nonce)
-
-
-def verify_swap(req: SwapRequest, token: str, now: float, seen: _Nonces) -> str:
-    """'' if ``req`` is signed with ``token``, fresh at Unix time ``now`` and new; else why not."""
-    if not token:
+def verify_swap(req: SwapRequest, token: str, now: float, seen: NonceMemory) -> str:
+    """'' if ``req`` is signed with ``token``, fresh at Unix time ``now`` and new (its nonce
+    is then remembered in ``seen``); else why not (the checks of operator requests,
+    :func:`racing.safety.check_signed`)."""
+    seen.forget_before(now)
+    check = check_signed(
+        swap_payload(req.service, req.to, req.operator, req.nonce, req.wall_stamp),
+        req.signature,
+        token,
+        stamp=req.wall_stamp,
+        now=now,
+        max_age_s=MAX_AGE_S,
+        nonce=req.nonce,
+        seen_nonces=seen,
+        who=req.operator,
+    )
+    if check.verdict == "no_token":
         return "the launcher has no operator token (LIMITRACE_TOKEN)"
-    want = sign_swap(req.service, req.to, req.operator, req.nonce, req.wall_stamp, token)
-    if not hmac.compare_digest(want, req.signature):
-        return f"signature does not match for {req.operator!r} (wrong operator token?)"
-    age = now - req.wall_stamp
-    if not math.isfinite(age) or abs(age) > MAX_AGE_S:
+    if check.verdict == "bad_signature":
+        return f"{check.detail} (wrong operator token?)"
+    if check.verdict in ("stale", "future"):
+        age = now - req.wall_stamp
         return f"request is {age:.1f} s old (more than {MAX_AGE_S:.0f} s apart from now)"
-    if req.nonce in seen:
-        return f"nonce {req.nonce!r} was used before"
-    seen.add(req.nonce)
+    if not check.ok:
+        return check.detail
+    seen.remember(req.nonce, req.wall_stamp)
     return ""
 
 

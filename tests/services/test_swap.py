@@ -18,11 +18,12 @@ from typing import Any
 import pytest
 
 from benchmarks.hot_swap import Observer, Sample, analyse
+from racing.safety import NonceMemory
 from schemas import ActiveInstance, Mode, SafetyMode, SwapRequest, decode, key
 from services.fleet.observe import wait_listening
 from services.fleet.swap import (
+    MAX_AGE_S,
     FleetWatch,
-    _Nonces,
     ask_launcher,
     matches_version,
     output_topics,
@@ -39,7 +40,7 @@ TOKEN = "swap-test-token"
 
 # ---- protocol pieces ---------------------------------------------------------------------
 def test_a_request_is_refused_unsigned_stale_or_replayed() -> None:
-    seen = _Nonces()
+    seen = NonceMemory(MAX_AGE_S)
     req = signed_request("controller", "osqp_mpc", TOKEN, operator="t", timeout_s=5.0)
     assert verify_swap(req, TOKEN, req.wall_stamp + 1.0, seen) == ""
     assert "used before" in verify_swap(req, TOKEN, req.wall_stamp + 1.0, seen)

@@ -7,7 +7,15 @@ import hmac
 
 import pytest
 
-from racing.safety import RequestVerifier, request_payload, sign_request, verify_request
+from racing.safety import (
+    NonceMemory,
+    RequestVerifier,
+    check_signed,
+    hmac_hex,
+    request_payload,
+    sign_request,
+    verify_request,
+)
 from schemas import Header, Mode, SafetyRequest
 
 TOKEN = "s3cret-operator-token"
@@ -85,5 +93,27 @@ def test_verifier_remembers_nonces_and_forgets_them_when_harmless() -> None:
     assert v.verify(request(nonce="bad", token="x"), 10.3).verdict == "bad_signature"
     assert v.verify(request(nonce="bad", stamp=10.3), 10.4).ok  # a refused nonce is not burnt
     v.verify(request(nonce="late", stamp=20.0), 20.0)
-    assert v._nonces == {"late"}  # older nonces could only come back stale
+    assert set(v.nonces) == {"late"}  # older nonces could only come back stale
     assert v.verify(req, 20.0).verdict == "stale"
+
+
+def test_nonce_memory_forgets_only_what_cannot_come_back_fresh() -> None:
+    m = NonceMemory(max_age_s=2.0)
+    m.remember("a", 10.0)
+    m.remember("b", 13.0)
+    m.forget_before(14.0)  # a request stamped 10.0 is still fresh-able until 14.0
+    assert set(m) == {"a", "b"}
+    m.forget_before(14.5)
+    assert "a" not in m and "b" in m and len(m) == 1
+
+
+def test_check_signed_is_the_one_check_for_any_payload() -> None:
+    sig = hmac_hex("swap|planner|rule", TOKEN)
+    kw = {"stamp": 5.0, "max_age_s": 2.0, "nonce": "n", "seen_nonces": set()}
+    assert check_signed("swap|planner|rule", sig.upper(), TOKEN, now=5.5, **kw).ok
+    assert check_signed("swap|planner|bogus", sig, TOKEN, now=5.5, **kw).verdict == (
+        "bad_signature"
+    )
+    assert check_signed("swap|planner|rule", sig, TOKEN, now=8.0, **kw).verdict == "stale"
+    assert check_signed("swap|planner|rule", sig, TOKEN, now=2.0, **kw).verdict == "future"
+    assert check_signed("swap|planner|rule", sig, "", now=5.5, **kw).verdict == "no_token"
