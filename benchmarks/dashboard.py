@@ -28,15 +28,15 @@ import numpy as np
 from benchmarks.report import format_table, progress_bar, update_doc_section, write_json
 from dashboard import OperatorDesk, SceneInfo, Store, create_app
 from racing.planning import racing_line
-from racing.track import Track, load_track
+from racing.track import load_track
 from racing.vehicle import car_envelope
 from schemas import Candidates, EgoState, GroundTruth, LidarScan, VehicleTruth
 from services.fleet.observe import free_port
 from services.harness.browser import CHROMIUM, launch_chromium
+from services.harness.synthetic import H, K, fan_candidates
 
-__all__ = ["add_arguments", "fan_candidates", "main"]
+__all__ = ["add_arguments", "main"]
 
-K, H = 36, 30  # the planner's candidates × steps
 SPEED = 50.0  # [m/s] the synthetic car's speed along the racing line
 
 
@@ -47,40 +47,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-browser", action="store_true", help="no chromium client")
     p.add_argument("--json", default=None, help="write the summary here (flat JSON)")
     p.add_argument("--doc", default=None, help="update this Markdown file's dashboard section")
-
-
-def fan_candidates(
-    track: Track,
-    s0: float,
-    l0: float,
-    v: float,
-    t: float,
-    *,
-    score: np.ndarray,
-    rejected: np.ndarray,
-    futures: np.ndarray,
-    planner: str,
-) -> Candidates:
-    """K × H candidates fanned ±4 m across the track from (s0, l0) [m] at speed v [m/s], the
-    planner's shape; the best kept one is selected; ``futures`` (J, H+1, 2) [s, l]."""
-    tt = 0.1 * np.arange(1, H + 1)
-    s = s0 + v * tt
-    pts = np.zeros((K, H, 9))
-    for k in range(K):
-        lk = l0 + (k / (K - 1) - 0.5) * 8.0 * tt / tt[-1]
-        p = track.to_cartesian(s, lk)
-        pts[k] = np.column_stack(
-            [tt, p.x, p.y, p.psi, np.full(H, v), np.zeros(H), np.zeros(H), s, lk]
-        )
-    m = Candidates(
-        points=pts, score=score, s_safety=score, s_speed=score, s_violation=np.zeros(K),
-        rho_track=np.zeros(K), rho_opponent=np.zeros(K), eta_lim_max=np.full(K, 0.8),
-        rejected=rejected, reasons=["track" if r else "" for r in rejected],
-        selected=int(np.argmax(np.where(rejected, -np.inf, score))),
-        opponent_futures=futures, planner=planner,
-    )  # fmt: skip
-    m.header.stamp = t
-    return m
 
 
 class _Race:
@@ -181,6 +147,27 @@ def _pct(xs: list[float], q: float) -> float:
     return float(np.percentile(xs, q)) * 1e3 if xs else math.nan
 
 
+PRESSES = 10  # operator button presses timed on the page
+
+
+def _presses(page: Any, published: list[float], *, n: int) -> list[float]:
+    """Seconds from each press of Degradation / Emergency stop, as the page handled it (its
+    ``lastClick``, wall clock), to the desk publishing the signed request: the page's
+    fetch, the REST handler, signing."""
+    page.fill("#token", "bench")
+    out = []
+    for i in range(n):
+        before = len(published)
+        page.click("#btn-degradation" if i % 2 == 0 else "#btn-estop")
+        t_click = page.evaluate("Number(document.body.dataset.lastClick)") / 1000.0
+        deadline = time.monotonic() + 5.0
+        while len(published) == before and time.monotonic() < deadline:
+            time.sleep(0.002)
+        if len(published) > before:
+            out.append(published[before] - t_click)
+    return out
+
+
 def main(args: argparse.Namespace) -> int:
     from dashboard.scene import Scene
     from services.nodes.world_model.http import HttpServer
@@ -201,13 +188,20 @@ def main(args: argparse.Namespace) -> int:
         frame_ms.append((time.perf_counter() - t0) * 1e3)
 
     scene.update = timed_update  # type: ignore[method-assign]
-    desk = OperatorDesk("bench", "bench", now=time.monotonic, publish=lambda req, stamp: None)
+    published: list[float] = []  # time.time() of each operator request the desk publishes
+    desk = OperatorDesk(
+        "bench",
+        "bench",
+        now=time.monotonic,
+        publish=lambda req, stamp: published.append(time.time()),
+    )
     http_port = free_port()
     http = HttpServer(create_app(store, desk, info), "127.0.0.1", http_port).start()
     stop = threading.Event()
     handler = _feed(race, store, stop, args.lidar)
     browser_note = "no browser"
-    pw = browser = None
+    pw = browser = page = None
+    press_s: list[float] = []
     if not args.no_browser and CHROMIUM.exists():
         from playwright.sync_api import sync_playwright
 
@@ -237,6 +231,8 @@ def main(args: argparse.Namespace) -> int:
                 progress_bar(done, args.seconds, f"{done:4.0f} / {args.seconds:.0f} s")
         print()
         rate = (info.frames - frames0) / (time.monotonic() - t_start)
+        if page is not None:
+            press_s = _presses(page, published, n=PRESSES)
     finally:
         stop.set()
         if browser is not None:
@@ -254,6 +250,11 @@ def main(args: argparse.Namespace) -> int:
             if xs
         ),
         *([f"GET {p}", "ms", *(_pct(xs, q) for q in (50, 95, 100))] for p, xs in rest.items()),
+        *(
+            [["operator press → request", "ms", *(_pct(press_s, q) for q in (50, 95, 100))]]
+            if press_s
+            else []
+        ),
     ]
     table = format_table(["what", "unit", "p50", "p95", "max"], rows)
     head = (
@@ -265,6 +266,7 @@ def main(args: argparse.Namespace) -> int:
     metrics: dict[str, float] = {"scene_rate_hz": rate}
     for r in rows:
         name = r[0].replace("GET /api/", "get_").replace("store.", "").replace(" ", "_")
+        name = name.replace("operator_press_→_request", "operator_press")
         unit = "us" if r[1] == "µs" else "ms"
         for q, v in zip(("p50", "p95", "max"), r[2:], strict=True):
             metrics[f"{name}_{q}_{unit}"] = v

@@ -31,10 +31,9 @@ import numpy as np
 
 from benchmarks.report import format_table, progress_bar, update_doc_section, write_json
 from services.fleet.observe import free_port
+from services.harness.synthetic import candidate_set
 
-__all__ = ["add_arguments", "bench_candidates", "bench_states", "main"]
-
-N_CAND_L, N_CAND_V = 6, 6  # 36 candidates: lateral targets × speed factors
+__all__ = ["add_arguments", "bench_states", "main"]
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -46,21 +45,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", help="write the metrics as flat JSON")
     p.add_argument("--doc", help="update this Markdown file's world_model section")
     p.add_argument("--plots", help="write figures into this folder")
-
-
-def bench_candidates(s0: float, l0: float, v0: float, H: int = 30, dt: float = 0.1) -> np.ndarray:
-    """A fixed set of 36 candidates (K, H, 3): smooth lane changes to six lateral targets
-    (−3 … +2 m from l0 in the first 2 s) × six speed factors (0.85 … 1.1 × v0)."""
-    t = np.arange(1, H + 1) * dt
-    blend = np.clip(t / 2.0, 0.0, 1.0)
-    blend = blend * blend * (3.0 - 2.0 * blend)  # smoothstep
-    out = []
-    for dl in np.linspace(-3.0, 2.0, N_CAND_L):
-        for f in np.linspace(0.85, 1.1, N_CAND_V):
-            v = v0 + (f * v0 - v0) * blend
-            s = s0 + np.cumsum(v) * dt
-            out.append(np.stack((s, l0 + dl * blend, v), axis=-1))
-    return np.asarray(out)
 
 
 def bench_states(episodes: list[Any], h: int, dt: float, n: int, seed: int) -> list[Any]:
@@ -160,7 +144,7 @@ def _service_paths(
         reqs = []
         for w, _ in states:
             ego = _ego_msg(w)
-            cands = bench_candidates(w.ego_frenet[0], w.ego_frenet[1], float(w.x[3]))
+            cands = candidate_set(w.ego_frenet[0], w.ego_frenet[1], float(w.x[3]))
             reqs.append(
                 (
                     RolloutRequest(
@@ -376,7 +360,7 @@ def main(args: argparse.Namespace) -> int:
     env = core.envelope()
     local = []
     for i, (w, _) in enumerate(states):
-        c = bench_candidates(w.ego_frenet[0], w.ego_frenet[1], float(w.x[3]))
+        c = candidate_set(w.ego_frenet[0], w.ego_frenet[1], float(w.x[3]))
         t0 = time.perf_counter()
         core.model.rollout(w, c, env, 0.1)
         local.append((time.perf_counter() - t0) * 1e3)

@@ -28,8 +28,7 @@ from schemas import (
 )
 from services.nodes.sim_bridge import SimBridge, SimBridgeSettings
 from services.runtime import LocalBus
-
-from .runtime.test_zenoh_bus import alive, wait_for
+from tests.services.runtime.test_zenoh_bus import alive, wait_for
 
 RATES = {  # [Hz] in simulated time
     **{f"sensors/{k}": hz for k, hz in SensorSuite(SensorSettings(), default_rng(0)).rates.items()},

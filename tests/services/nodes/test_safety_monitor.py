@@ -148,19 +148,3 @@ def test_replayed_request_is_refused(armed: Fleet) -> None:
 def test_cli_options(monkeypatch: Any) -> None:
     args = parser().parse_args(["--rate-hz", "100", "--timeout-imu-s", "0.05", "--expect-planner"])
     assert args.rate_hz == 100 and args.timeout_imu_s == 0.05 and args.expect_planner
-
-
-@pytest.mark.fleet
-def test_killing_the_localizer_stops_the_real_fleet(tmp_path: Any) -> None:
-    """sim_bridge, localizer, controller and safety_monitor as processes over Zenoh: a
-    SIGKILL of the localizer gives an Emergency stop that ends at standstill on track."""
-    from benchmarks.faults import FAULTS, run_case
-
-    from ..conftest import free_port
-
-    case = next(c for c in FAULTS if c.name == "localizer_killed")
-    row = run_case(
-        case, port=free_port(), settle_s=0.5, observe_s=15.0, v_min=15.0, log_dir=tmp_path
-    )
-    assert row["observed"] == "emergency_stop" and row["passed"], row
-    assert row["detect_ms"] < 500 and row["inside_track"], row

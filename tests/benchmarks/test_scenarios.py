@@ -1,4 +1,4 @@
-"""The planner service in closed loop on LocalBus, and the scenario benchmark's bookkeeping."""
+"""The scenario benchmark's bookkeeping (benchmarks/scenarios.py): intervals, rates, resume."""
 
 from __future__ import annotations
 
@@ -9,22 +9,11 @@ from pathlib import Path
 import pytest
 
 from benchmarks.scenarios import add_arguments, main, summarize, wilson
-from services.harness.trial import FIELDS, TrialSettings, run_trial
-from services.nodes.planner import PlannerServiceSettings, parser
 
 
 def _rows(path: Path) -> list[dict[str, str]]:
     with path.open() as f:
         return list(csv.DictReader(f))
-
-
-@pytest.mark.parametrize("planner", ["world_model", "no_world_model", "rule"])
-def test_a_short_trial_with_the_stack_in_the_loop(planner: str, tiny_bundle: Path) -> None:
-    row = run_trial(3, TrialSettings(planner=planner, models=str(tiny_bundle), max_sim_s=4.0))
-    assert set(row) == set(FIELDS)
-    assert row["planner"] == planner and row["t_s"] > 2.0
-    assert row["distance_m"] > 40.0  # the controller drove the planner's trajectories
-    assert row["cycle_p95_ms"] > 0.0
 
 
 def test_wilson_interval_known_values() -> None:
@@ -62,10 +51,3 @@ def test_the_benchmark_resumes_from_its_csv(
     assert "1 trials on record, 0 to run" in capsys.readouterr().out
     assert len(_rows(path)) == 1
     assert main(p.parse_args(["--planner", "nonsense", "--out", str(tmp_path)])) == 2
-
-
-def test_cli_options() -> None:
-    args = parser().parse_args(["--planner", "rule", "--rate-hz", "5"])
-    assert args.planner == "rule" and args.rate_hz == 5
-    with pytest.raises(ValueError, match="unknown planner"):
-        PlannerServiceSettings(planner="fastest")

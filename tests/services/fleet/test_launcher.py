@@ -18,8 +18,7 @@ from services.cli import SERVICES, build_parser
 from services.fleet.compose import ComposeError, load_compose, local_command, local_environment
 from services.fleet.observe import observe_fleet
 from services.runtime import ZenohSettings
-
-from ..conftest import free_port
+from tests.conftest import free_port
 
 
 def write(tmp_path: Path, body: str) -> Path:

@@ -16,7 +16,6 @@ from typing import Any
 import numpy as np
 import pytest
 
-from benchmarks.world_model import bench_candidates
 from racing.track import load_track
 from racing.world_model import DEFAULT_BUNDLE, load_bundle
 from schemas import (
@@ -32,15 +31,15 @@ from schemas import (
     key,
 )
 from services.harness.stack import TruthRelay
+from services.harness.synthetic import candidate_set
 from services.nodes.world_model.node import (
     WorldModelCore,
     WorldModelNode,
     WorldModelServiceSettings,
 )
 from services.runtime import LocalBus, Node
-
-from ..openapi import assert_no_server_error
-from .runtime.test_zenoh_bus import alive, wait_for
+from tests.openapi import assert_no_server_error
+from tests.services.runtime.test_zenoh_bus import alive, wait_for
 
 TRACK = load_track("yas_north")
 
@@ -118,7 +117,7 @@ def test_on_local_bus_with_the_simulator(tiny_bundle: Path, watched: bool) -> No
         assert rollouts == 0
     ego = wm.core.online.world_state(wm.core.now)  # type: ignore[union-attr]
     s0, l0 = ego.ego_frenet
-    cands = bench_candidates(s0, l0, float(ego.x[3]))
+    cands = candidate_set(s0, l0, float(ego.x[3]))
     reply = client.query(
         "wm/rollout",
         RolloutRequest(ego=_ego(s0, float(ego.x[3])), objects=TrackedObjects(), candidates=cands),
@@ -140,7 +139,7 @@ def http(core: WorldModelCore) -> Any:
 
 def _rollout_body(K: int = 4, H: int = 30, **extra: Any) -> dict[str, Any]:
     e = _ego()
-    base = bench_candidates(e.s, e.l, e.vx, H=H)
+    base = candidate_set(e.s, e.l, e.vx, H=H)
     cands = np.concatenate([base] * (K // len(base) + 1))[:K]
     return {"candidates": cands.tolist(), "ego": _ego_json(e), **extra}
 
@@ -270,7 +269,7 @@ def test_world_model_process_over_zenoh(
         wait_for(lambda: alive(client_session, "world_model"), 40, "the world model's token")
         e = _ego()
         req = RolloutRequest(
-            ego=e, objects=TrackedObjects(), candidates=bench_candidates(e.s, e.l, e.vx)
+            ego=e, objects=TrackedObjects(), candidates=candidate_set(e.s, e.l, e.vx)
         )
 
         def ask() -> RolloutReply | None:
