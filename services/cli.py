@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-__all__ = ["BENCHES", "SERVICES", "TOOLS", "build_parser", "main"]
+__all__ = ["BENCHES", "BUILTINS", "GROUPS", "SERVICES", "TOOLS", "build_parser", "main"]
 
 # One BLAS and OpenMP thread per process, before numpy loads: every matrix here is small
 # (36 × 64 at most), so a second thread only costs a handover, and the benches that run
@@ -50,6 +50,7 @@ class Tool:
 
 #: subcommand groups: name → (help, description)
 GROUPS: dict[str, tuple[str, str]] = {
+    "schemas": ("wire-contract tools", "Wire-contract tools."),
     "train": (
         "train models (seeded, with progress bars; writes models/)",
         "Train the shipped models; each writes weights with metadata "
@@ -391,115 +392,172 @@ def _cmd_schemas_export(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_parser() -> argparse.ArgumentParser:
+def _args_up(p: argparse.ArgumentParser) -> None:
     from services.fleet.compose import DEFAULT_COMPOSE
-    from services.runtime import add_fleet_args
     from services.runtime import env as envvars
 
+    p.add_argument(
+        "--compose",
+        default=envvars.compose_file(str(DEFAULT_COMPOSE)),
+        help="compose file (default deploy/compose.yaml)",
+    )
+    p.add_argument("--only", default="", help="comma-separated services to run (default all)")
+    p.add_argument(
+        "--no-router", action="store_true", help="do not embed a router (one is already running)"
+    )
+    p.add_argument(
+        "--router-port", type=int, default=0, help="embedded router port (default: compose's)"
+    )
+
+
+def _args_status(p: argparse.ArgumentParser) -> None:
+    from services.runtime import add_fleet_args
+
+    add_fleet_args(p)
+    p.add_argument("--wait", type=float, default=1.5, help="seconds to wait for answers")
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+
+
+def _args_health(p: argparse.ArgumentParser) -> None:
+    from services.runtime import add_fleet_args
+
+    p.add_argument("service")
+    p.add_argument("--timeout", type=float, default=2.5, help="seconds to wait")
+    add_fleet_args(p)
+
+
+def _args_run(p: argparse.ArgumentParser) -> None:
+    p.add_argument("service", help="service name")
+    p.add_argument("service_args", nargs=argparse.REMAINDER, help="the service's own options")
+
+
+def _args_echo(p: argparse.ArgumentParser) -> None:
+    from services.runtime import add_fleet_args
+
+    p.add_argument("topics", nargs="+", help="topics, e.g. state/ego control/command")
+    p.add_argument("--count", type=int, default=0, help="stop after N messages (0: never)")
+    add_fleet_args(p)
+
+
+def _args_schemas_export(p: argparse.ArgumentParser) -> None:
+    p.add_argument("dir", help="output folder")
+
+
+def _no_args(_p: argparse.ArgumentParser) -> None:
+    return None
+
+
+@dataclass(frozen=True)
+class Builtin:
+    """A subcommand served by a function of this module."""
+
+    path: tuple[str, ...]
+    run: Callable[[argparse.Namespace], int]
+    arguments: Callable[[argparse.ArgumentParser], None]
+    help: str
+    description: str
+
+
+#: the subcommands served here, in the order `limitrace --help` lists them (before TOOLS)
+BUILTINS: tuple[Builtin, ...] = (
+    Builtin(
+        ("up",),
+        _cmd_up,
+        _args_up,
+        "run the fleet of deploy/compose.yaml as local processes",
+        "Run every service of the compose file as a local process, "
+        "with an embedded Zenoh router; Ctrl-C stops them all.",
+    ),
+    Builtin(
+        ("status",),
+        _cmd_status,
+        _args_status,
+        "list live services, versions and health",
+        "List the services alive in the fleet (liveliness tokens) "
+        "with their latest health. Exit code 1 if none is alive.",
+    ),
+    Builtin(
+        ("health",),
+        _cmd_health,
+        _args_health,
+        "exit 0 if SERVICE reports healthy (compose healthcheck)",
+        "Wait for a health message of SERVICE; exit 0 if one "
+        "instance is ready and ok, 1 otherwise.",
+    ),
+    Builtin(
+        ("run",),
+        _cmd_run,
+        _args_run,
+        "run one fleet service in the foreground",
+        "Run one service; options after the name go to the service (`limitrace run NAME --help`).",
+    ),
+    Builtin(
+        ("echo",),
+        _cmd_echo,
+        _args_echo,
+        "print messages of topics as they arrive",
+        "Subscribe to topics (relative keys such as state/ego) and "
+        "print one line per valid message.",
+    ),
+    Builtin(
+        ("topics",),
+        _cmd_topics,
+        _no_args,
+        "print the wire contract's topic table",
+        "Print every key expression with its message type.",
+    ),
+    Builtin(
+        ("schemas", "export"),
+        _cmd_schemas_export,
+        _args_schemas_export,
+        "write JSON Schema of every message to DIR",
+        "Write one JSON Schema file per message and an index.json "
+        "with topics, for clients in other languages.",
+    ),
+)
+
+
+def _tool_arguments(tool: Tool) -> Callable[[argparse.ArgumentParser], None]:
+    def arguments(p: argparse.ArgumentParser) -> None:
+        importlib.import_module(tool.module).add_arguments(p)
+        if tool.path == ("swap",):
+            from services.runtime import add_fleet_args
+
+            add_fleet_args(p)
+
+    return arguments
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The whole command line, from :data:`BUILTINS`, :data:`TOOLS` and :data:`GROUPS`."""
     p = argparse.ArgumentParser(
         prog="limitrace",
         description="limitrace: a world-model-centric autonomous racing agent as a Zenoh fleet.",
     )
     sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    up = sub.add_parser(
-        "up",
-        help="run the fleet of deploy/compose.yaml as local processes",
-        description="Run every service of the compose file as a local process, "
-        "with an embedded Zenoh router; Ctrl-C stops them all.",
-    )
-    up.add_argument(
-        "--compose",
-        default=envvars.compose_file(str(DEFAULT_COMPOSE)),
-        help="compose file (default deploy/compose.yaml)",
-    )
-    up.add_argument("--only", default="", help="comma-separated services to run (default all)")
-    up.add_argument(
-        "--no-router", action="store_true", help="do not embed a router (one is already running)"
-    )
-    up.add_argument(
-        "--router-port", type=int, default=0, help="embedded router port (default: compose's)"
-    )
-    up.set_defaults(func=_cmd_up)
-
-    st = sub.add_parser(
-        "status",
-        help="list live services, versions and health",
-        description="List the services alive in the fleet (liveliness tokens) "
-        "with their latest health. Exit code 1 if none is alive.",
-    )
-    add_fleet_args(st)
-    st.add_argument("--wait", type=float, default=1.5, help="seconds to wait for answers")
-    st.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    st.set_defaults(func=_cmd_status)
-
-    he = sub.add_parser(
-        "health",
-        help="exit 0 if SERVICE reports healthy (compose healthcheck)",
-        description="Wait for a health message of SERVICE; exit 0 if one "
-        "instance is ready and ok, 1 otherwise.",
-    )
-    he.add_argument("service")
-    he.add_argument("--timeout", type=float, default=2.5, help="seconds to wait")
-    add_fleet_args(he)
-    he.set_defaults(func=_cmd_health)
-
-    run = sub.add_parser(
-        "run",
-        help="run one fleet service in the foreground",
-        description="Run one service; options after the name go to the service "
-        "(`limitrace run NAME --help`).",
-    )
-    run.add_argument("service", help="service name")
-    run.add_argument("service_args", nargs=argparse.REMAINDER, help="the service's own options")
-    run.set_defaults(func=_cmd_run)
-
-    ec = sub.add_parser(
-        "echo",
-        help="print messages of topics as they arrive",
-        description="Subscribe to topics (relative keys such as state/ego) and "
-        "print one line per valid message.",
-    )
-    ec.add_argument("topics", nargs="+", help="topics, e.g. state/ego control/command")
-    ec.add_argument("--count", type=int, default=0, help="stop after N messages (0: never)")
-    add_fleet_args(ec)
-    ec.set_defaults(func=_cmd_echo)
-
-    tp = sub.add_parser(
-        "topics",
-        help="print the wire contract's topic table",
-        description="Print every key expression with its message type.",
-    )
-    tp.set_defaults(func=_cmd_topics)
-
-    sc = sub.add_parser("schemas", help="wire-contract tools", description="Wire-contract tools.")
-    scs = sc.add_subparsers(dest="schemas_command", required=True, metavar="ACTION")
-    ex = scs.add_parser(
-        "export",
-        help="write JSON Schema of every message to DIR",
-        description="Write one JSON Schema file per message and an index.json "
-        "with topics, for clients in other languages.",
-    )
-    ex.add_argument("dir", help="output folder")
-    ex.set_defaults(func=_cmd_schemas_export)
-
     groups: dict[str, Any] = {}
-    for tool in TOOLS:
+    rows: list[tuple[tuple[str, ...], Any, Any, str, str]] = [
+        (b.path, b.run, b.arguments, b.help, b.description) for b in BUILTINS
+    ]
+    rows += [
+        (t.path, _module_main(t.module), _tool_arguments(t), t.help, t.description) for t in TOOLS
+    ]
+    for path, run, arguments, help_text, description in rows:
         parent = sub
-        if len(tool.path) == 2:
-            group = tool.path[0]
+        if len(path) == 2:
+            group = path[0]
             if group not in groups:
-                help_text, description = GROUPS[group]
-                gp = sub.add_parser(group, help=help_text, description=description)
+                g_help, g_description = GROUPS[group]
+                gp = sub.add_parser(group, help=g_help, description=g_description)
                 groups[group] = gp.add_subparsers(
-                    dest=f"{group}_command", required=True, metavar="NAME"
+                    dest=f"{group}_command",
+                    required=True,
+                    metavar="ACTION" if group == "schemas" else "NAME",
                 )
             parent = groups[group]
-        tp = parent.add_parser(tool.path[-1], help=tool.help, description=tool.description)
-        importlib.import_module(tool.module).add_arguments(tp)
-        if tool.path == ("swap",):
-            add_fleet_args(tp)
-        tp.set_defaults(func=_module_main(tool.module))
+        cp = parent.add_parser(path[-1], help=help_text, description=description)
+        arguments(cp)
+        cp.set_defaults(func=run)
     return p
 
 
