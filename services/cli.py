@@ -238,9 +238,9 @@ def _status_cell(service: str, h: Any) -> str:
 def _cmd_status(args: argparse.Namespace) -> int:
     from benchmarks.report import format_table
     from services.fleet.observe import observe_fleet
-    from services.runtime.run import settings_from_args
+    from services.runtime.run import zenoh_settings_from_args
 
-    view = observe_fleet(car=args.car, settings=settings_from_args(args), wait_s=args.wait)
+    view = observe_fleet(car=args.car, settings=zenoh_settings_from_args(args), wait_s=args.wait)
     rows = []
     for a in view.alive:
         h = view.health_of(a)
@@ -305,9 +305,9 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 def _cmd_health(args: argparse.Namespace) -> int:
     from services.fleet.observe import observe_fleet
-    from services.runtime.run import settings_from_args
+    from services.runtime.run import zenoh_settings_from_args
 
-    view = observe_fleet(car=args.car, settings=settings_from_args(args), wait_s=args.timeout)
+    view = observe_fleet(car=args.car, settings=zenoh_settings_from_args(args), wait_s=args.timeout)
     ok = [
         h
         for a in view.alive

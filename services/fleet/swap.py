@@ -457,13 +457,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    from services.runtime.run import settings_from_args
+    from services.runtime.run import zenoh_settings_from_args
     from services.runtime.zenoh_bus import zenoh_config
 
     if not 0 < args.timeout <= 300:
         print("limitrace swap: --timeout must be in (0, 300] s", file=sys.stderr)
         return 2
-    session = zenoh.open(zenoh_config(settings_from_args(args)))
+    session = zenoh.open(zenoh_config(zenoh_settings_from_args(args)))
     try:
         if launcher_present(session, args.car):
             if not args.token:

@@ -52,7 +52,8 @@ def setup_logging(level: str) -> None:
     logging.basicConfig(level=level.upper(), format=LOG_FORMAT)
 
 
-def settings_from_args(args: argparse.Namespace) -> ZenohSettings:
+def zenoh_settings_from_args(args: argparse.Namespace) -> ZenohSettings:
+    """The Zenoh session settings from the fleet options (:func:`add_fleet_args`)."""
     connect = tuple(e.strip() for e in (args.connect or "").split(",") if e.strip())
     return ZenohSettings.from_env(connect=connect, mode=args.zenoh_mode)
 
@@ -80,7 +81,9 @@ def run_node(
 ) -> int:
     """Host ``node`` on a ZenohBus until SIGTERM or SIGINT; returns the exit code."""
     node.standby = bool(getattr(args, "standby", False))
-    bus = ZenohBus(settings_from_args(args), clock=clock, rate=rate, max_hz=ingress_limits(node))
+    bus = ZenohBus(
+        zenoh_settings_from_args(args), clock=clock, rate=rate, max_hz=ingress_limits(node)
+    )
     stop = stop_on_signals(bus, logging.getLogger(node.name))
     try:
         bus.run(node, stop)
