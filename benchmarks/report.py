@@ -13,9 +13,34 @@ import math
 import re
 import sys
 from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
-__all__ = ["format_table", "progress_bar", "script", "update_doc_section", "write_json"]
+__all__ = [
+    "PlotReportSettings",
+    "ReportSettings",
+    "format_table",
+    "progress_bar",
+    "script",
+    "update_doc_section",
+    "write_json",
+]
+
+
+@dataclass(frozen=True)
+class ReportSettings:
+    """What a benchmark writes besides its table (``--json PATH``, ``--doc PATH``); a
+    benchmark's settings inherit it, and the settings bridge lists these options last."""
+
+    json: Path | None = None  # write the summary here (flat JSON)
+    doc: Path | None = None  # update this Markdown file's section of the benchmark
+
+
+@dataclass(frozen=True)
+class PlotReportSettings(ReportSettings):
+    """:class:`ReportSettings` and ``--plots DIR`` for a benchmark that draws figures."""
+
+    plots: Path | None = None  # folder for the figures (e.g. docs/img)
 
 
 def _cell(v: object) -> str:
