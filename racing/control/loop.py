@@ -22,8 +22,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
-from typing import Literal
+from dataclasses import dataclass, field
 
 import numpy as np
 import numpy.typing as npt
@@ -36,7 +35,7 @@ from schemas import ControlCommand, ControlDiagnostics, ControlStatus, Mode, Tra
 from .base import ControlSolution, TrackingController
 from .emergency import EmergencySettings, EmergencyStop
 from .reference import Path, Projection, ReferenceSettings, build_problem
-from .registry import make_controller
+from .registry import CONTROLLER_NAMES, check_controller, make_controller
 
 __all__ = ["ControlLoop", "ControlLoopSettings", "EgoSample"]
 
@@ -45,7 +44,9 @@ FloatArray = npt.NDArray[np.float64]
 
 @dataclass(frozen=True)
 class ControlLoopSettings:
-    controller: Literal["cilqr", "osqp_mpc"] = "cilqr"  # tracking controller by name
+    controller: str = field(
+        default="cilqr", metadata={"choices": CONTROLLER_NAMES}
+    )  # tracking controller by name
     horizon: int = 25  # [-] steps H
     dt: float = 0.05  # [s] step of the horizon (H·dt = 1.25 s)
     state_timeout_s: float = 0.05  # [s] older ego states are stale
@@ -63,6 +64,7 @@ class ControlLoopSettings:
     r_th: float = 0.15  # [rad/s] r^th of eq. supp_stability_limit_utilization
 
     def __post_init__(self) -> None:
+        check_controller(self.controller)
         if self.horizon < 2 or not self.dt > 0:
             raise ValueError("horizon must be >= 2 and dt > 0")
 
