@@ -18,16 +18,18 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from benchmarks.report import format_table, write_json
+from benchmarks.report import ReportSettings, format_table, write_json
 from schemas import EgoState, LidarScan, Message, encode, key
 from services.runtime import Node, ZenohBus, ZenohSettings, zenoh_config
+from services.runtime.settings import add_settings_args, settings_from_args
 
-__all__ = ["add_arguments", "main", "make_message"]
+__all__ = ["BusBenchSettings", "add_arguments", "main", "make_message"]
 
 PAYLOADS = ("ego_state", "lidar_30k")
 TOPIC = {"ego_state": "state/ego", "lidar_30k": "sensors/lidar"}
@@ -40,15 +42,26 @@ def make_message(kind: str, rng: np.random.Generator) -> Message:
     return LidarScan(t_meas=0.0, points=pts, mount=np.array([1.5, 0.0, 1.0, 0.0]))
 
 
+@dataclass(frozen=True)
+class BusBenchSettings(ReportSettings):
+    n: int = 2000  # messages per latency run (ego state)
+    n_lidar: int = 200  # messages per latency run (LiDAR)
+    rate: float = 200.0  # [Hz] ego-state latency run rate
+    rate_lidar: float = 20.0  # [Hz] LiDAR latency run rate
+    throughput_s: float = 3.0  # [s] length of each flood run
+    port: int = 7457  # router port for the benchmark
+
+    def __post_init__(self) -> None:
+        if self.n < 1 or self.n_lidar < 1:
+            raise ValueError(f"--n and --n-lidar must be >= 1, not {self.n}, {self.n_lidar}")
+        if not (self.rate > 0 and self.rate_lidar > 0 and self.throughput_s > 0):
+            raise ValueError("--rate, --rate-lidar and --throughput-s must be > 0")
+        if not 0 < self.port < 65536:
+            raise ValueError(f"--port must be in 1..65535, not {self.port}")
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--n", type=int, default=2000, help="messages per latency run (ego state)")
-    p.add_argument("--n-lidar", type=int, default=200, help="messages per latency run (LiDAR)")
-    p.add_argument("--rate", type=float, default=200.0, help="[Hz] ego-state latency run rate")
-    p.add_argument("--rate-lidar", type=float, default=20.0, help="[Hz] LiDAR latency run rate")
-    p.add_argument("--throughput-s", type=float, default=3.0, help="[s] length of each flood run")
-    p.add_argument("--port", type=int, default=7457, help="router port for the benchmark")
-    p.add_argument("--json", default=None, help="write the summary here (flat JSON)")
-    p.add_argument("--doc", default=None, help="update this Markdown file's bus section")
+    add_settings_args(p, BusBenchSettings)
 
 
 # ---- child processes ---------------------------------------------------------------------
@@ -166,17 +179,18 @@ def _stats(res: dict[str, Any], sent: int) -> dict[str, float]:
 def main(args: argparse.Namespace) -> int:
     import zenoh
 
-    endpoint = f"tcp/127.0.0.1:{args.port}"
+    st = settings_from_args(BusBenchSettings, args)
+    endpoint = f"tcp/127.0.0.1:{st.port}"
     router = zenoh.open(zenoh_config(ZenohSettings(mode="router", listen=(endpoint,))))
     summary: dict[str, float] = {}
     rows = []
     try:
         for payload, n, rate in (
-            ("ego_state", args.n, args.rate),
-            ("lidar_30k", args.n_lidar, args.rate_lidar),
+            ("ego_state", st.n, st.rate),
+            ("lidar_30k", st.n_lidar, st.rate_lidar),
         ):
             lat = _stats(_run_pair(endpoint, payload, n, rate, timeout=n / rate + 30), n)
-            n_flood = int(args.throughput_s * (20000 if payload == "ego_state" else 200))
+            n_flood = int(st.throughput_s * (20000 if payload == "ego_state" else 200))
             flood = _stats(_run_pair(endpoint, payload, n_flood, 0.0, timeout=60), n_flood)
             size = len(encode(make_message(payload, np.random.default_rng(0))))
             summary.update(
@@ -224,13 +238,13 @@ def main(args: argparse.Namespace) -> int:
         rows,
     )
     print(table)
-    if args.json:
-        write_json(args.json, summary)
-    if args.doc:
+    if st.json:
+        write_json(st.json, summary)
+    if st.doc:
         from benchmarks.report import update_doc_section
 
         update_doc_section(
-            args.doc,
+            st.doc,
             "bus_latency",
             "## Bus: one hop through the Zenoh router\n\n"
             "Two processes (sender, receiver node on ZenohBus) through an embedded "

@@ -21,32 +21,49 @@ import math
 import sys
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from benchmarks.report import format_table, progress_bar, update_doc_section, write_json
+from benchmarks.report import (
+    ReportSettings,
+    format_table,
+    progress_bar,
+    update_doc_section,
+    write_json,
+)
 from dashboard import OperatorDesk, SceneInfo, Store, create_app
 from racing.planning import racing_line
-from racing.track import Track, load_track
+from racing.track import DEFAULT_TRACK, Track, load_track
 from racing.vehicle import car_envelope
 from schemas import Candidates, EgoState, GroundTruth, LidarScan, VehicleTruth
 from services.fleet.observe import free_port
 from services.harness.browser import CHROMIUM, launch_chromium
+from services.runtime.settings import add_settings_args, settings_from_args
 
-__all__ = ["add_arguments", "fan_candidates", "main"]
+__all__ = ["DashboardBenchSettings", "add_arguments", "fan_candidates", "main"]
 
 K, H = 36, 30  # the planner's candidates × steps
 SPEED = 50.0  # [m/s] the synthetic car's speed along the racing line
 
 
+@dataclass(frozen=True)
+class DashboardBenchSettings(ReportSettings):
+    seconds: float = 20.0  # [s] length of the run
+    scene_hz: float = 10.0  # [Hz] scene redraw rate
+    lidar: bool = False  # draw a 30k-point sweep at 10 Hz too
+    browser: bool = True  # a headless chromium client on the page (--no-browser: none)
+
+    def __post_init__(self) -> None:
+        if not (self.seconds > 0 and self.scene_hz > 0):
+            raise ValueError(
+                f"--seconds and --scene-hz must be > 0, not {self.seconds}, {self.scene_hz}"
+            )
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seconds", type=float, default=20.0, help="[s] length of the run")
-    p.add_argument("--scene-hz", type=float, default=10.0, help="[Hz] scene redraw rate")
-    p.add_argument("--lidar", action="store_true", help="draw a 30k-point sweep at 10 Hz too")
-    p.add_argument("--no-browser", action="store_true", help="no chromium client")
-    p.add_argument("--json", default=None, help="write the summary here (flat JSON)")
-    p.add_argument("--doc", default=None, help="update this Markdown file's dashboard section")
+    add_settings_args(p, DashboardBenchSettings)
 
 
 def fan_candidates(
@@ -87,7 +104,7 @@ class _Race:
     """Messages of a car driving the racing line with four opponents ahead of it."""
 
     def __init__(self, seed: int = 0) -> None:
-        self.track = load_track("yas_north")
+        self.track = load_track(DEFAULT_TRACK)
         line = racing_line(self.track, car_envelope())
         self.s_line = np.asarray(line.s, dtype=np.float64)
         self.l_line = np.asarray(line.l, dtype=np.float64)
@@ -185,12 +202,13 @@ def main(args: argparse.Namespace) -> int:
     from dashboard.scene import Scene
     from services.nodes.world_model.http import HttpServer
 
+    st = settings_from_args(DashboardBenchSettings, args)
     race = _Race()
     store = Store()
     info = SceneInfo()
-    scene = Scene(store, info, port=free_port(), hz=args.scene_hz)
+    scene = Scene(store, info, port=free_port(), hz=st.scene_hz)
     scene.set_track(race.track, None)
-    if args.lidar:
+    if st.lidar:
         scene.show_lidar.value = True
     frame_ms: list[float] = []
     update = scene.update
@@ -205,10 +223,10 @@ def main(args: argparse.Namespace) -> int:
     http_port = free_port()
     http = HttpServer(create_app(store, desk, info), "127.0.0.1", http_port).start()
     stop = threading.Event()
-    handler = _feed(race, store, stop, args.lidar)
+    handler = _feed(race, store, stop, st.lidar)
     browser_note = "no browser"
     pw = browser = None
-    if not args.no_browser and CHROMIUM.exists():
+    if st.browser and CHROMIUM.exists():
         from playwright.sync_api import sync_playwright
 
         pw = sync_playwright().start()
@@ -227,14 +245,14 @@ def main(args: argparse.Namespace) -> int:
             v.clear()
         frames0, t_start = info.frames, time.monotonic()
         with httpx.Client(base_url=f"http://127.0.0.1:{http_port}") as client:
-            while time.monotonic() - t_start < args.seconds:
+            while time.monotonic() - t_start < st.seconds:
                 for path, xs in rest.items():
                     t0 = time.perf_counter()
                     client.get(path).raise_for_status()
                     xs.append(time.perf_counter() - t0)
                 time.sleep(0.1)
                 done = time.monotonic() - t_start
-                progress_bar(done, args.seconds, f"{done:4.0f} / {args.seconds:.0f} s")
+                progress_bar(done, st.seconds, f"{done:4.0f} / {st.seconds:.0f} s")
         print()
         rate = (info.frames - frames0) / (time.monotonic() - t_start)
     finally:
@@ -257,8 +275,8 @@ def main(args: argparse.Namespace) -> int:
     ]
     table = format_table(["what", "unit", "p50", "p95", "max"], rows)
     head = (
-        f"{args.seconds:.0f} s, scene at {args.scene_hz:g} Hz: achieved **{rate:.1f} Hz** "
-        f"({len(frame_ms)} redraws); {browser_note}; LiDAR {'on' if args.lidar else 'off'}."
+        f"{st.seconds:.0f} s, scene at {st.scene_hz:g} Hz: achieved **{rate:.1f} Hz** "
+        f"({len(frame_ms)} redraws); {browser_note}; LiDAR {'on' if st.lidar else 'off'}."
     )
     print(head)
     print(table)
@@ -268,15 +286,15 @@ def main(args: argparse.Namespace) -> int:
         unit = "us" if r[1] == "µs" else "ms"
         for q, v in zip(("p50", "p95", "max"), r[2:], strict=True):
             metrics[f"{name}_{q}_{unit}"] = v
-    if args.json:
-        write_json(args.json, metrics)
-    if args.doc:
+    if st.json:
+        write_json(st.json, metrics)
+    if st.doc:
         update_doc_section(
-            args.doc,
-            "dashboard-lidar" if args.lidar else "dashboard",
-            f"### Scene, store and API{' with LiDAR' if args.lidar else ''}\n\n"
+            st.doc,
+            "dashboard-lidar" if st.lidar else "dashboard",
+            f"### Scene, store and API{' with LiDAR' if st.lidar else ''}\n\n"
             "`limitrace bench dashboard"
-            + (" --lidar" if args.lidar else "")
+            + (" --lidar" if st.lidar else "")
             + f"` (also `python -m benchmarks.dashboard`):\n\n{head}\n\n{table}\n",
         )
     return 0

@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.report import format_table, update_doc_section, write_json
+from benchmarks.report import ReportSettings, format_table, update_doc_section, write_json
 from schemas import (
     Episode,
     GroundTruth,
@@ -53,8 +53,9 @@ from schemas import (
 )
 from services.harness.processes import ProcessFleet
 from services.runtime import ZenohSettings, zenoh_config
+from services.runtime.settings import add_settings_args, settings_from_args
 
-__all__ = ["FAULTS", "FaultCase", "add_arguments", "main"]
+__all__ = ["FAULTS", "FaultCase", "FaultsBenchSettings", "add_arguments", "main"]
 
 N, D, E = Mode.normal, Mode.degradation, Mode.emergency_stop
 SENSOR_LATENCY = {"gnss": 0.06, "gnss_heading": 0.06, "lidar_pose": 0.1}  # [s] sim settings
@@ -328,24 +329,36 @@ def run_clean(
     return {"clean_runs": n, "false_alarms": false_alarms, "details": details}
 
 
+@dataclass(frozen=True)
+class FaultsBenchSettings(ReportSettings):
+    only: str | None = None  # comma-separated fault names (default: all)
+    clean: int = 10  # fault-free runs for false alarms
+    clean_s: float = 20.0  # [s] length of each clean run
+    settle_s: float = 2.0  # [s] at speed before the fault
+    observe_s: float = 15.0  # [s] wall time after the fault
+    v_min: float = 25.0  # [m/s] speed before the fault
+    port: int = 7467  # router port of the bench
+    logs: str = "/tmp/limitrace-bench-faults"  # service logs here
+
+    def __post_init__(self) -> None:
+        if self.clean < 0:
+            raise ValueError(f"--clean must be >= 0, not {self.clean}")
+        if not (self.clean_s > 0 and self.observe_s > 0) or self.settle_s < 0 or self.v_min < 0:
+            raise ValueError("--clean-s and --observe-s must be > 0, --settle-s and --v-min >= 0")
+        if not 0 < self.port < 65536:
+            raise ValueError(f"--port must be in 1..65535, not {self.port}")
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--only", default=None, help="comma-separated fault names (default: all)")
-    p.add_argument("--clean", type=int, default=10, help="fault-free runs for false alarms")
-    p.add_argument("--clean-s", type=float, default=20.0, help="[s] length of each clean run")
-    p.add_argument("--settle-s", type=float, default=2.0, help="[s] at speed before the fault")
-    p.add_argument("--observe-s", type=float, default=15.0, help="[s] wall time after the fault")
-    p.add_argument("--v-min", type=float, default=25.0, help="[m/s] speed before the fault")
-    p.add_argument("--port", type=int, default=7467, help="router port of the bench")
-    p.add_argument("--logs", default="/tmp/limitrace-bench-faults", help="service logs here")
-    p.add_argument("--json", default=None, help="write the summary here (flat JSON)")
-    p.add_argument("--doc", default=None, help="update this Markdown file's faults section")
+    add_settings_args(p, FaultsBenchSettings)
 
 
 def main(args: argparse.Namespace) -> int:
+    st = settings_from_args(FaultsBenchSettings, args)
     wall0 = time.perf_counter()
     cases = FAULTS
-    if args.only:
-        names = set(args.only.split(","))
+    if st.only:
+        names = set(st.only.split(","))
         unknown = names - {c.name for c in FAULTS}
         if unknown:
             print(
@@ -354,17 +367,17 @@ def main(args: argparse.Namespace) -> int:
             )
             return 2
         cases = tuple(c for c in cases if c.name in names)
-    log_dir = Path(args.logs)
+    log_dir = Path(st.logs)
     rows = []
     for i, case in enumerate(cases, start=1):
         print(f"[{i}/{len(cases)}] {case.name} ...", flush=True)
         rows.append(
             run_case(
                 case,
-                port=args.port,
-                settle_s=args.settle_s,
-                observe_s=args.observe_s,
-                v_min=args.v_min,
+                port=st.port,
+                settle_s=st.settle_s,
+                observe_s=st.observe_s,
+                v_min=st.v_min,
                 log_dir=log_dir,
             )
         )
@@ -374,10 +387,10 @@ def main(args: argparse.Namespace) -> int:
             flush=True,
         )
     clean = {"clean_runs": 0, "false_alarms": 0, "details": []}
-    if args.clean:
-        print(f"{args.clean} clean runs of {args.clean_s:.0f} s ...", flush=True)
+    if st.clean:
+        print(f"{st.clean} clean runs of {st.clean_s:.0f} s ...", flush=True)
         clean = run_clean(
-            args.clean, port=args.port, duration_s=args.clean_s, log_dir=log_dir, v_min=args.v_min
+            st.clean, port=st.port, duration_s=st.clean_s, log_dir=log_dir, v_min=st.v_min
         )
     head = [
         "fault",
@@ -421,14 +434,14 @@ def main(args: argparse.Namespace) -> int:
         "clean_runs": float(clean["clean_runs"]),
         "wall_s": time.perf_counter() - wall0,
     }
-    if args.json:
-        write_json(args.json, summary)
-    if args.doc:
+    if st.json:
+        write_json(st.json, summary)
+    if st.doc:
         update_doc_section(
-            args.doc,
+            st.doc,
             "faults",
             f"{table}\n\nFalse alarms: {clean['false_alarms']} in {clean['clean_runs']} clean runs "
-            f"of {args.clean_s:.0f} s.\n\nCommand: `limitrace bench faults --clean {args.clean}`",
+            f"of {st.clean_s:.0f} s.\n\nCommand: `limitrace bench faults --clean {st.clean}`",
         )
     return 0 if summary["faults_passed"] == summary["faults_total"] else 1
 

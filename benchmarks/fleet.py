@@ -45,7 +45,13 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.report import format_table, progress_bar, update_doc_section, write_json
+from benchmarks.report import (
+    PlotReportSettings,
+    format_table,
+    progress_bar,
+    update_doc_section,
+    write_json,
+)
 from schemas import (
     Clock,
     ControlCommand,
@@ -62,8 +68,10 @@ from schemas import (
 )
 from services.fleet.observe import free_port, stop_process, wait_listening
 from services.runtime import RateGovernorSettings, ZenohSettings, zenoh_config
+from services.runtime.settings import add_settings_args, settings_from_args
 
 __all__ = [
+    "FleetBenchSettings",
     "FleetRecord",
     "FleetRun",
     "ProcessCpu",
@@ -97,15 +105,23 @@ ENDED = {
 }
 
 
+@dataclass(frozen=True)
+class FleetBenchSettings(PlotReportSettings):
+    seconds: float = 120.0  # [s] measured, after warm-up
+    warmup_s: float = 30.0  # [s] racing before measuring
+    browser: bool = False  # a headless chromium on the page
+    only: str = ""  # services of the fleet to run (default: all)
+    log: str | None = None  # write the fleet's output here
+
+    def __post_init__(self) -> None:
+        if not self.seconds > 0 or self.warmup_s < 0:
+            raise ValueError(
+                f"--seconds must be > 0 and --warmup-s >= 0, not {self.seconds}, {self.warmup_s}"
+            )
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seconds", type=float, default=120.0, help="[s] measured, after warm-up")
-    p.add_argument("--warmup-s", type=float, default=30.0, help="[s] racing before measuring")
-    p.add_argument("--browser", action="store_true", help="a headless chromium on the page")
-    p.add_argument("--only", default="", help="services of the fleet to run (default: all)")
-    p.add_argument("--log", default=None, help="write the fleet's output here")
-    p.add_argument("--json", default=None, help="write the summary here (flat JSON)")
-    p.add_argument("--doc", default=None, help="update this Markdown file's fleet section")
-    p.add_argument("--plots", default=None, help="write fleet_cpu[_browser].png here")
+    add_settings_args(p, FleetBenchSettings)
 
 
 # ---- what the observer records -------------------------------------------------------------
@@ -474,18 +490,16 @@ def measure_fleet(
 
 
 def main(args: argparse.Namespace) -> int:
-    if not args.seconds > 0 or args.warmup_s < 0:
-        print("limitrace bench fleet: --seconds must be > 0, --warmup-s ≥ 0", file=sys.stderr)
-        return 2
-    what = "with a headless chromium on the page" if args.browser else "no browser"
-    log_path = Path(args.log) if args.log else Path(tempfile.mkdtemp()) / "fleet.log"
+    st = settings_from_args(FleetBenchSettings, args)
+    what = "with a headless chromium on the page" if st.browser else "no browser"
+    log_path = Path(st.log) if st.log else Path(tempfile.mkdtemp()) / "fleet.log"
     print(f"fleet through limitrace up, {what} (log {log_path})")
     try:
         run = measure_fleet(
-            seconds=args.seconds,
-            warmup_s=args.warmup_s,
-            browser=args.browser,
-            only=args.only,
+            seconds=st.seconds,
+            warmup_s=st.warmup_s,
+            browser=st.browser,
+            only=st.only,
             log_path=log_path,
         )
     except RuntimeError as exc:
@@ -493,7 +507,7 @@ def main(args: argparse.Namespace) -> int:
         return 1
     res = dict(run.result)
     res["cpu"] = run.cpu
-    return _report(args, res)
+    return _report(st, res)
 
 
 def _wait_http(port: int, timeout_s: float) -> None:
@@ -526,7 +540,7 @@ def _wait(seconds: float, label: str, proc: Any, cpu: ProcessCpu | None, progres
         print()
 
 
-def _report(args: argparse.Namespace, res: dict[str, Any]) -> int:
+def _report(st: FleetBenchSettings, res: dict[str, Any]) -> int:
     cpu: dict[str, float] = res["cpu"]
     fleet_cpu = {k: v for k, v in cpu.items() if k != "browser"}
     metrics: dict[str, float] = {
@@ -573,23 +587,23 @@ def _report(args: argparse.Namespace, res: dict[str, Any]) -> int:
     )
     text = "\n\n".join([summary, cpu_table, loops, reasons])
     print(text)
-    suffix = "_browser" if args.browser else ""
-    if args.plots:
-        _plot(Path(args.plots) / f"fleet_cpu{suffix}.png", cpu, args.browser)
-    if args.json:
-        write_json(args.json, metrics)
-    if args.doc:
-        what = "with a headless chromium on the dashboard" if args.browser else "no browser"
-        img = f"\n\n![CPU per service](img/fleet_cpu{suffix}.png)" if args.plots else ""
+    suffix = "_browser" if st.browser else ""
+    if st.plots:
+        _plot(st.plots / f"fleet_cpu{suffix}.png", cpu, st.browser)
+    if st.json:
+        write_json(st.json, metrics)
+    if st.doc:
+        what = "with a headless chromium on the dashboard" if st.browser else "no browser"
+        img = f"\n\n![CPU per service](img/fleet_cpu{suffix}.png)" if st.plots else ""
         update_doc_section(
-            args.doc,
+            st.doc,
             f"fleet{suffix}",
             f"## The whole fleet on this machine ({what})\n\n"
-            f"`limitrace bench fleet --seconds {args.seconds:g}"
-            f"{' --browser' if args.browser else ''}` (also `python -m benchmarks.fleet`): "
+            f"`limitrace bench fleet --seconds {st.seconds:g}"
+            f"{' --browser' if st.browser else ''}` (also `python -m benchmarks.fleet`): "
             "the compose "
             f"fleet through `limitrace up` at the rate compose sets, measured for "
-            f"{args.seconds:g} s after {args.warmup_s:g} s of racing. Mode shares are of wall "
+            f"{st.seconds:g} s after {st.warmup_s:g} s of racing. Mode shares are of wall "
             "time; loop timings are every duration the nodes reported in their health; CPU "
             f"is from /proc, 100 % = one core.\n\n{text}{img}\n",
         )

@@ -40,14 +40,21 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.report import format_table, progress_bar, update_doc_section, write_json
+from benchmarks.report import (
+    ReportSettings,
+    format_table,
+    progress_bar,
+    update_doc_section,
+    write_json,
+)
 from schemas import ActiveInstance, ControlCommand, DecodeError, Trajectory, decode, key
 from services.fleet.observe import free_port, stop_process, wait_listening
 from services.fleet.swap import ask_launcher, signed_request, variant_of
 from services.runtime import ZenohSettings, zenoh_config
 from services.runtime.node import NOMINATION_SOURCE
+from services.runtime.settings import add_settings_args, settings_from_args
 
-__all__ = ["Observer", "StreamStats", "add_arguments", "analyse", "main"]
+__all__ = ["HotSwapBenchSettings", "Observer", "StreamStats", "add_arguments", "analyse", "main"]
 
 TOPICS = {"control/command": ("controller", 0.02), "plan/trajectory": ("planner", 0.1)}
 VARIANTS = {"controller": ("osqp_mpc", "cilqr"), "planner": ("no_world_model", "world_model")}
@@ -56,26 +63,30 @@ AFTER_SWITCH_S = 3.0  # [s] wall time after a switch that counts as "during the 
 RESET_S = 5.0  # [s] simulated: a stamp this much older than the last is a clock reset
 
 
+@dataclass(frozen=True)
+class HotSwapBenchSettings(ReportSettings):
+    swaps: int = 10  # swaps per service
+    settle_s: float = 4.0  # [s] between swaps
+    warmup_s: float = 30.0  # [s] racing before the first
+    baseline_s: float = 15.0  # [s] before the first swap: the baseline
+    only: str = FLEET  # services of the fleet to run
+    timeout: float = 40.0  # [s] per swap to be healthy
+    # below 1 the loaded machine has time to spare, so what the swap itself costs shows
+    sim_rate: float = 1.0  # simulated time per wall second (LIMITRACE_SIM_RATE)
+    log: str | None = None  # write the fleet's output here
+    misses: Path | None = None  # write every missed cycle here (CSV, UTC times)
+
+    def __post_init__(self) -> None:
+        if self.swaps < 1:
+            raise ValueError(f"--swaps must be >= 1, not {self.swaps}")
+        if not (self.timeout > 0 and self.sim_rate > 0):
+            raise ValueError("--timeout and --sim-rate must be > 0")
+        if min(self.settle_s, self.warmup_s, self.baseline_s) < 0:
+            raise ValueError("--settle-s, --warmup-s and --baseline-s must be >= 0")
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--swaps", type=int, default=10, help="swaps per service")
-    p.add_argument("--settle-s", type=float, default=4.0, help="[s] between swaps")
-    p.add_argument("--warmup-s", type=float, default=30.0, help="[s] racing before the first")
-    p.add_argument(
-        "--baseline-s", type=float, default=15.0, help="[s] before the first swap: the baseline"
-    )
-    p.add_argument("--only", default=FLEET, help="services of the fleet to run")
-    p.add_argument("--timeout", type=float, default=40.0, help="[s] per swap to be healthy")
-    p.add_argument(
-        "--sim-rate",
-        type=float,
-        default=1.0,
-        help="simulated time per wall second (LIMITRACE_SIM_RATE): below 1 the loaded machine "
-        "has time to spare, so what the swap itself costs shows",
-    )
-    p.add_argument("--log", default=None, help="write the fleet's output here")
-    p.add_argument("--json", default=None, help="write the summary here (flat JSON)")
-    p.add_argument("--misses", default=None, help="write every missed cycle here (CSV, UTC times)")
-    p.add_argument("--doc", default=None, help="update this Markdown file's hot-swap section")
+    add_settings_args(p, HotSwapBenchSettings)
 
 
 @dataclass(frozen=True)
@@ -227,47 +238,45 @@ class Observer:
         self.session.close()
 
 
-def _fleet(args: argparse.Namespace, port: int, token: str, log: Any) -> subprocess.Popen[bytes]:
-    env = {**os.environ, "LIMITRACE_TOKEN": token, "LIMITRACE_SIM_RATE": f"{args.sim_rate:g}"}
-    cmd = [sys.executable, "-m", "services", "up", "--only", args.only, "--router-port", str(port)]
+def _fleet(st: HotSwapBenchSettings, port: int, token: str, log: Any) -> subprocess.Popen[bytes]:
+    env = {**os.environ, "LIMITRACE_TOKEN": token, "LIMITRACE_SIM_RATE": f"{st.sim_rate:g}"}
+    cmd = [sys.executable, "-m", "services", "up", "--only", st.only, "--router-port", str(port)]
     return subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT, env=env)
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.swaps < 1:
-        print("limitrace bench hot-swap: --swaps must be ≥ 1", file=sys.stderr)
-        return 2
+    st = settings_from_args(HotSwapBenchSettings, args)
     port, token = free_port(), secrets.token_urlsafe(12)
     endpoint = f"tcp/127.0.0.1:{port}"
-    log_path = Path(args.log) if args.log else Path(tempfile.mkdtemp()) / "fleet.log"
+    log_path = Path(st.log) if st.log else Path(tempfile.mkdtemp()) / "fleet.log"
     log = open(log_path, "wb")  # noqa: SIM115 - closed below
-    proc = _fleet(args, port, token, log)
-    print(f"fleet: {args.only} (log {log_path}); warming up {args.warmup_s:.0f} s")
+    proc = _fleet(st, port, token, log)
+    print(f"fleet: {st.only} (log {log_path}); warming up {st.warmup_s:.0f} s")
     obs: Observer | None = None
     t_measure = math.inf
     replies: list[Any] = []
     try:
         wait_listening(port, proc)  # the router
         obs = Observer(endpoint)
-        time.sleep(max(args.warmup_s - args.baseline_s, 0.0))
+        time.sleep(max(st.warmup_s - st.baseline_s, 0.0))
         t_measure = time.monotonic()
-        time.sleep(min(args.baseline_s, args.warmup_s))
+        time.sleep(min(st.baseline_s, st.warmup_s))
         plan = list(
             itertools.islice(
                 itertools.chain.from_iterable(
                     ((svc, VARIANTS[svc][k % 2]) for svc in ("controller", "planner"))
                     for k in itertools.count()
                 ),
-                2 * args.swaps,
+                2 * st.swaps,
             )
         )
         for i, (service, to) in enumerate(plan):
-            req = signed_request(service, to, token, operator="bench", timeout_s=args.timeout)
+            req = signed_request(service, to, token, operator="bench", timeout_s=st.timeout)
             r = ask_launcher(obs.session, req, "ego")
             replies.append(r)
             verdict = "ok" if r.ok else f"FAILED: {r.reason}"
             progress_bar(i + 1, len(plan), f"{service} → {to}: {verdict}".ljust(60))
-            time.sleep(args.settle_s)
+            time.sleep(st.settle_s)
         print()
     finally:
         if obs is not None:
@@ -275,10 +284,10 @@ def main(args: argparse.Namespace) -> int:
         stop_process(proc)
         log.close()
     stats = analyse(obs.record.events if obs is not None else [], t_measure)
-    return _report(args, stats, replies)
+    return _report(st, stats, replies)
 
 
-def _report(args: argparse.Namespace, stats: dict[str, StreamStats], replies: list[Any]) -> int:
+def _report(st: HotSwapBenchSettings, stats: dict[str, StreamStats], replies: list[Any]) -> int:
     ok = [r for r in replies if r.ok]
     per = {s: [r for r in ok if r.service == s] for s in VARIANTS}
     rows = []
@@ -290,7 +299,7 @@ def _report(args: argparse.Namespace, stats: dict[str, StreamStats], replies: li
         rows.append(
             [
                 f"`{name}`",
-                f"{len(per[service])}/{args.swaps}",
+                f"{len(per[service])}/{st.swaps}",
                 st.accepted,
                 st.baseline_missed,
                 1e3 * st.baseline_max_gap_s,
@@ -343,20 +352,20 @@ def _report(args: argparse.Namespace, stats: dict[str, StreamStats], replies: li
     failed = [r for r in replies if not r.ok]
     for r in failed:
         print(f"failed swap of {r.service}: {r.reason}")
-    if args.json:
-        write_json(args.json, metrics)
-    if args.misses:
-        _write_misses(Path(args.misses), stats)
-    if args.doc:
+    if st.json:
+        write_json(st.json, metrics)
+    if st.misses:
+        _write_misses(st.misses, stats)
+    if st.doc:
         update_doc_section(
-            args.doc,
+            st.doc,
             "hot-swap",
             "## Hot swap\n\n`limitrace bench hot-swap` (also `python -m benchmarks.hot_swap`): the "
-            f"fleet `{args.only}` through `limitrace up`, racing the scenario loop; "
-            f"{args.swaps} swaps of the controller (cilqr ↔ osqp_mpc) and of the planner "
-            f"(world_model ↔ no_world_model), alternately, {args.settle_s:g} s apart, after "
-            f"{args.warmup_s:g} s of racing, the last {args.baseline_s:g} s of which are the "
-            f"baseline; simulated time runs at {args.sim_rate:g}× wall time. A cycle is "
+            f"fleet `{st.only}` through `limitrace up`, racing the scenario loop; "
+            f"{st.swaps} swaps of the controller (cilqr ↔ osqp_mpc) and of the planner "
+            f"(world_model ↔ no_world_model), alternately, {st.settle_s:g} s apart, after "
+            f"{st.warmup_s:g} s of racing, the last {st.baseline_s:g} s of which are the "
+            f"baseline; simulated time runs at {st.sim_rate:g}× wall time. A cycle is "
             "missed when two messages the consumer takes are more than 1.5 periods apart "
             "in simulated time (control 20 ms, plan "
             "100 ms); interleaved counts messages taken from a replaced instance after the "

@@ -17,15 +17,18 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from benchmarks.report import format_table, update_doc_section, write_json
+from benchmarks.report import PlotReportSettings, format_table, update_doc_section, write_json
+from racing.control.registry import CONTROLLER_NAMES, check_controller
+from racing.track import DEFAULT_TRACK
 from schemas import ControlDiagnostics, Episode, SimCommand
+from services.runtime.settings import add_settings_args, settings_from_args
 
 if TYPE_CHECKING:  # the stack is imported when a benchmark runs, not to build the CLI
     from services.harness.stack import Tape
     from services.nodes.controller import ControllerNode
     from services.nodes.sim_bridge import SimBridge
 
-__all__ = ["LapRecord", "add_arguments", "main", "run_laps"]
+__all__ = ["LapBenchSettings", "LapRecord", "add_arguments", "main", "run_laps"]
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -77,7 +80,7 @@ def run_laps(
     controller: str,
     laps: int,
     *,
-    track: str = "yas_north",
+    track: str = DEFAULT_TRACK,
     rate_hz: float = 50.0,
     max_s: float = 600.0,
     **overrides: Any,
@@ -196,40 +199,50 @@ def plot(
     return [p1, p2]
 
 
+@dataclass(frozen=True)
+class LapBenchSettings(PlotReportSettings):
+    controller: str = field(
+        default="cilqr", metadata={"choices": CONTROLLER_NAMES}
+    )  # tracking controller by name
+    laps: int = 3  # measured flying laps (after an out-lap)
+    track: str = DEFAULT_TRACK  # circuit name or track file
+    rate_hz: float = 50.0  # [Hz] control rate
+
+    def __post_init__(self) -> None:
+        check_controller(self.controller)
+        if self.laps < 1 or not self.rate_hz > 0:
+            raise ValueError(
+                f"--laps must be >= 1 and --rate-hz > 0, not {self.laps}, {self.rate_hz}"
+            )
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--controller", choices=["cilqr", "osqp_mpc"], default="cilqr")
-    p.add_argument("--laps", type=int, default=3, help="measured flying laps (after an out-lap)")
-    p.add_argument("--track", default="yas_north")
-    p.add_argument("--rate-hz", type=float, default=50.0, help="[Hz] control rate")
-    p.add_argument("--json", default=None, help="write the summary here (flat JSON)")
-    p.add_argument("--plots", default=None, help="folder for the plots (e.g. docs/img)")
-    p.add_argument("--doc", default=None, help="update this Markdown file's lap section")
+    add_settings_args(p, LapBenchSettings)
 
 
 def main(args: argparse.Namespace) -> int:
+    st = settings_from_args(LapBenchSettings, args)
     wall0 = time.perf_counter()
-    rec, lap_times, sim, ctrl = run_laps(
-        args.controller, args.laps, track=args.track, rate_hz=args.rate_hz
-    )
+    rec, lap_times, sim, ctrl = run_laps(st.controller, st.laps, track=st.track, rate_hz=st.rate_hz)
     m = summarize(rec, lap_times, sim)
     m["wall_s"] = time.perf_counter() - wall0
     rows = [[k, v] for k, v in m.items()]
-    table = format_table(["metric", args.controller], rows)
+    table = format_table(["metric", st.controller], rows)
     print(table)
     if sim.sim.done:
         print(f"episode ended early: {sim.sim.status.value} ({sim.sim.reason})")
-    if args.json:
-        write_json(args.json, m)
-    if args.plots:
-        for p in plot(rec, sim, ctrl, args.controller, Path(args.plots)):
+    if st.json:
+        write_json(st.json, m)
+    if st.plots:
+        for p in plot(rec, sim, ctrl, st.controller, st.plots):
             print(f"wrote {p}")
-    if args.doc:
+    if st.doc:
         update_doc_section(
-            args.doc,
-            f"lap_{args.controller}",
-            f"### {args.controller} on "
-            f"{args.track}\n\n{table}\n\nCommand: `limitrace bench lap "
-            f"--controller {args.controller} --laps {args.laps}`",
+            st.doc,
+            f"lap_{st.controller}",
+            f"### {st.controller} on "
+            f"{st.track}\n\n{table}\n\nCommand: `limitrace bench lap "
+            f"--controller {st.controller} --laps {st.laps}`",
         )
     return 0
 

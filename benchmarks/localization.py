@@ -21,11 +21,19 @@ from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from benchmarks.report import format_table, progress_bar, update_doc_section, write_json
+from benchmarks.report import (
+    PlotReportSettings,
+    format_table,
+    progress_bar,
+    update_doc_section,
+    write_json,
+)
+from racing.control.registry import CONTROLLER_NAMES, check_controller
+from racing.track import DEFAULT_TRACK
 from schemas import (
     EgoState,
     GroundTruth,
@@ -33,12 +41,21 @@ from schemas import (
     SensorFault,
     SimCommand,
 )
+from services.runtime.settings import add_settings_args, settings_from_args
 
 if TYPE_CHECKING:
     from racing.estimation import LocalizerSettings
     from services.harness.stack import Tape
 
-__all__ = ["Run", "add_arguments", "errors", "main", "run", "summarize"]
+__all__ = [
+    "LocalizationBenchSettings",
+    "Run",
+    "add_arguments",
+    "errors",
+    "main",
+    "run",
+    "summarize",
+]
 
 DELAYS_MS = (0, 50, 100, 150, 200)
 DELAYED = ("gnss", "gnss_heading", "lidar_pose")
@@ -102,7 +119,7 @@ def _probe(out: Run, *, record: bool) -> Tape:
 def run(
     name: str,
     *,
-    track: str = "yas_north",
+    track: str = DEFAULT_TRACK,
     duration_s: float | None = None,
     laps: int = 1,
     faults: tuple[SensorFault, ...] = (),
@@ -334,22 +351,32 @@ def plot(nominal: Run, delays: dict[int, Run], robust: dict[str, Run], out_dir: 
     return [p1, p2, p3]
 
 
+#: what the controller drives on; with ``estimate`` the localizer closes the loop
+StateSource = Literal["estimate", "ground_truth"]
+
+
+@dataclass(frozen=True)
+class LocalizationBenchSettings(PlotReportSettings):
+    track: str = DEFAULT_TRACK  # circuit name or track file
+    laps: int = 1  # measured flying laps (after an out-lap)
+    state_source: StateSource = "estimate"  # what the controller drives on (estimate: localizer)
+    controller: str = field(
+        default="cilqr", metadata={"choices": CONTROLLER_NAMES}
+    )  # tracking controller by name
+    duration_s: float = 40.0  # [s] each delay/fault run
+    quick: bool = False  # the nominal laps only
+    workers: int = 2  # processes for the delay/fault runs
+
+    def __post_init__(self) -> None:
+        check_controller(self.controller)
+        if self.laps < 1 or not self.duration_s > 0:
+            raise ValueError(
+                f"--laps must be >= 1 and --duration-s > 0, not {self.laps}, {self.duration_s}"
+            )
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--track", default="yas_north")
-    p.add_argument("--laps", type=int, default=1, help="measured flying laps (after an out-lap)")
-    p.add_argument(
-        "--state-source",
-        choices=["estimate", "ground_truth"],
-        default="estimate",
-        help="what the controller drives on (estimate: the localizer closes the loop)",
-    )
-    p.add_argument("--controller", choices=["cilqr", "osqp_mpc"], default="cilqr")
-    p.add_argument("--duration-s", type=float, default=40.0, help="[s] each delay/fault run")
-    p.add_argument("--quick", action="store_true", help="the nominal laps only")
-    p.add_argument("--workers", type=int, default=2, help="processes for the delay/fault runs")
-    p.add_argument("--json", default=None, help="write the summary here (flat JSON)")
-    p.add_argument("--plots", default=None, help="folder for the plots (e.g. docs/img)")
-    p.add_argument("--doc", default=None, help="update this Markdown file's results section")
+    add_settings_args(p, LocalizationBenchSettings)
 
 
 def _progress(done: int, total: int, name: str) -> None:
@@ -359,10 +386,11 @@ def _progress(done: int, total: int, name: str) -> None:
 
 
 def main(args: argparse.Namespace, progress: Callable[[int, int, str], None] = _progress) -> int:
+    st = settings_from_args(LocalizationBenchSettings, args)
     wall0 = time.perf_counter()
-    common = {"track": args.track, "state_source": args.state_source, "controller": args.controller}
+    common = {"track": st.track, "state_source": st.state_source, "controller": st.controller}
     jobs: dict[str, dict[str, Any]] = {}
-    if not args.quick:
+    if not st.quick:
         for ms in DELAYS_MS:
             jobs[f"delay_{ms}ms"] = {"faults": _delay(ms)}
         for name, faults in _robustness().items():
@@ -370,15 +398,13 @@ def main(args: argparse.Namespace, progress: Callable[[int, int, str], None] = _
     total = len(jobs) + 1
     progress(0, total, "nominal laps")
     # the nominal run alone, so that its update times are not shared with another run
-    nominal = run("nominal", laps=args.laps, record=True, **common)
+    nominal = run("nominal", laps=st.laps, record=True, **common)
     progress(1, total, "nominal laps")
     runs: dict[str, Run] = {}
     if jobs:
-        with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
+        with ProcessPoolExecutor(max_workers=max(1, st.workers)) as pool:
             futs = {
-                name: pool.submit(
-                    _job, {"name": name, "duration_s": args.duration_s, **common, **kw}
-                )
+                name: pool.submit(_job, {"name": name, "duration_s": st.duration_s, **common, **kw})
                 for name, kw in jobs.items()
             }
             for i, (name, fut) in enumerate(futs.items(), start=2):
@@ -417,19 +443,19 @@ def main(args: argparse.Namespace, progress: Callable[[int, int, str], None] = _
     if extra:
         print(extra)
     m["wall_s"] = time.perf_counter() - wall0
-    if args.json:
-        write_json(args.json, m)
-    if args.plots and runs:
+    if st.json:
+        write_json(st.json, m)
+    if st.plots and runs:
         delays = {ms: runs[f"delay_{ms}ms"] for ms in DELAYS_MS}
         robust = {n: runs[n] for n in _robustness()}
-        for p in plot(nominal, delays, robust, Path(args.plots)):
+        for p in plot(nominal, delays, robust, st.plots):
             print(f"wrote {p}")
-    if args.doc:
+    if st.doc:
         update_doc_section(
-            args.doc,
+            st.doc,
             "localization",
             f"{nominal_table}\n\n{extra}\n\nCommand: `limitrace bench localization --laps "
-            f"{args.laps} --state-source {args.state_source}`",
+            f"{st.laps} --state-source {st.state_source}`",
         )
     return 0
 

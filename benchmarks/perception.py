@@ -54,19 +54,27 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
-from benchmarks.report import format_table, progress_bar, update_doc_section, write_json
+from benchmarks.report import (
+    PlotReportSettings,
+    format_table,
+    progress_bar,
+    update_doc_section,
+    write_json,
+)
 from racing.geometry import wrap_angle
 from racing.perception import EgoPose, LidarFrame, Perception, PerceptionSettings
 from racing.sim import SimSettings, Simulator, VehicleStepResult, generate_scenario
 from racing.sim.sensors import BoxTruth, LidarSettings, SensorSettings, lidar_rays, raycast_scene
 from racing.sim.simulator import Box, boxes_overlap
-from racing.track import Track, load_track
+from racing.track import DEFAULT_TRACK, Track, load_track
 from schemas import GroundTruth, LidarScan, RadarScan, TrackedObject, VehicleTruth
+from services.runtime.settings import add_settings_args, settings_from_args
 
 __all__ = [
     "EvaluationResult",
     "EvaluationSettings",
     "FrameSnapshot",
+    "PerceptionBenchSettings",
     "add_arguments",
     "evaluate",
     "main",
@@ -84,7 +92,7 @@ class EvaluationSettings:
 
     seeds: tuple[int, ...] = (0, 1, 2, 3, 4)  # [-] scenario seeds
     duration_s: float = 20.0  # [s] per scenario
-    track: str = "yas_north"  # circuit
+    track: str = DEFAULT_TRACK  # circuit
     line_rho: float = 0.8  # [-] scale of E0 the ego's racing line is planned under
     control_hz: float = 50.0  # [Hz] the ego's control rate
     match_m: float = 2.0  # [m] farthest track-to-opponent match
@@ -608,16 +616,23 @@ def plot(result: EvaluationResult, out_dir: Path) -> list[Path]:
     return paths
 
 
+@dataclass(frozen=True)
+class PerceptionBenchSettings(PlotReportSettings):
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4)  # scenarios
+    duration: float = 20.0  # [s] per scenario
+    track: str = DEFAULT_TRACK  # circuit name or track file
+    lidar_columns: int = 1024  # LiDAR azimuth steps (1280: ~30k points)
+
+    def __post_init__(self) -> None:
+        if not self.duration > 0 or self.lidar_columns < 1:
+            raise ValueError(
+                f"--duration must be > 0 and --lidar-columns >= 1, "
+                f"not {self.duration}, {self.lidar_columns}"
+            )
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], help="scenarios")
-    p.add_argument("--duration", type=float, default=20.0, help="[s] per scenario")
-    p.add_argument("--track", default="yas_north")
-    p.add_argument(
-        "--lidar-columns", type=int, default=1024, help="LiDAR azimuth steps (1280: ~30k points)"
-    )
-    p.add_argument("--json", default=None, help="write the summary here (flat JSON)")
-    p.add_argument("--plots", default=None, help="folder for perception_*.png (e.g. docs/img)")
-    p.add_argument("--doc", default=None, help="update this Markdown file's results section")
+    add_settings_args(p, PerceptionBenchSettings)
 
 
 def _bar(done: float, total: float) -> None:
@@ -625,31 +640,29 @@ def _bar(done: float, total: float) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
+    st = settings_from_args(PerceptionBenchSettings, args)
     wall0 = time.perf_counter()
-    st = EvaluationSettings(
-        seeds=tuple(args.seeds),
-        duration_s=args.duration,
-        track=args.track,
-        lidar_columns=args.lidar_columns,
+    evaluation = EvaluationSettings(
+        seeds=st.seeds, duration_s=st.duration, track=st.track, lidar_columns=st.lidar_columns
     )
-    res = evaluate(st, progress=_bar)
+    res = evaluate(evaluation, progress=_bar)
     print()
     flat = res.to_flat()
     flat["wall_s"] = time.perf_counter() - wall0
     table = format_table(["metric", "value"], [[k, v] for k, v in flat.items()])
     print(table)
-    if args.json:
-        write_json(args.json, flat)
-    if args.plots:
-        for path in plot(res, Path(args.plots)):
+    if st.json:
+        write_json(st.json, flat)
+    if st.plots:
+        for path in plot(res, st.plots):
             print(f"wrote {path}")
-    if args.doc:
-        seeds = " ".join(str(s) for s in args.seeds)
+    if st.doc:
+        seeds = " ".join(str(s) for s in st.seeds)
         update_doc_section(
-            args.doc,
-            f"perception_{args.lidar_columns}",
+            st.doc,
+            f"perception_{st.lidar_columns}",
             f"{table}\n\nCommand: `limitrace bench perception --seeds {seeds} "
-            f"--duration {args.duration:g} --lidar-columns {args.lidar_columns}`",
+            f"--duration {st.duration:g} --lidar-columns {st.lidar_columns}`",
         )
     return 0
 

@@ -22,15 +22,25 @@ import math
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
-from benchmarks.report import format_table, progress_bar, update_doc_section, write_json
+from benchmarks.report import (
+    PlotReportSettings,
+    format_table,
+    progress_bar,
+    update_doc_section,
+    write_json,
+)
+from racing.planning import PLANNERS
+from racing.track import DEFAULT_TRACK
 from services.harness.trial import FIELDS, TrialSettings, run_trial
+from services.runtime.settings import add_settings_args, settings_from_args
 
-__all__ = ["add_arguments", "main", "summarize", "wilson"]
+__all__ = ["ScenariosBenchSettings", "add_arguments", "main", "summarize", "wilson"]
 
 OUTCOMES = ("success", "collision", "boundary", "instability")
 
@@ -114,45 +124,42 @@ def _plot(path: Path, summaries: dict[str, dict[str, float]]) -> None:
     plt.close(fig)
 
 
+@dataclass(frozen=True)
+class ScenariosBenchSettings(PlotReportSettings):
+    planner: tuple[str, ...] = field(
+        default=("world_model",), metadata={"choices": tuple(PLANNERS)}
+    )  # planner variant(s)
+    trials: int = 20  # seeded scenarios per planner
+    seed: int = 0  # first scenario seed
+    track: str = DEFAULT_TRACK  # circuit name or track file
+    perception: Literal["ground_truth", "stack"] = "ground_truth"  # opponents: truth or stack
+    models: str = ""  # world-model bundle (default: the shipped one)
+    workers: int = 2  # trials run in parallel
+    out: str = "runs/scenarios"  # folder of the per-trial CSVs
+
+    def __post_init__(self) -> None:
+        unknown = [n for n in self.planner if n not in PLANNERS]
+        if unknown:
+            raise ValueError(f"unknown planner {unknown}; known: {', '.join(PLANNERS)}")
+        if self.trials < 1:
+            raise ValueError(f"--trials must be >= 1, not {self.trials}")
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--planner",
-        nargs="+",
-        default=["world_model"],
-        help="planner variant(s): world_model, no_world_model, rule",
-    )
-    p.add_argument("--trials", type=int, default=20, help="seeded scenarios per planner")
-    p.add_argument("--seed", type=int, default=0, help="first scenario seed")
-    p.add_argument("--track", default="yas_north")
-    p.add_argument("--perception", choices=("ground_truth", "stack"), default="ground_truth")
-    p.add_argument("--models", default="", help="world-model bundle (default: the shipped one)")
-    p.add_argument("--workers", type=int, default=2, help="trials run in parallel")
-    p.add_argument("--out", default="runs/scenarios", help="folder of the per-trial CSVs")
-    p.add_argument("--json", help="write the metrics as flat JSON")
-    p.add_argument("--doc", help="update this Markdown file's scenarios section")
-    p.add_argument("--plots", help="write the summary figure into this folder")
+    add_settings_args(p, ScenariosBenchSettings)
 
 
 def main(args: argparse.Namespace) -> int:
-    from racing.planning import PLANNERS
-
-    bad = [n for n in args.planner if n not in PLANNERS]
-    if bad or args.trials < 1:
-        print(
-            f"limitrace bench scenarios: unknown planner {bad} (known: {', '.join(PLANNERS)})"
-            if bad
-            else "limitrace bench scenarios: --trials must be ≥ 1"
-        )
-        return 2
-    out = Path(args.out)
+    st = settings_from_args(ScenariosBenchSettings, args)
+    out = Path(st.out)
     out.mkdir(parents=True, exist_ok=True)
-    seeds = list(range(args.seed, args.seed + args.trials))
+    seeds = list(range(st.seed, st.seed + st.trials))
     summaries: dict[str, dict[str, float]] = {}
-    for name in args.planner:
-        st = TrialSettings(
-            planner=name, track=args.track, perception=args.perception, models=args.models
+    for name in st.planner:
+        trial = TrialSettings(
+            planner=name, track=st.track, perception=st.perception, models=st.models
         )
-        path = out / f"{name}_{args.track}_{args.perception}.csv"
+        path = out / f"{name}_{st.track}_{st.perception}.csv"
         done = {int(r["seed"]): r for r in _read(path)}
         todo = [s for s in seeds if s not in done]
         if done:
@@ -163,8 +170,8 @@ def main(args: argparse.Namespace) -> int:
             if new_file:
                 w.writeheader()
             t0 = time.perf_counter()
-            with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
-                for i, row in enumerate(pool.map(_job, [(s, st) for s in todo]), start=1):
+            with ProcessPoolExecutor(max_workers=max(1, st.workers)) as pool:
+                for i, row in enumerate(pool.map(_job, [(s, trial) for s in todo]), start=1):
                     w.writerow(row)
                     f.flush()
                     done[int(row["seed"])] = row
@@ -210,23 +217,23 @@ def main(args: argparse.Namespace) -> int:
         ],
     )
     text = (
-        f"{args.trials} seeded scenarios (seeds {seeds[0]}–{seeds[-1]}) on {args.track}, "
-        f"perception `{args.perception}`; command: `limitrace bench scenarios --planner "
-        f"{' '.join(args.planner)} --trials {args.trials} --seed {args.seed}`.\n\n{table}"
+        f"{st.trials} seeded scenarios (seeds {seeds[0]}–{seeds[-1]}) on {st.track}, "
+        f"perception `{st.perception}`; command: `limitrace bench scenarios --planner "
+        f"{' '.join(st.planner)} --trials {st.trials} --seed {st.seed}`.\n\n{table}"
     )
     print(text)
-    if args.plots:
-        p = Path(args.plots) / "scenarios.png"
+    if st.plots:
+        p = st.plots / "scenarios.png"
         _plot(p, summaries)
         print(f"wrote {p}")
-    if args.doc:
-        update_doc_section(args.doc, f"scenarios_{args.track}_{args.perception}", text)
-    if args.json:
-        first = summaries[args.planner[0]]
+    if st.doc:
+        update_doc_section(st.doc, f"scenarios_{st.track}_{st.perception}", text)
+    if st.json:
+        first = summaries[st.planner[0]]
         metrics = dict(first)
         for n, s in summaries.items():
             metrics.update({f"{n}_{k}": v for k, v in s.items()})
-        write_json(args.json, metrics)
+        write_json(st.json, metrics)
     return 0
 
 

@@ -18,9 +18,11 @@ import os
 import sys
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
-from benchmarks.report import format_table, update_doc_section, write_json
+from benchmarks.report import ReportSettings, format_table, update_doc_section, write_json
+from services.runtime.settings import add_settings_args, settings_from_args
 
 if TYPE_CHECKING:
     from racing.sim import SimSettings
@@ -34,9 +36,9 @@ def run_sim(settings: SimSettings, seconds: float, seed: int) -> tuple[float, fl
     from racing.control import PurePursuit
     from racing.sim import Simulator, generate_scenario
     from racing.sim.opponents import OpponentSettings, speed_profile
-    from racing.track import load_track
+    from racing.track import DEFAULT_TRACK, load_track
 
-    track = load_track("yas_north")
+    track = load_track(DEFAULT_TRACK)
     v_ref = speed_profile(track, OpponentSettings(a_lat=15.0, v_max=72.0, a_acc=9.0, a_brake=22.0))
     driver = PurePursuit(track, v_ref)
     sc = generate_scenario(seed, track, n_opponents=3)
@@ -93,17 +95,27 @@ def run_bridge(seconds: float) -> tuple[float, float]:
     return seconds, time.perf_counter() - t0
 
 
+@dataclass(frozen=True)
+class SimSpeedBenchSettings(ReportSettings):
+    seconds: float = 30.0  # simulated seconds per case
+    seed: int = 3  # seed of the scenario (opponents' starts)
+    repeats: int = 3  # runs per case; the median is kept
+
+    def __post_init__(self) -> None:
+        if not self.seconds > 0 or self.repeats < 1:
+            raise ValueError(
+                f"--seconds must be > 0 and --repeats >= 1, not {self.seconds}, {self.repeats}"
+            )
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seconds", type=float, default=30.0, help="simulated seconds per case")
-    p.add_argument("--seed", type=int, default=3)
-    p.add_argument("--repeats", type=int, default=3, help="runs per case; the median is kept")
-    p.add_argument("--json", default=None, help="write the summary here (flat JSON)")
-    p.add_argument("--doc", default=None, help="update this Markdown file's sim_speed section")
+    add_settings_args(p, SimSpeedBenchSettings)
 
 
 def main(args: argparse.Namespace) -> int:
     from racing.sim import SensorSettings, SimSettings
 
+    st = settings_from_args(SimSpeedBenchSettings, args)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})  # one core
     cases = {
@@ -112,34 +124,34 @@ def main(args: argparse.Namespace) -> int:
         "physics_all_sensors": SimSettings(),
     }
     rows, summary = [], {}
-    run_sim(SimSettings(), 2.0, args.seed)  # warm-up: imports, caches
+    run_sim(SimSettings(), 2.0, st.seed)  # warm-up: imports, caches
 
     def median_run(fn: Callable[[], tuple[float, float]]) -> tuple[float, float]:
-        runs = sorted((fn() for _ in range(args.repeats)), key=lambda r: r[1] / r[0])
+        runs = sorted((fn() for _ in range(st.repeats)), key=lambda r: r[1] / r[0])
         return runs[len(runs) // 2]
 
     for name, settings in cases.items():
-        sim_s, wall = median_run(lambda st=settings: run_sim(st, args.seconds, args.seed))
+        sim_s, wall = median_run(lambda sim=settings: run_sim(sim, st.seconds, st.seed))
         rows.append([name, sim_s, wall, sim_s / wall])
         summary[f"{name}_rtf"] = sim_s / wall
         summary[f"{name}_ms_per_sim_s"] = 1e3 * wall / sim_s
-    sim_s, wall = median_run(lambda: run_bridge(args.seconds))
+    sim_s, wall = median_run(lambda: run_bridge(st.seconds))
     rows.append(["sim_bridge_localbus", sim_s, wall, sim_s / wall])
     summary["sim_bridge_localbus_rtf"] = sim_s / wall
     table = format_table(["case", "simulated s", "wall s", "real-time factor"], rows)
     print(table)
-    if args.json:
-        write_json(args.json, summary)
-    if args.doc:
+    if st.json:
+        write_json(st.json, summary)
+    if st.doc:
         update_doc_section(
-            args.doc,
+            st.doc,
             "sim_speed",
             "## Simulator speed, one core\n\nYas North, pure-pursuit driver, 3 opponents; plant at "
             "400 Hz, opponents and referee at 100 Hz; time inside `Simulator.step` (the driver "
             "not counted), median of the runs; the sim_bridge row is the whole LocalBus run with "
             "every message encoded and delivered. Budget: physics ≥ 50×, all sensors ≥ 5× real "
             "time.\n\n" + table + f"\n\nCommand: `limitrace bench sim-speed --seconds "
-            f"{args.seconds:g}`",
+            f"{st.seconds:g}`",
         )
     return 0
 

@@ -24,28 +24,45 @@ import sys
 import tempfile
 import time
 import urllib.request
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from benchmarks.report import format_table, progress_bar, update_doc_section, write_json
+from benchmarks.report import (
+    PlotReportSettings,
+    format_table,
+    progress_bar,
+    update_doc_section,
+    write_json,
+)
+from racing.track import DEFAULT_TRACK
 from services.fleet.observe import free_port
+from services.runtime.settings import add_settings_args, settings_from_args
 
-__all__ = ["add_arguments", "bench_candidates", "bench_states", "main"]
+__all__ = ["WorldModelBenchSettings", "add_arguments", "bench_candidates", "bench_states", "main"]
 
 N_CAND_L, N_CAND_V = 6, 6  # 36 candidates: lateral targets × speed factors
 
 
+@dataclass(frozen=True)
+class WorldModelBenchSettings(PlotReportSettings):
+    models: str = "models/world_model"  # bundle folder
+    test: str = "data/world_model/test"  # held-out episodes
+    n_rollouts: int = 300  # timed rollouts per path
+    port: int = 7461  # Zenoh router port of the bench
+    seed: int = 0  # seed of the sampled states
+
+    def __post_init__(self) -> None:
+        if self.n_rollouts < 1:
+            raise ValueError(f"--n-rollouts must be >= 1, not {self.n_rollouts}")
+        if not 0 < self.port < 65536:
+            raise ValueError(f"--port must be in 1..65535, not {self.port}")
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--models", default="models/world_model", help="bundle folder")
-    p.add_argument("--test", default="data/world_model/test", help="held-out episodes")
-    p.add_argument("--n-rollouts", type=int, default=300, help="timed rollouts per path")
-    p.add_argument("--port", type=int, default=7461, help="Zenoh router port of the bench")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--json", help="write the metrics as flat JSON")
-    p.add_argument("--doc", help="update this Markdown file's world_model section")
-    p.add_argument("--plots", help="write figures into this folder")
+    add_settings_args(p, WorldModelBenchSettings)
 
 
 def bench_candidates(s0: float, l0: float, v0: float, H: int = 30, dt: float = 0.1) -> np.ndarray:
@@ -87,7 +104,7 @@ def bench_states(episodes: list[Any], h: int, dt: float, n: int, seed: int) -> l
         ep, xh, uh, row = pool[int(i)]
         opp = row[1:, :4]
         w = WorldState(xh, uh, (float(row[0, 0]), float(row[0, 1])), opp, np.arange(1, 5))
-        out.append((w, ep.meta.get("track", "yas_north")))
+        out.append((w, ep.meta.get("track", DEFAULT_TRACK)))
     return out
 
 
@@ -118,7 +135,7 @@ def _ego_msg(w: Any) -> Any:
 
 
 def _service_paths(
-    states: list[Any], track: Any, models: str, args: argparse.Namespace
+    states: list[Any], track: Any, models: str, st: WorldModelBenchSettings
 ) -> dict[str, list[float]]:
     """Time wm/rollout and POST /v1/rollout of a world_model process."""
     import zenoh
@@ -127,7 +144,7 @@ def _service_paths(
     from schemas import RolloutReply, RolloutRequest, decode, encode, key
     from services.runtime import ZenohSettings, zenoh_config
 
-    endpoint = f"tcp/127.0.0.1:{args.port}"
+    endpoint = f"tcp/127.0.0.1:{st.port}"
     http_port = free_port()
     router = zenoh.open(zenoh_config(ZenohSettings(mode="router", listen=(endpoint,))))
     session = zenoh.open(zenoh_config(ZenohSettings(connect=(endpoint,))))
@@ -242,7 +259,7 @@ def _service_paths(
     return times
 
 
-def _plots(folder: str, model: Any, backbone: Any, episodes: list[Any], imodel: Any) -> list[str]:
+def _plots(folder: Path, model: Any, backbone: Any, episodes: list[Any], imodel: Any) -> list[str]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -317,15 +334,16 @@ def main(args: argparse.Namespace) -> int:
     from racing.world_model import interaction as inter
     from services.nodes.world_model.node import WorldModelCore
 
+    st = settings_from_args(WorldModelBenchSettings, args)
     torch.set_num_threads(1)
     try:
-        bundle = load_bundle(args.models)
-        episodes = load_episodes(args.test)
+        bundle = load_bundle(st.models)
+        episodes = load_episodes(st.test)
     except (FileNotFoundError, ValueError) as exc:
         print(f"limitrace bench world-model: {exc}")
         return 2
     model = bundle.dynamics
-    backbone = dyn.load(Path(args.models) / "ego_dynamics_backbone.pt").model
+    backbone = dyn.load(Path(st.models) / "ego_dynamics_backbone.pt").model
     dt = model.settings.dt
     seqs = [ego_sequence(ep, dt) for ep in episodes]
     metrics: dict[str, float] = {}
@@ -370,7 +388,7 @@ def main(args: argparse.Namespace) -> int:
     )
 
     # ---- rollout timings
-    states = bench_states(episodes, model.h, dt, args.n_rollouts, args.seed)
+    states = bench_states(episodes, model.h, dt, st.n_rollouts, st.seed)
     track = load_track(states[0][1])
     core = WorldModelCore(bundle, track)
     env = core.envelope()
@@ -382,7 +400,7 @@ def main(args: argparse.Namespace) -> int:
         local.append((time.perf_counter() - t0) * 1e3)
         progress_bar(i + 1, len(states), f"in-process rollouts {i + 1}/{len(states)}")
     print()
-    service = _service_paths(states, track, args.models, args)
+    service = _service_paths(states, track, st.models, st)
     for name, ms in (
         ("rollout", local),
         ("rollout_zenoh", service["zenoh"]),
@@ -441,9 +459,9 @@ def main(args: argparse.Namespace) -> int:
     text = "\n\n".join(
         [
             f"Model `{bundle.version}` (trained by `{meta.get('command', '?')}`, "
-            f"{meta.get('total_train_s', math.nan):.0f} s), held-out data `{args.test}` "
+            f"{meta.get('total_train_s', math.nan):.0f} s), held-out data `{st.test}` "
             f"({len(episodes)} episodes). Command: `limitrace bench world-model"
-            f"{' --plots ' + args.plots if args.plots else ''} --doc {args.doc}`.",
+            f"{f' --plots {st.plots}' if st.plots else ''} --doc {st.doc}`.",
             "**Ego dynamics**, multi-step RMSE (eq. supp_ego_rmse) of recursive open-loop "
             f"predictions from every held-out sample (step {dt:g} s):\n\n{table_rmse}",
             f"**Interaction**, {im.n_samples} opponent trajectories of {im.horizon_s:g} s "
@@ -453,13 +471,13 @@ def main(args: argparse.Namespace) -> int:
         ]
     )
     print(text)
-    if args.plots:
-        for p in _plots(args.plots, model, backbone, episodes, bundle.interaction):
+    if st.plots:
+        for p in _plots(st.plots, model, backbone, episodes, bundle.interaction):
             print(f"wrote {p}")
-    if args.doc:
-        update_doc_section(args.doc, "world_model", text)
-    if args.json:
-        write_json(args.json, metrics)
+    if st.doc:
+        update_doc_section(st.doc, "world_model", text)
+    if st.json:
+        write_json(st.json, metrics)
     return 0
 
 

@@ -38,15 +38,24 @@ from typing import Any
 import numpy as np
 
 from benchmarks.report import progress_bar
+from racing.track import DEFAULT_TRACK
 from racing.world_model import EGO_COLUMNS, MAX_OPPONENTS, WORLD_COLUMNS, WORLD_HZ
 from schemas import ControlCommand, Episode, GroundTruth, SimCommand
+from services.runtime.settings import add_settings_args, settings_from_args
 
-__all__ = ["EGO_COLUMNS", "RecordSettings", "add_arguments", "main", "record_episode"]
+__all__ = [
+    "EGO_COLUMNS",
+    "RecordRunSettings",
+    "RecordSettings",
+    "add_arguments",
+    "main",
+    "record_episode",
+]
 
 
 @dataclass(frozen=True)
 class RecordSettings:
-    track: str = "yas_north"  # circuit
+    track: str = DEFAULT_TRACK  # circuit name or track file
     duration_s: float = 20.0  # [s] at most per episode (a scenario lasts 20 s)
     ego_hz: float = 50.0  # [Hz] ego samples for the dynamics model (50–100)
     rho: tuple[float, float] = (0.75, 0.95)  # [-] speed factor range of the ego's line
@@ -165,27 +174,34 @@ def _job(args: tuple[int, RecordSettings, Path]) -> dict[str, Any]:
     return record_episode(*args)
 
 
+@dataclass(frozen=True)
+class RecordRunSettings:
+    """How many episodes ``limitrace record`` writes, where, and on how many processes."""
+
+    episodes: int = 20  # number of scenarios
+    seed: int = 0  # first scenario seed
+    out: str = "data/world_model"  # dataset folder
+    workers: int = 2  # episodes recorded in parallel
+
+    def __post_init__(self) -> None:
+        if self.episodes < 1:
+            raise ValueError(f"--episodes must be >= 1, not {self.episodes}")
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--episodes", type=int, default=20, help="number of scenarios")
-    p.add_argument("--seed", type=int, default=0, help="first scenario seed")
-    p.add_argument("--out", default="data/world_model", help="dataset folder")
-    p.add_argument("--track", default="yas_north")
-    p.add_argument("--duration-s", type=float, default=20.0, help="[s] at most per episode")
-    p.add_argument("--ego-hz", type=float, default=50.0, help="[Hz] ego sample rate")
-    p.add_argument("--workers", type=int, default=2, help="episodes recorded in parallel")
+    add_settings_args(p, RecordRunSettings, title="recording")
+    add_settings_args(p, RecordSettings, title="episode")
 
 
 def main(args: argparse.Namespace) -> int:
-    if args.episodes < 1:
-        print("limitrace record: --episodes must be ≥ 1")
-        return 2
-    st = RecordSettings(track=args.track, duration_s=args.duration_s, ego_hz=args.ego_hz)
-    out = Path(args.out)
+    run = settings_from_args(RecordRunSettings, args)
+    st = settings_from_args(RecordSettings, args)
+    out = Path(run.out)
     out.mkdir(parents=True, exist_ok=True)
-    seeds = list(range(args.seed, args.seed + args.episodes))
+    seeds = list(range(run.seed, run.seed + run.episodes))
     t0 = time.perf_counter()
     rows: list[dict[str, Any]] = []
-    with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
+    with ProcessPoolExecutor(max_workers=max(1, run.workers)) as pool:
         for i, row in enumerate(pool.map(_job, [(s, st, out) for s in seeds]), start=1):
             rows.append(row)
             progress_bar(
@@ -197,7 +213,7 @@ def main(args: argparse.Namespace) -> int:
         "format": "npz",
         "settings": {**asdict(st), "rho": list(st.rho), "margin": list(st.margin)},
         "command": (
-            f"limitrace record --episodes {args.episodes} --seed {args.seed} --out {args.out}"
+            f"limitrace record --episodes {run.episodes} --seed {run.seed} --out {run.out}"
         ),
         "episodes": rows,
         "ego_samples": sum(r["ego_samples"] for r in rows),

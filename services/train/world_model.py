@@ -18,14 +18,15 @@ from __future__ import annotations
 import argparse
 import json
 import time
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from benchmarks.report import progress_bar
+from services.runtime.settings import add_settings_args, settings_from_args
 
-__all__ = ["add_arguments", "main", "train"]
+__all__ = ["TrainWorldModelSettings", "add_arguments", "main", "train"]
 
 DEFAULT_TRAIN = "data/world_model/train"
 DEFAULT_TEST = "data/world_model/test"
@@ -33,13 +34,24 @@ TRAIN_SEEDS = (0, 200)  # first seed, episodes of the default training set
 TEST_SEEDS = (100000, 30)  # ... and of the held-out set
 
 
+@dataclass(frozen=True)
+class TrainWorldModelSettings:
+    """``limitrace train world-model``: the data, the bundle and the seeded training run."""
+
+    data: str = DEFAULT_TRAIN  # training episodes (recorded if absent)
+    test: str = DEFAULT_TEST  # held-out episodes (recorded if absent)
+    out: str = "models/world_model"  # bundle folder to write
+    seed: int = 0  # seed of initialisation and shuffling
+    epochs_scale: float = 1.0  # × the default epochs
+    threads: int = 1  # torch threads (1: bitwise reproducible)
+
+    def __post_init__(self) -> None:
+        if not self.epochs_scale > 0:
+            raise ValueError(f"--epochs-scale must be > 0, not {self.epochs_scale}")
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--data", default=DEFAULT_TRAIN, help="training episodes (recorded if absent)")
-    p.add_argument("--test", default=DEFAULT_TEST, help="held-out episodes (recorded if absent)")
-    p.add_argument("--out", default="models/world_model", help="bundle folder to write")
-    p.add_argument("--seed", type=int, default=0, help="seed of initialisation and shuffling")
-    p.add_argument("--epochs-scale", type=float, default=1.0, help="× the default epochs")
-    p.add_argument("--threads", type=int, default=1, help="torch threads (1: bitwise reproducible)")
+    add_settings_args(p, TrainWorldModelSettings)
 
 
 def _ensure_data(folder: str, seeds: tuple[int, int]) -> dict[str, Any]:
@@ -72,7 +84,7 @@ def _epoch_bar(label: str, total: int) -> Any:
     return progress
 
 
-def train(args: argparse.Namespace) -> dict[str, Any]:
+def train(st: TrainWorldModelSettings) -> dict[str, Any]:
     """Run the stages; returns the bundle's metadata."""
     import numpy as np
     import torch
@@ -95,16 +107,16 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     from racing.world_model import dynamics as dyn
     from racing.world_model import interaction as inter
 
-    torch.set_num_threads(max(1, args.threads))
-    man_train = _ensure_data(args.data, TRAIN_SEEDS)
-    man_test = _ensure_data(args.test, TEST_SEEDS)
-    train_eps, test_eps = load_episodes(args.data), load_episodes(args.test)
+    torch.set_num_threads(max(1, st.threads))
+    man_train = _ensure_data(st.data, TRAIN_SEEDS)
+    man_test = _ensure_data(st.test, TEST_SEEDS)
+    train_eps, test_eps = load_episodes(st.data), load_episodes(st.test)
     t_all = time.perf_counter()
 
     # ---- ego dynamics, with and without the residual
-    base = dyn.DynamicsSettings(seed=args.seed)
-    base = replace(base, epochs=max(1, round(base.epochs * args.epochs_scale)))
-    ablation = replace(base, use_residual=False, epochs=max(1, round(15 * args.epochs_scale)))
+    base = dyn.DynamicsSettings(seed=st.seed)
+    base = replace(base, epochs=max(1, round(base.epochs * st.epochs_scale)))
+    ablation = replace(base, use_residual=False, epochs=max(1, round(15 * st.epochs_scale)))
     seq_train = [ego_sequence(ep, base.dt) for ep in train_eps]
     seq_test = [ego_sequence(ep, base.dt) for ep in test_eps]
     models: dict[str, Any] = {}
@@ -159,9 +171,9 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
 
     # ---- interaction
     t0 = time.perf_counter()
-    ist = inter.InteractionSettings(seed=args.seed)
+    ist = inter.InteractionSettings(seed=st.seed)
     if hasattr(ist, "epochs"):
-        ist = replace(ist, epochs=max(1, round(ist.epochs * args.epochs_scale)))
+        ist = replace(ist, epochs=max(1, round(ist.epochs * st.epochs_scale)))
     imodel = inter.InteractionModel(ist)
     irep = inter.train_interaction(
         imodel, train_eps, ist, progress=_epoch_bar("interaction", getattr(ist, "epochs", 1))
@@ -171,24 +183,24 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
     inter_s = time.perf_counter() - t0
 
     command = (
-        f"limitrace train world-model --data {args.data} --test {args.test} "
-        f"--out {args.out} --seed {args.seed}"
+        f"limitrace train world-model --data {st.data} --test {st.test} "
+        f"--out {st.out} --seed {st.seed}"
     )
     metadata = {
         "version": datetime.now(UTC).strftime("%Y%m%d")
-        + f"-s{args.seed}-"
+        + f"-s{st.seed}-"
         + man_train["data_hash"][:8],
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "command": command,
-        "seed": args.seed,
+        "seed": st.seed,
         "data": {
             "train": {
-                "folder": args.data,
+                "folder": st.data,
                 "data_hash": man_train["data_hash"],
                 "episodes": len(train_eps),
             },
             "test": {
-                "folder": args.test,
+                "folder": st.test,
                 "data_hash": man_test["data_hash"],
                 "episodes": len(test_eps),
             },
@@ -208,20 +220,21 @@ def train(args: argparse.Namespace) -> dict[str, Any]:
         "total_train_s": time.perf_counter() - t_all,
     }
     bundle = WorldModelBundle(models["residual"], imodel, E0, metadata)
-    out = save_bundle(bundle, args.out)
+    out = save_bundle(bundle, st.out)
     dyn.save(models["backbone"], out / "ego_dynamics_backbone.pt", reports["backbone"])
     return metadata
 
 
 def main(args: argparse.Namespace) -> int:
+    st = settings_from_args(TrainWorldModelSettings, args)
     try:
-        meta = train(args)
+        meta = train(st)
     except (FileNotFoundError, ValueError, RuntimeError) as exc:
         print(f"limitrace train world-model: {exc}")
         return 2
     r = meta["dynamics"]["held_out_rmse"]
     i = meta["interaction"]["held_out"]
-    print(f"wrote {args.out} ({meta['version']}) in {meta['total_train_s']:.0f} s")
+    print(f"wrote {st.out} ({meta['version']}) in {meta['total_train_s']:.0f} s")
     print(f"held-out ego RMSE: {json.dumps(r)}")
     print(f"held-out interaction: {json.dumps(i)}")
     return 0

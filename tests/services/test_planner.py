@@ -61,7 +61,9 @@ def test_the_benchmark_resumes_from_its_csv(
     assert main(p.parse_args(argv)) == 0
     assert "1 trials on record, 0 to run" in capsys.readouterr().out
     assert len(_rows(path)) == 1
-    assert main(p.parse_args(["--planner", "nonsense", "--out", str(tmp_path)])) == 2
+    with pytest.raises(SystemExit) as exc:  # the registry's names are the choices
+        p.parse_args(["--planner", "nonsense", "--out", str(tmp_path)])
+    assert exc.value.code == 2
 
 
 def test_cli_options() -> None:
