@@ -13,7 +13,7 @@ import argparse
 import math
 import sys
 from collections.abc import Sequence
-from dataclasses import replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -27,6 +27,7 @@ from racing.vehicle import (
     nominal_envelope,
 )
 from racing.vehicle.nominal import C_RULES, fit_exponent
+from services.runtime.settings import add_settings_args, settings_from_args
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -154,22 +155,39 @@ def _plot(nom: NominalEnvelope, plant: GGVEnvelope, out: str, show: Sequence[flo
     plt.close(fig)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m benchmarks.envelope [--plot PNG] [--c-rule enclose|inscribe]``."""
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.envelope", description=__doc__)
-    ap.add_argument("--plot", default=None, help="write the E0-vs-plant figure here (png)")
-    ap.add_argument("--c-rule", default="enclose", choices=sorted(C_RULES), help="exponent rule")
-    ap.add_argument("--mu-ref", type=float, default=1.0, help="reference friction [-]")
-    args = ap.parse_args(argv)
-    nom = nominal_envelope(mu_ref=args.mu_ref, settings=NominalSettings(c_rule=args.c_rule))
-    plant = ggv_envelope(speeds=np.arange(10.0, 71.0, 10.0), mu=args.mu_ref)
+@dataclass(frozen=True)
+class EnvelopeBenchSettings:
+    plot: str | None = None  # write the E0-vs-plant figure here (png)
+    c_rule: str = field(default="enclose", metadata={"choices": sorted(C_RULES)})  # exponent rule
+    mu_ref: float = 1.0  # [-] reference friction
+
+    def __post_init__(self) -> None:
+        if self.c_rule not in C_RULES:
+            raise ValueError(
+                f"unknown --c-rule {self.c_rule!r}; known: {', '.join(sorted(C_RULES))}"
+            )
+        if not self.mu_ref > 0:
+            raise ValueError(f"--mu-ref must be > 0, not {self.mu_ref}")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_settings_args(p, EnvelopeBenchSettings)
+
+
+def main(args: argparse.Namespace) -> int:
+    """The E0-vs-plant tables on stdout (and the figure with ``--plot``)."""
+    st = settings_from_args(EnvelopeBenchSettings, args)
+    nom = nominal_envelope(mu_ref=st.mu_ref, settings=NominalSettings(c_rule=st.c_rule))
+    plant = ggv_envelope(speeds=np.arange(10.0, 71.0, 10.0), mu=st.mu_ref)
     lines = [_comparison_tables(nom, plant)]
-    if args.plot:
-        _plot(nom, plant, args.plot, (10.0, 30.0, 50.0, 70.0))
-        lines.append(f"wrote {args.plot}")
+    if st.plot:
+        _plot(nom, plant, st.plot, (10.0, 30.0, 50.0, 70.0))
+        lines.append(f"wrote {st.plot}")
     sys.stdout.write("\n".join(lines) + "\n")
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from benchmarks.report import script
+
+    sys.exit(script(add_arguments, main, __doc__))

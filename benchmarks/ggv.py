@@ -11,11 +11,25 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from racing.sim import GGVEnvelope, ggv_envelope, measure_plant_limits
+from services.runtime.settings import add_settings_args, settings_from_args
+
+
+@dataclass(frozen=True)
+class GgvBenchSettings:
+    out: str = "docs/img/ggv_sim.png"  # figure path (png)
+    mu: float = 1.0  # [-] road friction
+    temp: float | None = None  # [°C] tire temperature
+    angles: int = 72  # directions per speed
+    manoeuvres: bool = False  # also run the plant's open-loop manoeuvres
+
+    def __post_init__(self) -> None:
+        if not self.mu > 0 or self.angles < 3:
+            raise ValueError(f"--mu must be > 0 and --angles >= 3, not {self.mu}, {self.angles}")
 
 
 def plot_ggv(env: GGVEnvelope, out: str) -> None:
@@ -52,27 +66,23 @@ def plot_ggv(env: GGVEnvelope, out: str) -> None:
     plt.close(fig)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m benchmarks.ggv --out docs/img/ggv_sim.png [--mu 1.0] [--temp 90]``."""
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.ggv", description=__doc__)
-    ap.add_argument("--out", default="docs/img/ggv_sim.png", help="figure path (png)")
-    ap.add_argument("--mu", type=float, default=1.0, help="road friction [-]")
-    ap.add_argument("--temp", type=float, default=None, help="tire temperature [°C]")
-    ap.add_argument("--angles", type=int, default=72, help="directions per speed")
-    ap.add_argument(
-        "--manoeuvres", action="store_true", help="also run the plant's open-loop manoeuvres"
-    )
-    args = ap.parse_args(argv)
-    env = ggv_envelope(n_angles=args.angles, mu=args.mu, T_tire_c=args.temp)
-    plot_ggv(env, args.out)
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_settings_args(p, GgvBenchSettings)
+
+
+def main(args: argparse.Namespace) -> int:
+    """The envelope figure at ``--out`` and its table on stdout."""
+    st = settings_from_args(GgvBenchSettings, args)
+    env = ggv_envelope(n_angles=st.angles, mu=st.mu, T_tire_c=st.temp)
+    plot_ggv(env, st.out)
     lines = ["speed [m/s]  a_x_acc_max  a_x_dec_max  a_y_max  c  [m/s²]"]
     for i, v in enumerate(env.speeds):
         lines.append(
             f"{v:10.1f}  {env.a_x_acc_max[i]:11.2f}  {env.a_x_dec_max[i]:11.2f}  "
             f"{env.a_y_max[i]:7.2f}  {env.c[i]:.2f}"
         )
-    if args.manoeuvres:
-        lim = measure_plant_limits(mu=args.mu, T_tire_c=args.temp)
+    if st.manoeuvres:
+        lim = measure_plant_limits(mu=st.mu, T_tire_c=st.temp)
         lines.append(f"plant top speed {lim.top_speed:.2f} m/s")
         lines.append(
             f"plant peak braking {lim.braking_peak:.2f} m/s² at {lim.braking_peak_speed:.1f} m/s"
@@ -80,10 +90,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         lines.append("speed [m/s]  plant a_x peak  plant |a_y| peak  [m/s²]")
         for i, v in enumerate(lim.speeds):
             lines.append(f"{v:10.1f}  {lim.a_x_acc_peak[i]:14.2f}  {lim.a_y_peak[i]:16.2f}")
-    lines.append(f"wrote {args.out}")
+    lines.append(f"wrote {st.out}")
     sys.stdout.write("\n".join(lines) + "\n")
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from benchmarks.report import script
+
+    sys.exit(script(add_arguments, main, __doc__))

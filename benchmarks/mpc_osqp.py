@@ -12,14 +12,31 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from racing.control import make_controller
 from racing.control.reference import Path, build_problem
+from racing.control.registry import CONTROLLER_NAMES, check_controller
 from racing.sim.opponents import OpponentSettings, speed_profile
-from racing.track import load_track
+from racing.track import DEFAULT_TRACK, load_track
 from racing.vehicle import Envelope, EnvelopeGrid, SingleTrackParams, step
+from services.runtime.settings import add_settings_args, settings_from_args
+
+
+@dataclass(frozen=True)
+class MpcOsqpBenchSettings:
+    seconds: float = 40.0  # [s] closed-loop time per case
+    track: str = DEFAULT_TRACK  # circuit
+    controller: str = field(
+        default="osqp_mpc", metadata={"choices": CONTROLLER_NAMES}
+    )  # tracking controller by name
+
+    def __post_init__(self) -> None:
+        check_controller(self.controller)
+        if not self.seconds > 0:
+            raise ValueError(f"--seconds must be > 0, not {self.seconds}")
 
 
 def _bench_case(
@@ -67,14 +84,13 @@ def _bench_case(
     }
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``python -m benchmarks.mpc_osqp [--seconds 40] [--track yas_north]
-    [--controller osqp_mpc]``: closed-loop solve times (docs/mpc_osqp.md)."""
-    ap = argparse.ArgumentParser(prog="python -m benchmarks.mpc_osqp", description=main.__doc__)
-    ap.add_argument("--seconds", type=float, default=40.0, help="closed-loop time per case [s]")
-    ap.add_argument("--track", default="yas_north", help="circuit")
-    ap.add_argument("--controller", default="osqp_mpc", help="cilqr | osqp_mpc (registry)")
-    args = ap.parse_args(argv)
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_settings_args(p, MpcOsqpBenchSettings)
+
+
+def main(args: argparse.Namespace) -> int:
+    """Closed-loop solve times (docs/mpc_osqp.md), one table row per case."""
+    st = settings_from_args(MpcOsqpBenchSettings, args)
     lines = [
         "| H | dt [s] | a_lat [m/s²] | solve p50 / p95 / max [ms] | iterations p50 / p95 "
         "| converged | e_y rms [m] |",  # iterations: ADMM (osqp_mpc) or outer (cilqr)
@@ -82,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     ]
     for H, dt in ((20, 0.05), (25, 0.05), (30, 0.05), (20, 0.1), (30, 0.1)):
         for a_lat in (12.0, 15.0):
-            r = _bench_case(H, dt, a_lat, args.seconds, args.track, args.controller)
+            r = _bench_case(H, dt, a_lat, st.seconds, st.track, st.controller)
             lines.append(
                 f"| {H} | {dt} | {a_lat:.0f} | {r['p50']:.1f} / {r['p95']:.1f} / {r['max']:.1f} "
                 f"| {r['it50']:.0f} / {r['it95']:.0f} | {100 * r['conv']:.0f} % | {r['ey']:.3f} |"
@@ -94,4 +110,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from benchmarks.report import script
+
+    sys.exit(script(add_arguments, main, __doc__))

@@ -13,15 +13,16 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import numpy.typing as npt
 
 from racing.planning import RacelineSettings, RacingLine, racing_line
-from racing.track import Track, load_track
+from racing.track import DEFAULT_TRACK, Track, load_track
 from racing.vehicle import Envelope, EnvelopeGrid
+from services.runtime.settings import add_settings_args, settings_from_args
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -129,29 +130,34 @@ def plot(track: Track, line: RacingLine, path: Path) -> Path:
     return speed_path
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(
-        prog="python -m benchmarks.raceline",
-        description="Minimum-curvature racing line and speed profile of a track.",
-    )
-    ap.add_argument("--track", nargs="+", default=["yas_north"], help="names or .csv paths")
-    ap.add_argument("--plot", type=Path, help="PNG of the (first) track's line (+ _speed PNG)")
-    ap.add_argument("--no-cache", action="store_true", help="solve, read and write no cache")
-    ap.add_argument("--margin", type=float, help="override RacelineSettings.margin [m]")
-    args = ap.parse_args(argv)
-    cfg = RacelineSettings() if args.margin is None else RacelineSettings(margin=args.margin)
+@dataclass(frozen=True)
+class RacelineBenchSettings:
+    track: tuple[str, ...] = (DEFAULT_TRACK,)  # names or .csv paths
+    plot: Path | None = None  # PNG of the (first) track's line (+ _speed PNG)
+    cache: bool = True  # read and write the raceline cache (--no-cache: solve every time)
+    margin: float | None = None  # [m] override RacelineSettings.margin
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_settings_args(p, RacelineBenchSettings)
+
+
+def main(args: argparse.Namespace) -> int:
+    """Minimum-curvature racing line and speed profile of each track: one table row each."""
+    st = settings_from_args(RacelineBenchSettings, args)
+    cfg = RacelineSettings() if st.margin is None else RacelineSettings(margin=st.margin)
     env = Envelope(_REFERENCE_E0)
     head = (
         "| track | L [m] | line [m] | lap [s] | v_max [m/s] | v_min [m/s] | mean abs l [m] | "
         "max abs l [m] | iterations |"
     )
     rows = []
-    for i, name in enumerate(args.track):
+    for i, name in enumerate(st.track):
         track = load_track(name)
-        line = racing_line(track, env, cfg, cache=not args.no_cache)
+        line = racing_line(track, env, cfg, cache=st.cache)
         rows.append(_row(name, track, line))
-        if i == 0 and args.plot is not None:
-            plot(track, line, args.plot)
+        if i == 0 and st.plot is not None:
+            plot(track, line, st.plot)
     if any(r.count("|") > head.count("|") for r in rows):
         head += " vs TUM mean / max [m] |"
     sep = "|" + "---|" * (head.count("|") - 1)
@@ -160,4 +166,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from benchmarks.report import script
+
+    sys.exit(script(add_arguments, main, __doc__))

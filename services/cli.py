@@ -169,6 +169,35 @@ TOOLS: tuple[Tool, ...] = (
         "Sensor faults through sim/control, killed services and garbage floods on the real "
         "fleet; expected and observed safety mode, detection time, standstill.",
     ),
+    Tool(
+        ("bench", "mpc-osqp"),
+        "benchmarks.mpc_osqp",
+        "closed-loop solve times of the tracking controllers (docs/mpc_osqp.md)",
+        "For each horizon H, step dt and lateral acceleration of the reference, the named "
+        "controller drives the single-track model around a circuit: solve time, iterations, "
+        "convergence and tracking error.",
+    ),
+    Tool(
+        ("bench", "raceline"),
+        "benchmarks.raceline",
+        "the racing line on the shipped circuits: table and pictures (docs/raceline.md)",
+        "Minimum-curvature racing line and speed profile of each track under a stand-in E0; "
+        "one table row per track, against the TUM raceline where a track file has one.",
+    ),
+    Tool(
+        ("bench", "envelope"),
+        "benchmarks.envelope",
+        "the nominal envelope E0 against the simulator plant's g-g-v envelope",
+        "E0 from the vehicle's nominal model against the plant's quasi-steady g-g-v "
+        "envelope: tables by speed and, with --plot, the figure.",
+    ),
+    Tool(
+        ("bench", "ggv"),
+        "benchmarks.ggv",
+        "the simulator plant's quasi-steady g-g-v envelope: figure and table",
+        "The plant's a_x-a_y curves by speed and its pure-direction limits (docs/simulator.md); "
+        "with --manoeuvres, the open-loop manoeuvres on the plant itself.",
+    ),
 )
 
 #: `limitrace bench NAME` → module

@@ -4,11 +4,12 @@ from pathlib import Path
 
 import pytest
 
-from benchmarks.envelope import main
+from benchmarks.envelope import add_arguments, main
+from benchmarks.report import script
 
 
 def test_command_writes_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "e0.png"
-    assert main(["--plot", str(out)]) == 0
+    assert script(add_arguments, main, None, ["--plot", str(out)]) == 0
     assert out.stat().st_size > 10_000
     assert "| 70 |" in capsys.readouterr().out

@@ -2,10 +2,11 @@
 
 from pathlib import Path
 
-from benchmarks.ggv import main as ggv_main
+from benchmarks.ggv import add_arguments, main
+from benchmarks.report import script
 
 
 def test_ggv_command_writes_png(tmp_path: Path) -> None:
     out = tmp_path / "ggv.png"
-    assert ggv_main(["--out", str(out), "--angles", "12"]) == 0
+    assert script(add_arguments, main, None, ["--out", str(out), "--angles", "12"]) == 0
     assert out.stat().st_size > 1000
