@@ -287,7 +287,7 @@ def main(args: argparse.Namespace) -> int:
     return _report(st, stats, replies)
 
 
-def _report(st: HotSwapBenchSettings, stats: dict[str, StreamStats], replies: list[Any]) -> int:
+def _report(bench: HotSwapBenchSettings, stats: dict[str, StreamStats], replies: list[Any]) -> int:
     ok = [r for r in replies if r.ok]
     per = {s: [r for r in ok if r.service == s] for s in VARIANTS}
     rows = []
@@ -299,7 +299,7 @@ def _report(st: HotSwapBenchSettings, stats: dict[str, StreamStats], replies: li
         rows.append(
             [
                 f"`{name}`",
-                f"{len(per[service])}/{st.swaps}",
+                f"{len(per[service])}/{bench.swaps}",
                 st.accepted,
                 st.baseline_missed,
                 1e3 * st.baseline_max_gap_s,
@@ -352,20 +352,20 @@ def _report(st: HotSwapBenchSettings, stats: dict[str, StreamStats], replies: li
     failed = [r for r in replies if not r.ok]
     for r in failed:
         print(f"failed swap of {r.service}: {r.reason}")
-    if st.json:
-        write_json(st.json, metrics)
-    if st.misses:
-        _write_misses(st.misses, stats)
-    if st.doc:
+    if bench.json:
+        write_json(bench.json, metrics)
+    if bench.misses:
+        _write_misses(bench.misses, stats)
+    if bench.doc:
         update_doc_section(
-            st.doc,
+            bench.doc,
             "hot-swap",
             "## Hot swap\n\n`limitrace bench hot-swap` (also `python -m benchmarks.hot_swap`): the "
-            f"fleet `{st.only}` through `limitrace up`, racing the scenario loop; "
-            f"{st.swaps} swaps of the controller (cilqr ↔ osqp_mpc) and of the planner "
-            f"(world_model ↔ no_world_model), alternately, {st.settle_s:g} s apart, after "
-            f"{st.warmup_s:g} s of racing, the last {st.baseline_s:g} s of which are the "
-            f"baseline; simulated time runs at {st.sim_rate:g}× wall time. A cycle is "
+            f"fleet `{bench.only}` through `limitrace up`, racing the scenario loop; "
+            f"{bench.swaps} swaps of the controller (cilqr ↔ osqp_mpc) and of the planner "
+            f"(world_model ↔ no_world_model), alternately, {bench.settle_s:g} s apart, after "
+            f"{bench.warmup_s:g} s of racing, the last {bench.baseline_s:g} s of which are the "
+            f"baseline; simulated time runs at {bench.sim_rate:g}× wall time. A cycle is "
             "missed when two messages the consumer takes are more than 1.5 periods apart "
             "in simulated time (control 20 ms, plan "
             "100 ms); interleaved counts messages taken from a replaced instance after the "

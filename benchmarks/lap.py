@@ -99,7 +99,7 @@ def run_laps(
             ControllerSettings(
                 rate_hz=rate_hz, reference="raceline", state_source="ground_truth", **overrides
             ),
-            ControlLoopSettings(controller=controller),  # type: ignore[arg-type]
+            ControlLoopSettings(controller=controller),
         ),
         tape=_recorder(rec),
     )

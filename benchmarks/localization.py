@@ -143,7 +143,7 @@ def run(
         LocalizerNode(LocalizerServiceSettings(), settings or LocalizerSettings()),
         ControllerNode(
             ControllerSettings(reference="raceline", state_source=state_source),  # type: ignore[arg-type]
-            ControlLoopSettings(controller=controller),  # type: ignore[arg-type]
+            ControlLoopSettings(controller=controller),
         ),
         tape=_probe(out, record=record),
     )
@@ -388,7 +388,11 @@ def _progress(done: int, total: int, name: str) -> None:
 def main(args: argparse.Namespace, progress: Callable[[int, int, str], None] = _progress) -> int:
     st = settings_from_args(LocalizationBenchSettings, args)
     wall0 = time.perf_counter()
-    common = {"track": st.track, "state_source": st.state_source, "controller": st.controller}
+    common: dict[str, Any] = {
+        "track": st.track,
+        "state_source": st.state_source,
+        "controller": st.controller,
+    }
     jobs: dict[str, dict[str, Any]] = {}
     if not st.quick:
         for ms in DELAYS_MS:

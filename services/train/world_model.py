@@ -84,7 +84,7 @@ def _epoch_bar(label: str, total: int) -> Any:
     return progress
 
 
-def train(st: TrainWorldModelSettings) -> dict[str, Any]:
+def train(run: TrainWorldModelSettings) -> dict[str, Any]:
     """Run the stages; returns the bundle's metadata."""
     import numpy as np
     import torch
@@ -107,16 +107,16 @@ def train(st: TrainWorldModelSettings) -> dict[str, Any]:
     from racing.world_model import dynamics as dyn
     from racing.world_model import interaction as inter
 
-    torch.set_num_threads(max(1, st.threads))
-    man_train = _ensure_data(st.data, TRAIN_SEEDS)
-    man_test = _ensure_data(st.test, TEST_SEEDS)
-    train_eps, test_eps = load_episodes(st.data), load_episodes(st.test)
+    torch.set_num_threads(max(1, run.threads))
+    man_train = _ensure_data(run.data, TRAIN_SEEDS)
+    man_test = _ensure_data(run.test, TEST_SEEDS)
+    train_eps, test_eps = load_episodes(run.data), load_episodes(run.test)
     t_all = time.perf_counter()
 
     # ---- ego dynamics, with and without the residual
-    base = dyn.DynamicsSettings(seed=st.seed)
-    base = replace(base, epochs=max(1, round(base.epochs * st.epochs_scale)))
-    ablation = replace(base, use_residual=False, epochs=max(1, round(15 * st.epochs_scale)))
+    base = dyn.DynamicsSettings(seed=run.seed)
+    base = replace(base, epochs=max(1, round(base.epochs * run.epochs_scale)))
+    ablation = replace(base, use_residual=False, epochs=max(1, round(15 * run.epochs_scale)))
     seq_train = [ego_sequence(ep, base.dt) for ep in train_eps]
     seq_test = [ego_sequence(ep, base.dt) for ep in test_eps]
     models: dict[str, Any] = {}
@@ -171,9 +171,9 @@ def train(st: TrainWorldModelSettings) -> dict[str, Any]:
 
     # ---- interaction
     t0 = time.perf_counter()
-    ist = inter.InteractionSettings(seed=st.seed)
+    ist = inter.InteractionSettings(seed=run.seed)
     if hasattr(ist, "epochs"):
-        ist = replace(ist, epochs=max(1, round(ist.epochs * st.epochs_scale)))
+        ist = replace(ist, epochs=max(1, round(ist.epochs * run.epochs_scale)))
     imodel = inter.InteractionModel(ist)
     irep = inter.train_interaction(
         imodel, train_eps, ist, progress=_epoch_bar("interaction", getattr(ist, "epochs", 1))
@@ -183,24 +183,24 @@ def train(st: TrainWorldModelSettings) -> dict[str, Any]:
     inter_s = time.perf_counter() - t0
 
     command = (
-        f"limitrace train world-model --data {st.data} --test {st.test} "
-        f"--out {st.out} --seed {st.seed}"
+        f"limitrace train world-model --data {run.data} --test {run.test} "
+        f"--out {run.out} --seed {run.seed}"
     )
     metadata = {
         "version": datetime.now(UTC).strftime("%Y%m%d")
-        + f"-s{st.seed}-"
+        + f"-s{run.seed}-"
         + man_train["data_hash"][:8],
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "command": command,
-        "seed": st.seed,
+        "seed": run.seed,
         "data": {
             "train": {
-                "folder": st.data,
+                "folder": run.data,
                 "data_hash": man_train["data_hash"],
                 "episodes": len(train_eps),
             },
             "test": {
-                "folder": st.test,
+                "folder": run.test,
                 "data_hash": man_test["data_hash"],
                 "episodes": len(test_eps),
             },
@@ -220,7 +220,7 @@ def train(st: TrainWorldModelSettings) -> dict[str, Any]:
         "total_train_s": time.perf_counter() - t_all,
     }
     bundle = WorldModelBundle(models["residual"], imodel, E0, metadata)
-    out = save_bundle(bundle, st.out)
+    out = save_bundle(bundle, run.out)
     dyn.save(models["backbone"], out / "ego_dynamics_backbone.pt", reports["backbone"])
     return metadata
 
