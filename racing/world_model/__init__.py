@@ -13,10 +13,11 @@ Public surface::
     EGO_COLUMNS, WORLD_COLUMNS, MAX_OPPONENTS, WORLD_HZ, RecordedEpisode, ego_sequence,
     load_episodes, load_manifest                              recorded episodes (dataset)
 
-The learned models are modules of their own, imported where trained or loaded (they need
-torch): :mod:`racing.world_model.dynamics` (ego dynamics S4.1) and
-:mod:`racing.world_model.interaction` (opponents S4.2), with their training, evaluation and
-persistence beside them. The envelope E0/E_t and θ_dyn are the car's: :mod:`racing.vehicle`.
+The learned models are sub-packages of their own, imported where trained or loaded (they
+need torch, which this surface does not import): :mod:`racing.world_model.dynamics` (ego dynamics
+S4.1) and :mod:`racing.world_model.interaction` (opponents S4.2), each with its model,
+training, evaluation and persistence modules and its own ``__all__``. The envelope E0/E_t
+and θ_dyn are the car's: :mod:`racing.vehicle`.
 """
 
 from __future__ import annotations

@@ -6,10 +6,10 @@ rollout is thousands of them. Here the same equations run per candidate in compi
 loops, and only the MLP layers stay batched matrix products (BLAS).
 
 * :func:`closed_loop`: the tracking law of ``WorldModel.rollout`` and eq. supp_wm_dyn
-  (backbone f_dyn of ``dynamics._backbone_step``, residual f_res of ``dynamics._step``),
-  step by step;
-* :func:`interaction_steps`: the recursive transition of ``interaction._rollout`` (its
-  step 4 with the car-following features of ``_follow``).
+  (backbone f_dyn of ``dynamics.equations._backbone_step``, residual f_res of
+  ``dynamics.equations._step``), step by step;
+* :func:`interaction_steps`: the recursive transition of ``interaction.equations._rollout``
+  (its step 4 with the car-following features of ``_follow``).
 
 Both mirror the numpy code operation for operation (same order, IEEE arithmetic, no
 fastmath, NaN passed on), so they agree with the numpy kernels to round-off (tested).
@@ -227,7 +227,7 @@ def interaction_steps(
     inv_t_h: float,  # [1/s]
     s_dv: float,  # [m/s]
 ) -> np.ndarray:
-    """The recursive transition of ``interaction._rollout`` (step 4, with ``_follow``):
+    """The recursive transition of ``interaction.equations._rollout`` (step 4, with ``_follow``):
     states (H+1, N, 4), row 0 = x0."""
     N, D = c_tr.shape
     H = c_ego.shape[1]
