@@ -7,9 +7,9 @@ same arithmetic in plain loops:
 * the single-track model (:func:`st_rollout`, :func:`st_jacobians`, ``_euler``) is
   compiled in :mod:`racing.vehicle._kernels` and used here.
 * :func:`cost`, :func:`derivatives`: J and its derivatives on x̃_k = [x_k, u_{k−1}]; the
-  numpy reference is ``racing.control.cilqr._Objective`` (same formulas, tested equal).
+  numpy reference is ``cilqr.objective._Objective`` (same formulas, tested equal).
 * :func:`backward`, :func:`st_forward`: the backward pass and the line-search rollout of
-  S6.6 (numpy reference: ``cilqr._backward_numpy``).
+  S6.6 (numpy reference: ``cilqr.solver._backward_numpy``).
 
 Every formula is documented where the solver describes it (:mod:`racing.control.cilqr`);
 this file only makes it fast. No fastmath: IEEE arithmetic, so results agree with the
@@ -60,7 +60,7 @@ _N = 8  # augmented state size: x (6) and u_{k−1} (2)
 
 
 class Objective(NamedTuple):
-    """The constants of J for one problem (``cilqr._Objective.packed``); stage arrays are
+    """The constants of J for one problem (``cilqr.objective._Objective.packed``); stage arrays are
     over k = 0..H−1, i.e. x_{k+1} and u_k."""
 
     x_ref: FloatArray  # (H, 6) x_1^ref … x_H^ref
@@ -131,7 +131,7 @@ def _envelope(
     vx: float, r: float, a_x: float, o: Objective
 ) -> tuple[float, float, float, float, float, float]:
     """c_lim on (x_k, u_{k−1}) and (∂c/∂a_x, ∂c/∂v_x, ∂c/∂r, ∂²c/∂a_x², ∂²c/∂a_y²)
-    (``cilqr._Objective.envelope_constraint``); c = −1, zeros below v_thr."""
+    (``cilqr.objective._Objective.envelope_constraint``); c = −1, zeros below v_thr."""
     if abs(vx) < o.v_thr:
         return -1.0, 0.0, 0.0, 0.0, 0.0, 0.0
     acc, dec, ay_max, c_grid = _limits(o.env, vx)
@@ -318,7 +318,7 @@ def backward(
     l_ux: FloatArray,
     lam: float,
 ) -> tuple[bool, FloatArray, FloatArray, float, float]:
-    """The backward pass of S6.6 on x̃ = [x, u_{k−1}] (``cilqr._backward_numpy``).
+    """The backward pass of S6.6 on x̃ = [x, u_{k−1}] (``cilqr.solver._backward_numpy``).
 
     With z = [x̃, u] (10,) and F_k = [Ã_k, B̃_k] (8, 10), Ã_k = [[A_k, 0], [0, 0]],
     B̃_k = [[B_k], [I]]: Q_z = l_z + F_kᵀ V_x, Q_zz = l_zz + F_kᵀ V_xx F_k (by blocks, F_k's

@@ -12,17 +12,9 @@ import pytest
 
 from racing.control import kernels
 from racing.control.base import ControlProblem
-from racing.control.cilqr import (
-    CiLQR,
-    CiLQRSettings,
-    SingleTrackModel,
-    _backward,
-    _backward_numpy,
-    _forward,
-    _Objective,
-    _stack,
-    envelope_grid,
-)
+from racing.control.cilqr import CiLQR, CiLQRSettings, SingleTrackModel, envelope_grid
+from racing.control.cilqr.objective import _Objective
+from racing.control.cilqr.solver import _backward, _backward_numpy, _forward, _stack
 from racing.vehicle.envelope import Envelope, EnvelopeGrid
 from racing.vehicle.single_track import (
     VX_MIN,

@@ -1,4 +1,4 @@
-"""OsqpMPC (racing/control/mpc_osqp.py): the QP against a direct KKT solve, the constraints,
+"""OsqpMPC (racing/control/mpc_osqp/): the QP against a direct KKT solve, the constraints,
 closed loops with the single-track model as the plant, the fixed sparsity pattern."""
 
 from __future__ import annotations
