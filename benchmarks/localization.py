@@ -26,6 +26,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from benchmarks.report import format_table, progress_bar, update_doc_section, write_json
+from racing.geometry import wrap_angle
 from schemas import (
     EgoState,
     GroundTruth,
@@ -183,7 +184,7 @@ def errors(r: Run) -> dict[str, np.ndarray]:
     e, g = ego[ok], tru[idx[ok]]
     dx, dy = e[:, 1] - g[:, 1], e[:, 2] - g[:, 2]
     c, s = np.cos(g[:, 3]), np.sin(g[:, 3])
-    e_yaw = (e[:, 3] - g[:, 3] + np.pi) % (2 * np.pi) - np.pi
+    e_yaw = wrap_angle(e[:, 3] - g[:, 3])
     e_vx, e_vy = e[:, 4] - g[:, 4], e[:, 5] - g[:, 5]
     return {
         "t": g[:, 0] - r.t0,

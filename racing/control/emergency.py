@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from racing.geometry import wrap_angle
 from racing.vehicle.envelope import Envelope
 
 __all__ = ["EmergencySettings", "EmergencyStop"]
@@ -76,7 +77,7 @@ class EmergencyStop:
             ff = math.atan(st.wheelbase * kappa_path)
         else:
             psi_ref, r_ref, ff = self.psi_hold, 0.0, 0.0
-        err = (psi_ref - psi + math.pi) % (2 * math.pi) - math.pi
+        err = wrap_angle(psi_ref - psi)
         delta = ff + st.k_psi * err - st.k_r * (r - r_ref)
         # a steering angle beyond what the tires can turn into lateral force only slides
         a_y_max = float(envelope.limits(vx).a_y)

@@ -34,6 +34,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from racing._jit_geometry import wrap_angle_jit
 from racing.vehicle._kernels import THETA, VX_MIN, _euler, st_jacobians, st_rollout
 
 __all__ = [
@@ -155,11 +156,6 @@ def _envelope(
     return c, g_ax, g_ay * r, g_ay * vx, h_ax, h_ay
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 @njit(cache=True, error_model="numpy")
 def path_weights(n: FloatArray, q_lat: float, q_lon: float) -> FloatArray:
     """W_k = q_lat n̂_k n̂_kᵀ + q_lon t̂_k t̂_kᵀ (H, 2, 2), t̂ = (n_y, −n_x), from n (H, 2)."""
@@ -186,7 +182,7 @@ def cost(X: FloatArray, U: FloatArray, o: Objective) -> float:
         e0, e1 = x[0] - xr[0], x[1] - xr[1]
         W = o.W[k]
         J += e0 * (W[0, 0] * e0 + W[0, 1] * e1) + e1 * (W[1, 0] * e0 + W[1, 1] * e1)
-        e2 = _wrap(x[2] - xr[2])
+        e2 = wrap_angle_jit(x[2] - xr[2])
         J += o.w[k, 2] * e2 * e2
         for i in range(3, 6):
             e = x[i] - xr[i]
@@ -236,7 +232,7 @@ def derivatives(
         e0, e1 = x[0] - xr[0], x[1] - xr[1]
         gx[0] = 2.0 * (W[0, 0] * e0 + W[0, 1] * e1)
         gx[1] = 2.0 * (W[1, 0] * e0 + W[1, 1] * e1)
-        gx[2] = 2.0 * o.w[k, 2] * _wrap(x[2] - xr[2])
+        gx[2] = 2.0 * o.w[k, 2] * wrap_angle_jit(x[2] - xr[2])
         for i in range(3, 6):
             gx[i] = 2.0 * o.w[k, i] * (x[i] - xr[i])
         for i in range(2):

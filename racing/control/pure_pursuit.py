@@ -15,6 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from racing.geometry import wrap_angle
 from racing.track import Track
 
 __all__ = ["PurePursuit", "PurePursuitSettings"]
@@ -61,7 +62,7 @@ class PurePursuit:
         i = round((s + lookahead) / ds) % self._n
         dx, dy = self._px[i] - x, self._py[i] - y
         alpha = math.atan2(dy, dx) - psi
-        alpha = (alpha + math.pi) % (2.0 * math.pi) - math.pi
+        alpha = wrap_angle(alpha)
         delta = math.atan2(2.0 * st.wheelbase * math.sin(alpha), math.hypot(dx, dy))
         delta = max(-st.delta_max, min(st.delta_max, delta))
         # speed: the lowest of v_ref here and what braking can reach for every point ahead

@@ -20,6 +20,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from racing.geometry import wrap_angle
 from racing.track import Track
 from racing.vehicle.envelope import Envelope
 
@@ -212,7 +213,7 @@ class Path:
         psi_p = float(ref["psi"])
         nx, ny = -math.sin(psi_p), math.cos(psi_p)
         e_y = (x - float(ref["x"])) * nx + (y - float(ref["y"])) * ny
-        e_psi = (psi - psi_p + math.pi) % (2 * math.pi) - math.pi
+        e_psi = wrap_angle(psi - psi_p)
         remaining = math.inf if self.closed else float(self.sigma[-1]) - sigma
         return Projection(sigma, j, e_y, e_psi, float(ref["v"]), float(ref["kappa"]), remaining)
 

@@ -24,6 +24,8 @@ from typing import Any
 import numpy as np
 from numba import njit, types
 
+from racing._jit_geometry import wrap_angle_jit
+
 __all__ = [
     "KIND_BODY_VELOCITY",
     "KIND_POSITION",
@@ -425,7 +427,7 @@ def residual_into(table, h, r):
     for i in range(table.shape[0]):
         d = table[i, 2] - h[i]
         if int(table[i, 0]) == KIND_YAW:
-            d = (d + math.pi) % (2.0 * math.pi) - math.pi
+            d = wrap_angle_jit(d)
         r[i] = d
 
 

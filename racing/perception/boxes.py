@@ -53,6 +53,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from racing.geometry import wrap_angle
+
 __all__ = ["Box", "BoxSettings", "boxes_from_clusters", "fit_box", "merge_clusters"]
 
 FloatArray = NDArray[np.float64]
@@ -97,10 +99,6 @@ class Box:
     length_seen: float  # [m] visible extent along the length axis
     width_seen: float  # [m] visible extent along the width axis
     n_points: int  # [-] points in the cluster
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def _closeness_angle(xy: FloatArray, theta0: float, st: BoxSettings) -> float:
@@ -185,13 +183,13 @@ def fit_box(
         theta = psi_prior  # too small to have an orientation of its own
     elif max(seen) >= st.axis_ambiguous or psi_prior is None:
         theta += 0.5 * math.pi if seen[1] > seen[0] else 0.0
-    elif abs(_wrap(2.0 * (theta - psi_prior))) > 0.5 * math.pi:  # nearer the other axis
+    elif abs(wrap_angle(2.0 * (theta - psi_prior))) > 0.5 * math.pi:  # nearer the other axis
         theta += 0.5 * math.pi
-    if psi_prior is not None and abs(_wrap(theta - psi_prior)) > 0.5 * math.pi:
+    if psi_prior is not None and abs(wrap_angle(theta - psi_prior)) > 0.5 * math.pi:
         theta += math.pi
     u, w, span = _extents(d, theta)
     seen = span[:, 1] - span[:, 0]
-    psi = _wrap(theta)
+    psi = wrap_angle(theta)
     # fix 3: grow the visible faces away from the sensor
     s_rel = np.asarray(sensor_xy, dtype=np.float64) - mean
     sa, sb = float(s_rel @ u), float(s_rel @ w)
@@ -256,7 +254,7 @@ def merge_clusters(
             xy = p[np.concatenate([members[c] for c in parts[gi] + parts[gj]]), :2]
             prior = psi_prior(*(float(v) for v in xy.mean(axis=0))) if psi_prior else None
             box = fit_box(xy, 0.0, st, psi_prior=prior)
-            off = abs(_wrap(2.0 * (box.psi - prior))) / 2.0 if prior is not None else 0.0
+            off = abs(wrap_angle(2.0 * (box.psi - prior))) / 2.0 if prior is not None else 0.0
             aligned = box.length_seen < st.axis_ambiguous or off <= math.radians(
                 st.merge_heading_max_deg
             )

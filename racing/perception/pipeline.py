@@ -40,6 +40,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from racing.geometry import wrap_angle
 from racing.track import Track
 from schemas import EgoState, LidarScan, RadarScan, TrackedObject
 
@@ -88,7 +89,7 @@ class EgoPose(NamedTuple):
         def mix(u: float, v: float) -> float:
             return u + w * (v - u)
 
-        psi = a.psi + w * math.remainder(b.psi - a.psi, math.tau)
+        psi = a.psi + w * wrap_angle(b.psi - a.psi)
         return cls(
             t, mix(a.x, b.x), mix(a.y, b.y), psi,
             mix(a.vx, b.vx), mix(a.vy, b.vy), mix(a.r, b.r), mix(a.s, b.s),
@@ -149,10 +150,6 @@ class RadarFrame(NamedTuple):
     detections: list[RadarDetection]  # world frame
     pairs: list[tuple[int, int]]
     ms: float  # [ms]
-
-
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 class TrackRegion:
@@ -251,7 +248,7 @@ class Perception:
             return 0.0
         xw, yw = ego.to_world(np.array(xb), np.array(yb))
         fp = self.track.to_frenet_point(float(xw), float(yw), ego.s + xb)
-        return _wrap(self.track.sample_point(fp.s).psi - ego.psi)
+        return wrap_angle(self.track.sample_point(fp.s).psi - ego.psi)
 
     def on_lidar(self, scan: LidarScan, ego: EgoPose) -> LidarFrame:
         """Process one sweep measured at ``scan.t_meas``; ``ego`` is the pose at that time."""
@@ -280,7 +277,7 @@ class Perception:
                 LidarDetection(
                     x=float(xw),
                     y=float(yw),
-                    psi=_wrap(b.psi + ego.psi),
+                    psi=wrap_angle(b.psi + ego.psi),
                     length=b.length,
                     width=b.width,
                     length_seen=b.length_seen,
@@ -383,7 +380,7 @@ class Perception:
                     id=trk.id,
                     x=float(d[0]),
                     y=float(d[1]),
-                    psi=_wrap(float(x[4]) - ego.psi),
+                    psi=wrap_angle(float(x[4]) - ego.psi),
                     vx=float(v[0]),
                     vy=float(v[1]),
                     length=trk.length,

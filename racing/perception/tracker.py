@@ -67,6 +67,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
+from racing.geometry import wrap_angle
 from racing.sim.simulator import Box, boxes_overlap
 
 __all__ = [
@@ -179,10 +180,6 @@ class Track:
         return float(self.x[0] + self.x[2] * dt), float(self.x[1] + self.x[3] * dt)
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def _car_axes_cov(psi: float, s_along: float, s_across: float) -> FloatArray:
     """(2, 2) world-frame covariance with σ ``s_along`` along heading ``psi`` [rad] and
     ``s_across`` across it."""
@@ -214,7 +211,7 @@ def predict(
     Q[:4, :4] = np.kron(np.array([[a**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, a]]), Sigma)
     Q[4, 4] = st.q_psi**2 * a
     xp = F @ x
-    xp[4] = _wrap(float(x[4]) + theta)
+    xp[4] = wrap_angle(float(x[4]) + theta)
     return xp, F @ P @ F.T + Q
 
 
@@ -228,9 +225,9 @@ def lidar_model(
     H = np.zeros((3, N_X))
     H[0, 0] = H[1, 1] = H[2, 4] = 1.0
     z = np.array([det.x, det.y, det.psi])
-    d_psi = _wrap(det.psi - float(x[4]))
+    d_psi = wrap_angle(det.psi - float(x[4]))
     if abs(d_psi) > 0.5 * math.pi:
-        d_psi = _wrap(d_psi - math.pi)
+        d_psi = wrap_angle(d_psi - math.pi)
     nu = np.array([det.x - x[0], det.y - x[1], d_psi])
     base = st.sigma_lidar_p + st.sigma_lidar_p_per_m * det.range_m
     unseen_l = max(0.0, 1.0 - det.length_seen / max(length, 1e-6))
@@ -292,7 +289,7 @@ def kinematic_model(
     vx, vy = float(x[2]), float(x[3])
     v2 = vx * vx + vy * vy
     H = np.array([[0.0, 0.0, vy / v2, -vx / v2, 1.0]])
-    nu = np.array([-_wrap(float(x[4]) - math.atan2(vy, vx))])
+    nu = np.array([-wrap_angle(float(x[4]) - math.atan2(vy, vx))])
     return nu, H, np.array([[st.sigma_beta**2]])
 
 
@@ -303,7 +300,7 @@ def ekf_update(
     S = H @ P @ H.T + R
     K = np.linalg.solve(S, H @ P).T
     x_new = x + K @ nu
-    x_new[4] = _wrap(float(x_new[4]))
+    x_new[4] = wrap_angle(float(x_new[4]))
     IKH = np.eye(P.shape[0]) - K @ H
     P_new = IKH @ P @ IKH.T + K @ R @ K.T
     return x_new, 0.5 * (P_new + P_new.T)

@@ -31,6 +31,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from racing.geometry import wrap_angle
 from racing.planning.decision import Reference, quintic_step, soft_clip
 from racing.planning.speed import SpeedPlan, SpeedSettings, replan_speed, resample_in_time
 from racing.track import Track
@@ -283,7 +284,7 @@ def build_candidates(
     l_q = ts.interp(l_nodes)
     pose = track.to_cartesian(s_q, l_q)
     psi_q = ts.interp(psi)
-    psi_q = np.mod(psi_q + np.pi, 2.0 * np.pi) - np.pi
+    psi_q = wrap_angle(psi_q)
     points = np.stack(
         (
             np.broadcast_to(t_out, (K, H)),

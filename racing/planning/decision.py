@@ -24,6 +24,7 @@ from typing import Protocol
 import numpy as np
 import numpy.typing as npt
 
+from racing.geometry import wrap_angle
 from racing.planning.raceline import RacingLine
 from racing.track import Track
 from racing.world_model.rollout import WorldState
@@ -454,7 +455,7 @@ def transition(
             return np.full(np.shape(s), l_d)
 
     q0 = track.interp(s0)
-    dpsi = math.remainder(float(x[2]) - float(q0.psi), 2.0 * math.pi)
+    dpsi = wrap_angle(float(x[2]) - float(q0.psi))
     dpsi = max(-0.5, min(0.5, dpsi))
     slope0 = math.tan(dpsi) * (1.0 - float(q0.kappa) * l0)
     lt0 = float(l_tgt(np.array([s0]))[0])

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from racing import geometry
 from schemas import Mode
 
 __all__ = [
@@ -130,7 +131,7 @@ def residual_magnitude(
     if axes is not None:
         r = r[[a for a in axes if a < r.size]]
     if wrap_angle:
-        r = np.pi - np.mod(np.pi - r, 2.0 * np.pi)
+        r = geometry.wrap_angle(r)
     return float(np.sqrt(np.sum(r * r))) if np.all(np.isfinite(r)) else math.nan
 
 

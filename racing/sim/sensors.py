@@ -23,6 +23,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from racing.geometry import wrap_angle
 from schemas import (
     Gnss,
     GnssHeading,
@@ -154,10 +155,6 @@ class SensorSettings:
     point_clouds: bool = True  # False: skip LiDAR and radar (physics-only runs)
 
 
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
-
-
 def _slab(
     lo: NDArray[np.float64], ld: NDArray[np.float64], half: NDArray[np.float64]
 ) -> NDArray[np.float64]:
@@ -210,7 +207,7 @@ def raycast_scene(
         if az is not None and dist > radius:
             centre = math.atan2(by, bx)
             half_ang = math.asin(min(radius / dist, 1.0)) + 1e-3
-            diff = np.abs((az - centre + math.pi) % (2.0 * math.pi) - math.pi)
+            diff = np.abs(wrap_angle(az - centre))
             idx = np.flatnonzero(diff <= half_ang)
         else:
             idx = np.arange(n)
@@ -390,7 +387,7 @@ class SensorSuite:
             sigma = np.array([st.gnss_sigma, st.gnss_sigma, st.gnss_sigma_z])
             return Gnss(t_meas=t, p=p, sigma=sigma), st.gnss_delay
         if name == "gnss_heading":
-            psi = _wrap(tr.psi + bias + rng.normal(0.0, st.heading_sigma * k))
+            psi = wrap_angle(tr.psi + bias + rng.normal(0.0, st.heading_sigma * k))
             return GnssHeading(t_meas=t, psi=psi, sigma=st.heading_sigma), st.heading_delay
         if name == "lidar_pose":
             deg = any(a <= tr.s < b for a, b in st.degraded)
@@ -403,7 +400,7 @@ class SensorSuite:
             if jump:
                 ang = rng.uniform(-math.pi, math.pi)
                 p[:2] += jump * np.array([math.cos(ang), math.sin(ang)])
-            psi = _wrap(tr.psi + rng.normal(0.0, st.lidar_pose_sigma_psi * f))
+            psi = wrap_angle(tr.psi + rng.normal(0.0, st.lidar_pose_sigma_psi * f))
             return (
                 LidarPose(
                     t_meas=t,

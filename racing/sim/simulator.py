@@ -16,6 +16,7 @@ from typing import Protocol
 
 import numpy as np
 
+from racing.geometry import wrap_angle
 from racing.track import Track
 from racing.vehicle import VehicleParams
 from schemas import Episode, EpisodeStatus, GroundTruth, Message, SensorFault, VehicleTruth
@@ -365,7 +366,7 @@ class Simulator:
     def _check_stability(self, res: VehicleStepResult) -> None:
         o = self.settings.outcome
         psi_track = self.track.sample_point(self.s).psi
-        err = abs((res.psi - psi_track + math.pi) % (2 * math.pi) - math.pi)
+        err = abs(wrap_angle(res.psi - psi_track))
         beta = abs(math.atan2(res.vy, max(res.vx, 1e-3)))
         if res.vx > o.min_speed and beta > o.beta_max:
             self._beta_since = res.t if self._beta_since is None else self._beta_since

@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from racing.geometry import wrap_angle
 from racing.vehicle.params import G, VehicleParams, Wheel4, wheel_loads
 from racing.vehicle.tire import (
     combined_slip_forces,
@@ -259,7 +260,7 @@ class Vehicle:
         self._x = [
             X,
             Y,
-            _wrap(psi),
+            wrap_angle(psi),
             vx,
             vy,
             r,
@@ -448,7 +449,7 @@ class Vehicle:
         cp, sp = math.cos(psi_new), math.sin(psi_new)
         X += dt * (vx_new * cp - vy_new * sp)
         Y += dt * (vx_new * sp + vy_new * cp)
-        psi_new = _wrap(psi_new)
+        psi_new = wrap_angle(psi_new)
         # 8. wheel spin: linearly implicit in omega with the secant slip stiffness k and the
         #    wheel-centre speed at the end of the step; brake and rolling resistance act as
         #    Coulomb friction that can stop a wheel but never reverse it
@@ -520,11 +521,3 @@ class Vehicle:
             F_drag=F_drag,
             F_down=F_down,
         )
-
-
-def _wrap(angle: float) -> float:
-    """Wrap an angle to (-pi, pi]."""
-    a = math.fmod(angle + math.pi, 2.0 * math.pi)
-    if a <= 0.0:
-        a += 2.0 * math.pi
-    return a - math.pi

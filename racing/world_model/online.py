@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from racing.geometry import wrap_angle
 from racing.track import Track
 from racing.vehicle import adaptive_factor, online_envelope
 from racing.vehicle.envelope import Envelope, EnvelopeGrid
@@ -108,7 +109,7 @@ def objects_from_opponents(
             id=int(idx[j]),
             x=float(c * dx[j] + s * dy[j]),
             y=float(-s * dx[j] + c * dy[j]),
-            psi=float(math.remainder(float(pose.psi[j]) - ego.psi, math.tau)),
+            psi=wrap_angle(float(pose.psi[j]) - ego.psi),
             vx=float(v_x[j]),
             vy=float(v_y[j]),
             length=size[0],
@@ -214,7 +215,7 @@ class OnlineWorldState:
             return
         x = np.array([ego.x, ego.y, ego.psi, ego.vx, ego.vy, ego.r])
         if self._x:  # keep ψ continuous along the history
-            x[2] = self._x[-1][2] + math.remainder(x[2] - self._x[-1][2], math.tau)
+            x[2] = self._x[-1][2] + wrap_angle(x[2] - self._x[-1][2])
         if self._pred is not None:
             e = (self._pred[3:6] - x[3:6]) / np.asarray(self.settings.eps_scale)
             self._err2.append(float(np.mean(e * e)))

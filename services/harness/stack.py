@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
+from racing.geometry import wrap_angle
 from schemas import (
     EgoState,
     GroundTruth,
@@ -184,7 +185,7 @@ class TruthRelay(Node):
                     id=o.id,
                     x=c * dx + s * dy,
                     y=-s * dx + c * dy,
-                    psi=math.remainder(o.psi - e.psi, math.tau),
+                    psi=wrap_angle(o.psi - e.psi),
                     vx=float(vx_e),
                     vy=float(vy_e),
                     length=5.0,

@@ -7,7 +7,6 @@ augmented state x̃ = [x, u_{k−1}] (8,); the formulas are in :mod:`racing.cont
 from __future__ import annotations
 
 import functools
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,6 +15,7 @@ import numpy.typing as npt
 from racing.control import kernels
 from racing.control.base import ControlProblem
 from racing.control.cilqr.settings import CiLQRSettings
+from racing.geometry import wrap_angle
 from racing.vehicle.envelope import Envelope
 
 __all__ = ["CostDerivatives", "envelope_grid", "exp_barrier"]
@@ -214,7 +214,7 @@ class _Objective:
     # ---- pieces ------------------------------------------------------------------------------
     def _errors(self, X: FloatArray) -> FloatArray:
         e = X[1:] - self.x_ref
-        e[:, 2] = (e[:, 2] + math.pi) % (2.0 * math.pi) - math.pi
+        e[:, 2] = wrap_angle(e[:, 2])
         return e
 
     def _state_constraints(self, X: FloatArray) -> FloatArray:

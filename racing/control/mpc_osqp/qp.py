@@ -26,11 +26,6 @@ _INF = math.inf
 _TWO_PI = 2.0 * math.pi
 
 
-def _wrap(psi: FloatArray) -> FloatArray:
-    """Angles to (−π, π]."""
-    return np.asarray(math.pi - np.mod(math.pi - psi, _TWO_PI), dtype=np.float64)
-
-
 class _Pattern:
     """Triplets (row, col) in a fixed order, plus the permutation into CSC order."""
 

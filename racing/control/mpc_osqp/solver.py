@@ -11,8 +11,9 @@ import numpy.typing as npt
 import osqp
 
 from racing.control.base import ControlProblem, ControlSolution
-from racing.control.mpc_osqp.qp import _INF, _QP, _TWO_PI, NS, NU, NX, _Layout, _layout, _wrap
+from racing.control.mpc_osqp.qp import _INF, _QP, _TWO_PI, NS, NU, NX, _Layout, _layout
 from racing.control.mpc_osqp.settings import MPCSettings
+from racing.geometry import wrap_angle
 from racing.vehicle.single_track import (
     SingleTrackParams,
     euler_substeps,
@@ -129,7 +130,7 @@ class OsqpMPC:
             status += "; relaxed: " + ", ".join(relaxed)
         cost = self._cost(problem, X, U, x_ref, u_prev, S)
         X_out = X.copy()
-        X_out[:, 2] = _wrap(X_out[:, 2])
+        X_out[:, 2] = wrap_angle(X_out[:, 2])
         return ControlSolution(
             u=U,
             x=X_out,
