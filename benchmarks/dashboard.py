@@ -28,7 +28,7 @@ import numpy as np
 from benchmarks.report import format_table, progress_bar, update_doc_section, write_json
 from dashboard import OperatorDesk, SceneInfo, Store, create_app
 from racing.planning import racing_line
-from racing.track import Track, load_track
+from racing.track import DEFAULT_TRACK, Track, load_track
 from racing.vehicle import car_envelope
 from schemas import Candidates, EgoState, GroundTruth, LidarScan, VehicleTruth
 from services.fleet.observe import free_port
@@ -87,7 +87,7 @@ class _Race:
     """Messages of a car driving the racing line with four opponents ahead of it."""
 
     def __init__(self, seed: int = 0) -> None:
-        self.track = load_track("yas_north")
+        self.track = load_track(DEFAULT_TRACK)
         line = racing_line(self.track, car_envelope())
         self.s_line = np.asarray(line.s, dtype=np.float64)
         self.l_line = np.asarray(line.l, dtype=np.float64)

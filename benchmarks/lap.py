@@ -18,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from benchmarks.report import format_table, update_doc_section, write_json
+from racing.track import DEFAULT_TRACK
 from schemas import ControlDiagnostics, Episode, SimCommand
 
 if TYPE_CHECKING:  # the stack is imported when a benchmark runs, not to build the CLI
@@ -77,7 +78,7 @@ def run_laps(
     controller: str,
     laps: int,
     *,
-    track: str = "yas_north",
+    track: str = DEFAULT_TRACK,
     rate_hz: float = 50.0,
     max_s: float = 600.0,
     **overrides: Any,
@@ -199,7 +200,7 @@ def plot(
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--controller", choices=["cilqr", "osqp_mpc"], default="cilqr")
     p.add_argument("--laps", type=int, default=3, help="measured flying laps (after an out-lap)")
-    p.add_argument("--track", default="yas_north")
+    p.add_argument("--track", default=DEFAULT_TRACK)
     p.add_argument("--rate-hz", type=float, default=50.0, help="[Hz] control rate")
     p.add_argument("--json", default=None, help="write the summary here (flat JSON)")
     p.add_argument("--plots", default=None, help="folder for the plots (e.g. docs/img)")

@@ -27,6 +27,7 @@ import numpy as np
 
 from benchmarks.report import format_table, progress_bar, update_doc_section, write_json
 from racing.geometry import wrap_angle
+from racing.track import DEFAULT_TRACK
 from schemas import (
     EgoState,
     GroundTruth,
@@ -103,7 +104,7 @@ def _probe(out: Run, *, record: bool) -> Tape:
 def run(
     name: str,
     *,
-    track: str = "yas_north",
+    track: str = DEFAULT_TRACK,
     duration_s: float | None = None,
     laps: int = 1,
     faults: tuple[SensorFault, ...] = (),
@@ -336,7 +337,7 @@ def plot(nominal: Run, delays: dict[int, Run], robust: dict[str, Run], out_dir: 
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--track", default="yas_north")
+    p.add_argument("--track", default=DEFAULT_TRACK)
     p.add_argument("--laps", type=int, default=1, help="measured flying laps (after an out-lap)")
     p.add_argument(
         "--state-source",

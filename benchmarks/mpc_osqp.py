@@ -18,7 +18,7 @@ import numpy as np
 from racing.control import make_controller
 from racing.control.reference import Path, build_problem
 from racing.sim.opponents import OpponentSettings, speed_profile
-from racing.track import load_track
+from racing.track import DEFAULT_TRACK, load_track
 from racing.vehicle import Envelope, EnvelopeGrid, SingleTrackParams, step
 
 
@@ -72,7 +72,7 @@ def main(argv: list[str] | None = None) -> int:
     [--controller osqp_mpc]``: closed-loop solve times (docs/mpc_osqp.md)."""
     ap = argparse.ArgumentParser(prog="python -m benchmarks.mpc_osqp", description=main.__doc__)
     ap.add_argument("--seconds", type=float, default=40.0, help="closed-loop time per case [s]")
-    ap.add_argument("--track", default="yas_north", help="circuit")
+    ap.add_argument("--track", default=DEFAULT_TRACK, help="circuit")
     ap.add_argument("--controller", default="osqp_mpc", help="cilqr | osqp_mpc (registry)")
     args = ap.parse_args(argv)
     lines = [

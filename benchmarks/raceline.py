@@ -20,7 +20,7 @@ import numpy as np
 import numpy.typing as npt
 
 from racing.planning import RacelineSettings, RacingLine, racing_line
-from racing.track import Track, load_track
+from racing.track import DEFAULT_TRACK, Track, load_track
 from racing.vehicle import Envelope, EnvelopeGrid
 
 FloatArray = npt.NDArray[np.float64]
@@ -134,7 +134,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         prog="python -m benchmarks.raceline",
         description="Minimum-curvature racing line and speed profile of a track.",
     )
-    ap.add_argument("--track", nargs="+", default=["yas_north"], help="names or .csv paths")
+    ap.add_argument("--track", nargs="+", default=[DEFAULT_TRACK], help="names or .csv paths")
     ap.add_argument("--plot", type=Path, help="PNG of the (first) track's line (+ _speed PNG)")
     ap.add_argument("--no-cache", action="store_true", help="solve, read and write no cache")
     ap.add_argument("--margin", type=float, help="override RacelineSettings.margin [m]")

@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.report import format_table, progress_bar, update_doc_section, write_json
+from racing.track import DEFAULT_TRACK
 from services.harness.trial import FIELDS, TrialSettings, run_trial
 
 __all__ = ["add_arguments", "main", "summarize", "wilson"]
@@ -123,7 +124,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--trials", type=int, default=20, help="seeded scenarios per planner")
     p.add_argument("--seed", type=int, default=0, help="first scenario seed")
-    p.add_argument("--track", default="yas_north")
+    p.add_argument("--track", default=DEFAULT_TRACK)
     p.add_argument("--perception", choices=("ground_truth", "stack"), default="ground_truth")
     p.add_argument("--models", default="", help="world-model bundle (default: the shipped one)")
     p.add_argument("--workers", type=int, default=2, help="trials run in parallel")

@@ -21,6 +21,7 @@ from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 from benchmarks.report import format_table, update_doc_section, write_json
+from racing.track import DEFAULT_TRACK
 
 if TYPE_CHECKING:
     from racing.sim import SimSettings
@@ -36,7 +37,7 @@ def run_sim(settings: SimSettings, seconds: float, seed: int) -> tuple[float, fl
     from racing.sim.opponents import OpponentSettings, speed_profile
     from racing.track import load_track
 
-    track = load_track("yas_north")
+    track = load_track(DEFAULT_TRACK)
     v_ref = speed_profile(track, OpponentSettings(a_lat=15.0, v_max=72.0, a_acc=9.0, a_brake=22.0))
     driver = PurePursuit(track, v_ref)
     sc = generate_scenario(seed, track, n_opponents=3)

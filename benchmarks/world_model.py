@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.report import format_table, progress_bar, update_doc_section, write_json
+from racing.track import DEFAULT_TRACK
 from services.fleet.observe import free_port
 
 __all__ = ["add_arguments", "bench_candidates", "bench_states", "main"]
@@ -87,7 +88,7 @@ def bench_states(episodes: list[Any], h: int, dt: float, n: int, seed: int) -> l
         ep, xh, uh, row = pool[int(i)]
         opp = row[1:, :4]
         w = WorldState(xh, uh, (float(row[0, 0]), float(row[0, 1])), opp, np.arange(1, 5))
-        out.append((w, ep.meta.get("track", "yas_north")))
+        out.append((w, ep.meta.get("track", DEFAULT_TRACK)))
     return out
 
 

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from racing.track import DEFAULT_TRACK
 from services.harness.stack import Stack, TruthRelay
 
 __all__ = ["FIELDS", "TrialSettings", "run_trial"]
@@ -48,7 +49,7 @@ def _truth_sensors() -> Any:
 @dataclass(frozen=True)
 class TrialSettings:
     planner: str = "world_model"
-    track: str = "yas_north"
+    track: str = DEFAULT_TRACK
     perception: str = "ground_truth"  # ground_truth | stack
     models: str = ""  # world-model bundle ("": the shipped one)
     max_sim_s: float = 25.0  # [s] a trial stops here even if the episode did not end

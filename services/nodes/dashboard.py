@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from dashboard import OperatorDesk, SceneInfo, Store, StoreSettings, create_app
-from racing.track import Track, load_track
+from racing.track import DEFAULT_TRACK, Track, load_track
 from schemas import SafetyRequest, SwapReply, TrackRequest
 from services.runtime import Node, add_fleet_args, env, run_node, setup_logging
 from services.runtime.settings import add_settings_args, settings_from_args
@@ -45,7 +45,7 @@ class DashboardSettings:
     viser_port: int = 8081  # viser scene port (0: no scene)
     scene_hz: float = 10.0  # [Hz] scene redraw rate
     operator: str = "dashboard"  # operator name written into safety requests
-    track: str = "yas_north"  # circuit to draw if nobody answers sim/track
+    track: str = DEFAULT_TRACK  # circuit to draw if nobody answers sim/track
     track_timeout_s: float = 2.0  # [s] wait for sim/track per attempt
     trace_s: float = 30.0  # [s] length of the speed and η traces
     lidar: bool = True  # subscribe to sensors/lidar (drawn when the scene's checkbox is on)

@@ -27,7 +27,7 @@ from racing.sim import (
     generate_scenario,
     practice,
 )
-from racing.track import Track, load_track
+from racing.track import DEFAULT_TRACK, Track, load_track
 from schemas import (
     Clock,
     ControlCommand,
@@ -49,7 +49,7 @@ REALTIME_POLICIES = (os.SCHED_RR, os.SCHED_FIFO)
 
 @dataclass(frozen=True)
 class SimBridgeSettings:
-    track: str = "yas_north"  # circuit name or track file
+    track: str = DEFAULT_TRACK  # circuit name or track file
     mode: Literal["loop", "practice", "idle"] = "loop"  # scenario loop, free practice, or wait
     scenario_seed: int = 0  # seed of the first scenario; the loop counts up from it
     rate: str = "1.0"  # [-] simulated seconds per wall second, or auto: slower when lagging

@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from benchmarks.report import progress_bar
+from racing.track import DEFAULT_TRACK
 from racing.world_model import EGO_COLUMNS, MAX_OPPONENTS, WORLD_COLUMNS, WORLD_HZ
 from schemas import ControlCommand, Episode, GroundTruth, SimCommand
 
@@ -46,7 +47,7 @@ __all__ = ["EGO_COLUMNS", "RecordSettings", "add_arguments", "main", "record_epi
 
 @dataclass(frozen=True)
 class RecordSettings:
-    track: str = "yas_north"  # circuit
+    track: str = DEFAULT_TRACK  # circuit
     duration_s: float = 20.0  # [s] at most per episode (a scenario lasts 20 s)
     ego_hz: float = 50.0  # [Hz] ego samples for the dynamics model (50–100)
     rho: tuple[float, float] = (0.75, 0.95)  # [-] speed factor range of the ego's line
@@ -169,7 +170,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--episodes", type=int, default=20, help="number of scenarios")
     p.add_argument("--seed", type=int, default=0, help="first scenario seed")
     p.add_argument("--out", default="data/world_model", help="dataset folder")
-    p.add_argument("--track", default="yas_north")
+    p.add_argument("--track", default=DEFAULT_TRACK)
     p.add_argument("--duration-s", type=float, default=20.0, help="[s] at most per episode")
     p.add_argument("--ego-hz", type=float, default=50.0, help="[Hz] ego sample rate")
     p.add_argument("--workers", type=int, default=2, help="episodes recorded in parallel")

@@ -6,6 +6,7 @@ import dataclasses
 import json
 from dataclasses import dataclass
 
+from racing.track import DEFAULT_TRACK
 from racing.world_model.dataset import WORLD_HZ
 
 __all__ = ["InteractionSettings"]
@@ -21,7 +22,7 @@ class InteractionSettings:
     latent: int = 8  # [-] size of the latent intention z_j
     sectors: int = 8  # [-] relative-bearing sectors of the slot embedding
     relevance_m: float = 100.0  # [m] evaluate / train on opponents within |Δs| ≤ this at t
-    track: str = "yas_north"  # circuit whose local context (κ, speed profile) the model holds
+    track: str = DEFAULT_TRACK  # circuit whose local context (κ, speed profile) the model holds
     profile_a_lat: float = 22.0  # [m/s²] lateral acceleration of the context speed profile
     profile_a_acc: float = 8.0  # [m/s²] its acceleration limit
     profile_a_brake: float = 25.0  # [m/s²] its braking limit

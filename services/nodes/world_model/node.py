@@ -25,7 +25,7 @@ from typing import Any
 
 import numpy as np
 
-from racing.track import Track, load_track
+from racing.track import DEFAULT_TRACK, Track, load_track
 from racing.vehicle import Envelope
 from racing.world_model import (
     Futures,
@@ -58,7 +58,7 @@ __all__ = ["WorldModelCore", "WorldModelNode", "WorldModelServiceSettings", "mai
 @dataclass(frozen=True)
 class WorldModelServiceSettings:
     models: str = ""  # model bundle folder ("": the shipped models/world_model)
-    track: str = "yas_north"  # circuit to load if nobody answers sim/track
+    track: str = DEFAULT_TRACK  # circuit to load if nobody answers sim/track
     envelope_hz: float = 10.0  # [Hz] wm/envelope and wm/prediction rate
     prediction_horizon_s: float = 3.0  # [s] horizon of wm/prediction
     http_host: str = "0.0.0.0"  # HTTP API address
