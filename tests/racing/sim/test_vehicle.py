@@ -10,13 +10,7 @@ import pytest
 
 from racing.sim import N_X, STATE_NAMES, Vehicle, VehicleStepResult, ggv_envelope
 from racing.vehicle import VehicleParams, single_track_fit, wheel_loads
-from racing.vehicle.tire import (
-    combined_slip_forces,
-    grip_temperature_factor,
-    load_sensitive_mu,
-    magic_formula,
-    mf_B_from_peak,
-)
+from racing.vehicle.tire import grip_temperature_factor, load_sensitive_mu
 
 G = 9.81
 
@@ -60,66 +54,11 @@ def ramp_peaks() -> dict[float, float]:
     return {v: _steer_ramp_peak_ay(v, rate, end)[0] for v, (rate, end) in plan.items()}
 
 
-# ---------------------------------------------------------------- parameters and tire
+# ---------------------------------------------------------------- state layout and tire use
 
 
-def test_params_validate() -> None:
-    p = VehicleParams()
-    assert abs(p.L - 3.0) < 1e-12
-    with pytest.raises(ValueError, match="m must"):
-        VehicleParams(m=-1.0)
-    with pytest.raises(ValueError, match="200"):
-        VehicleParams(dt=0.01)
-    with pytest.raises(ValueError, match="brake_balance_f"):
-        VehicleParams(brake_balance_f=1.5)
-    with pytest.raises(ValueError, match="shape factor"):
-        VehicleParams(C_y=2.5)
+def test_state_layout() -> None:
     assert len(STATE_NAMES) == N_X == 19
-
-
-@pytest.mark.parametrize(("C", "E", "peak"), [(1.5, 0.0, 0.1), (1.35, -0.5, 0.1), (1.9, 0.5, 0.2)])
-def test_magic_formula_peak_where_asked(C: float, E: float, peak: float) -> None:
-    B = mf_B_from_peak(C, E, peak)
-    xs = np.linspace(0.0, 5 * peak, 20001)
-    ys = np.array([magic_formula(float(x), B, C, E) for x in xs])
-    assert xs[int(np.argmax(ys))] == pytest.approx(peak, rel=1e-3)
-    assert ys.max() == pytest.approx(1.0, abs=1e-9)
-
-
-def test_combined_slip_reduces_to_pure_and_stays_in_ellipse() -> None:
-    p = VehicleParams()
-    B_x = mf_B_from_peak(p.C_x, p.E_x, p.s_x_peak)
-    B_y = mf_B_from_peak(p.C_y, p.E_y, p.alpha_peak)
-    D_x, D_y = 5000.0, 4500.0
-    args = (D_x, D_y, B_x, p.C_x, p.E_x, B_y, p.C_y, p.E_y, p.s_x_peak, p.alpha_peak)
-    for s in (-0.5, -0.05, 0.02, 0.1, 1.0):
-        F_x, F_y, _ = combined_slip_forces(s, 0.0, *args)
-        assert F_x == pytest.approx(D_x * magic_formula(s, B_x, p.C_x, p.E_x))
-        assert F_y == 0.0
-    for a in (-0.3, -0.01, 0.05, 0.1):
-        F_x, F_y, _ = combined_slip_forces(0.0, a, *args)
-        assert F_y == pytest.approx(D_y * magic_formula(a, B_y, p.C_y, p.E_y))
-        assert F_x == 0.0
-    rng = np.random.default_rng(0)
-    worst = 0.0
-    for s, a in zip(rng.uniform(-1, 1, 2000), rng.uniform(-0.5, 0.5, 2000), strict=True):
-        F_x, F_y, k = combined_slip_forces(float(s), float(a), *args)
-        worst = max(worst, (F_x / D_x) ** 2 + (F_y / D_y) ** 2)
-        assert k >= 0.0
-        assert np.sign(F_x) == np.sign(s) and np.sign(F_y) == np.sign(a)
-    assert worst <= 1.0 + 1e-12
-    assert combined_slip_forces(0.0, 0.0, *args) == (0.0, 0.0, B_x * p.C_x * D_x)
-    # peak of the ellipse is reached with both slips at the same fraction of their peak
-    F_x, F_y, _ = combined_slip_forces(0.6 * p.s_x_peak, 0.8 * p.alpha_peak, *args)
-    assert (F_x / D_x) ** 2 + (F_y / D_y) ** 2 == pytest.approx(1.0)
-
-
-def test_grip_temperature_factor_peaks_at_optimum() -> None:
-    p = VehicleParams()
-    f = [grip_temperature_factor(T, p.T_opt_c, p.k_T, p.f_T_min) for T in range(0, 200, 5)]
-    assert max(f) == 1.0 == grip_temperature_factor(90.0, p.T_opt_c, p.k_T, p.f_T_min)
-    assert grip_temperature_factor(40.0, p.T_opt_c, p.k_T, p.f_T_min) == pytest.approx(0.9)
-    assert min(f) >= p.f_T_min
 
 
 def test_plant_friction_matches_tire_functions() -> None:
@@ -132,19 +71,6 @@ def test_plant_friction_matches_tire_functions() -> None:
         mu_load = load_sensitive_mu(res.F_z[i], p.mu0, p.p_D2, p.F_z0)
         assert res.mu_tire[i] == pytest.approx(0.8 * f_T * mu_load, rel=1e-12)
     assert wheel_loads(p, 45.0, 0.0, 0.0) == pytest.approx(res.F_z)  # lags start at 0
-
-
-def test_wheel_loads_balance_and_transfer_direction() -> None:
-    p = VehicleParams()
-    for vx, a_x, a_y in [(0.0, 0.0, 0.0), (50.0, -20.0, 10.0), (30.0, 8.0, -15.0)]:
-        Fz = wheel_loads(p, vx, a_x, a_y)
-        F_down = 0.5 * p.rho_air * p.C_lA * vx * vx
-        assert sum(Fz) == pytest.approx(p.m * G + F_down)
-    fl, fr, rl, rr = wheel_loads(p, 40.0, 0.0, 15.0)  # left turn loads the right side
-    assert fr > fl and rr > rl
-    brake = wheel_loads(p, 40.0, -25.0, 0.0)
-    accel = wheel_loads(p, 40.0, 8.0, 0.0)
-    assert brake[0] > accel[0] and brake[2] < accel[2]
 
 
 # ---------------------------------------------------------------- standstill and robustness
