@@ -33,6 +33,7 @@ from benchmarks.report import (
     write_json,
 )
 from racing.control.registry import CONTROLLER_NAMES, check_controller
+from racing.geometry import wrap_angle
 from racing.track import DEFAULT_TRACK
 from schemas import (
     EgoState,
@@ -200,7 +201,7 @@ def errors(r: Run) -> dict[str, np.ndarray]:
     e, g = ego[ok], tru[idx[ok]]
     dx, dy = e[:, 1] - g[:, 1], e[:, 2] - g[:, 2]
     c, s = np.cos(g[:, 3]), np.sin(g[:, 3])
-    e_yaw = (e[:, 3] - g[:, 3] + np.pi) % (2 * np.pi) - np.pi
+    e_yaw = wrap_angle(e[:, 3] - g[:, 3])
     e_vx, e_vy = e[:, 4] - g[:, 4], e[:, 5] - g[:, 5]
     return {
         "t": g[:, 0] - r.t0,

@@ -7,9 +7,9 @@ same arithmetic in plain loops:
 * the single-track model (:func:`st_rollout`, :func:`st_jacobians`, ``_euler``) is
   compiled in :mod:`racing.vehicle._kernels` and used here.
 * :func:`cost`, :func:`derivatives`: J and its derivatives on x̃_k = [x_k, u_{k−1}]; the
-  numpy reference is ``racing.control.cilqr._Objective`` (same formulas, tested equal).
+  numpy reference is ``cilqr.objective._Objective`` (same formulas, tested equal).
 * :func:`backward`, :func:`st_forward`: the backward pass and the line-search rollout of
-  S6.6 (numpy reference: ``cilqr._backward_numpy``).
+  S6.6 (numpy reference: ``cilqr.solver._backward_numpy``).
 
 Every formula is documented where the solver describes it (:mod:`racing.control.cilqr`);
 this file only makes it fast. No fastmath: IEEE arithmetic, so results agree with the
@@ -34,6 +34,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from racing._jit_geometry import wrap_angle_jit
 from racing.vehicle._kernels import THETA, VX_MIN, _euler, st_jacobians, st_rollout
 
 __all__ = [
@@ -60,7 +61,7 @@ _N = 8  # augmented state size: x (6) and u_{k−1} (2)
 
 
 class Objective(NamedTuple):
-    """The constants of J for one problem (``cilqr._Objective.packed``); stage arrays are
+    """The constants of J for one problem (``cilqr.objective._Objective.packed``); stage arrays are
     over k = 0..H−1, i.e. x_{k+1} and u_k."""
 
     x_ref: FloatArray  # (H, 6) x_1^ref … x_H^ref
@@ -131,7 +132,7 @@ def _envelope(
     vx: float, r: float, a_x: float, o: Objective
 ) -> tuple[float, float, float, float, float, float]:
     """c_lim on (x_k, u_{k−1}) and (∂c/∂a_x, ∂c/∂v_x, ∂c/∂r, ∂²c/∂a_x², ∂²c/∂a_y²)
-    (``cilqr._Objective.envelope_constraint``); c = −1, zeros below v_thr."""
+    (``cilqr.objective._Objective.envelope_constraint``); c = −1, zeros below v_thr."""
     if abs(vx) < o.v_thr:
         return -1.0, 0.0, 0.0, 0.0, 0.0, 0.0
     acc, dec, ay_max, c_grid = _limits(o.env, vx)
@@ -153,11 +154,6 @@ def _envelope(
         h_ax = pe * (pe - 1.0) * max(sx, 1e-3) ** (pe - 2.0) / (ax_max * ax_max)
         h_ay = pe * (pe - 1.0) * max(sy, 1e-3) ** (pe - 2.0) / (ay_max * ay_max)
     return c, g_ax, g_ay * r, g_ay * vx, h_ax, h_ay
-
-
-@njit(cache=True, error_model="numpy", inline="always")
-def _wrap(a: float) -> float:
-    return (a + math.pi) % (2.0 * math.pi) - math.pi
 
 
 @njit(cache=True, error_model="numpy")
@@ -186,7 +182,7 @@ def cost(X: FloatArray, U: FloatArray, o: Objective) -> float:
         e0, e1 = x[0] - xr[0], x[1] - xr[1]
         W = o.W[k]
         J += e0 * (W[0, 0] * e0 + W[0, 1] * e1) + e1 * (W[1, 0] * e0 + W[1, 1] * e1)
-        e2 = _wrap(x[2] - xr[2])
+        e2 = wrap_angle_jit(x[2] - xr[2])
         J += o.w[k, 2] * e2 * e2
         for i in range(3, 6):
             e = x[i] - xr[i]
@@ -236,7 +232,7 @@ def derivatives(
         e0, e1 = x[0] - xr[0], x[1] - xr[1]
         gx[0] = 2.0 * (W[0, 0] * e0 + W[0, 1] * e1)
         gx[1] = 2.0 * (W[1, 0] * e0 + W[1, 1] * e1)
-        gx[2] = 2.0 * o.w[k, 2] * _wrap(x[2] - xr[2])
+        gx[2] = 2.0 * o.w[k, 2] * wrap_angle_jit(x[2] - xr[2])
         for i in range(3, 6):
             gx[i] = 2.0 * o.w[k, i] * (x[i] - xr[i])
         for i in range(2):
@@ -318,7 +314,7 @@ def backward(
     l_ux: FloatArray,
     lam: float,
 ) -> tuple[bool, FloatArray, FloatArray, float, float]:
-    """The backward pass of S6.6 on x̃ = [x, u_{k−1}] (``cilqr._backward_numpy``).
+    """The backward pass of S6.6 on x̃ = [x, u_{k−1}] (``cilqr.solver._backward_numpy``).
 
     With z = [x̃, u] (10,) and F_k = [Ã_k, B̃_k] (8, 10), Ã_k = [[A_k, 0], [0, 0]],
     B̃_k = [[B_k], [I]]: Q_z = l_z + F_kᵀ V_x, Q_zz = l_zz + F_kᵀ V_xx F_k (by blocks, F_k's
