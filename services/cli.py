@@ -265,12 +265,31 @@ def _status_cell(service: str, h: Any) -> str:
     return f"standby, {state}" if h.role == "standby" else state
 
 
-def _cmd_status(args: argparse.Namespace) -> int:
-    from benchmarks.report import format_table
+def _observe(command: str, args: argparse.Namespace, wait_s: float) -> Any:
+    """The fleet as seen from here; None (with a one-line reason) if no router answers."""
+    import zenoh
+
     from services.fleet.observe import observe_fleet
     from services.runtime.run import zenoh_settings_from_args
 
-    view = observe_fleet(car=args.car, settings=zenoh_settings_from_args(args), wait_s=args.wait)
+    settings = zenoh_settings_from_args(args)
+    try:
+        return observe_fleet(car=args.car, settings=settings, wait_s=wait_s)
+    except zenoh.ZError:
+        where = ", ".join(settings.connect)
+        print(
+            f"limitrace {command}: no Zenoh router at {where} (is the fleet up? `make up`)",
+            file=sys.stderr,
+        )
+        return None
+
+
+def _cmd_status(args: argparse.Namespace) -> int:
+    from benchmarks.report import format_table
+
+    view = _observe("status", args, args.wait)
+    if view is None:
+        return 1
     rows = []
     for a in view.alive:
         h = view.health_of(a)
@@ -334,10 +353,9 @@ def _cmd_status(args: argparse.Namespace) -> int:
 
 
 def _cmd_health(args: argparse.Namespace) -> int:
-    from services.fleet.observe import observe_fleet
-    from services.runtime.run import zenoh_settings_from_args
-
-    view = observe_fleet(car=args.car, settings=zenoh_settings_from_args(args), wait_s=args.timeout)
+    view = _observe("health", args, args.timeout)
+    if view is None:
+        return 1
     ok = [
         h
         for a in view.alive

@@ -6,6 +6,8 @@ import json
 from pathlib import Path
 from typing import Any
 
+import pytest
+
 import schemas
 from services.cli import main
 
@@ -34,3 +36,17 @@ def test_run_unknown_service_lists_the_known(capsys: Any) -> None:
 def test_echo_rejects_an_unknown_topic(capsys: Any) -> None:
     assert main(["echo", "state/eog"]) == 2
     assert "known topics" in capsys.readouterr().err
+
+
+def test_status_and_health_without_a_router_say_so_in_one_line(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    from tests.conftest import free_port
+
+    where = f"tcp/127.0.0.1:{free_port()}"  # nothing listens there
+    assert main(["status", "--connect", where, "--wait", "0.2"]) == 1
+    assert main(["health", "controller", "--connect", where, "--timeout", "0.2"]) == 1
+    err = capsys.readouterr().err
+    assert f"limitrace status: no Zenoh router at {where}" in err
+    assert f"limitrace health: no Zenoh router at {where}" in err
+    assert "Traceback" not in err
