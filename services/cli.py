@@ -395,6 +395,39 @@ def _cmd_echo(args: argparse.Namespace) -> int:
     return run_node(node, args, clock="wall")
 
 
+def _cmd_tracks(args: argparse.Namespace) -> int:
+    from benchmarks.report import format_table
+    from racing.track import TrackError, known_tracks, load_track, track_stats
+    from racing.track.io import TUM_TRACKS
+
+    names = args.track or list(known_tracks())
+    rows = []
+    for name in names:
+        try:
+            st = track_stats(load_track(name))
+        except (OSError, LookupError, TrackError) as exc:
+            print(f"limitrace tracks: {name}: {exc}", file=sys.stderr)
+            return 2
+        source = "TUM racetrack-database" if name in TUM_TRACKS else "authored"
+        if name not in known_tracks():
+            source = "file"
+        rows.append(
+            [
+                name,
+                source,
+                f"{st.length / 1000:.3f}",
+                st.corners,
+                f"{st.radius_min:.1f}",
+                f"{st.straight_max:.0f}",
+                f"{st.width_min:.1f}–{st.width_max:.1f}",
+                st.crossings,
+            ]
+        )
+    headers = ["track", "source", "length km", "corners", "min radius m", "longest straight m"]
+    print(format_table([*headers, "width m", "crossings"], rows))
+    return 0
+
+
 def _cmd_topics(_args: argparse.Namespace) -> int:
     from schemas.topics import readme_table
 
@@ -486,6 +519,12 @@ def _args_echo(p: argparse.ArgumentParser) -> None:
     add_fleet_args(p)
 
 
+def _args_tracks(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "track", nargs="*", help="shipped names or TUM-layout .csv paths (default: all shipped)"
+    )
+
+
 def _args_schemas_export(p: argparse.ArgumentParser) -> None:
     p.add_argument("dir", help="output folder")
 
@@ -552,6 +591,15 @@ BUILTINS: tuple[Builtin, ...] = (
         _no_args,
         "print the wire contract's topic table",
         "Print every key expression with its message type.",
+    ),
+    Builtin(
+        ("tracks",),
+        _cmd_tracks,
+        _args_tracks,
+        "list the circuits: length, corners, minimum radius",
+        "The shipped circuits (authored and TUM racetrack-database) or the given files: lap "
+        "length, corners (R ≤ 400 m turning ≥ 10°, docs/tracks.md), minimum radius, longest "
+        "straight, widths, centerline crossings (a bridge).",
     ),
     Builtin(
         ("schemas", "export"),

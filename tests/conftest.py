@@ -11,7 +11,6 @@ import pytest
 from services.fleet.observe import free_port
 
 REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
@@ -46,10 +45,10 @@ def repo_root() -> Path:
 
 @pytest.fixture(scope="session")
 def shared_tracks() -> Path:
-    path = SHARED / "tracks"
-    if not path.is_dir():
-        pytest.skip(f"real circuit data not found at {path}")
-    return path
+    """The shipped TUM racetrack-database circuits (``<Track>.csv``, ``racelines/``)."""
+    from racing.track.io import TUM_DIR
+
+    return TUM_DIR
 
 
 @pytest.fixture

@@ -31,7 +31,22 @@ from racing.track.track import Track, TrackError, TrackSettings
 
 FORMAT_MAGIC = "limitrace track v1"
 TRACKS_DIR = Path(__file__).resolve().parent.parent / "data" / "tracks"
-SHIPPED_TRACKS: tuple[str, ...] = ("yas_north", "yas_gp", "autonodrome", "suzuka")
+#: circuits the project authored (limitrace format, ``racing/data/tracks/<name>.csv``)
+AUTHORED_TRACKS: tuple[str, ...] = ("yas_north", "yas_gp", "autonodrome", "suzuka")
+#: real circuits from the TUM racetrack-database (LGPL-3.0, ``racing/data/tracks/tum/``):
+#: name → file. ``suzuka_tum`` is the measured Suzuka beside the authored ``suzuka``.
+TUM_DIR = TRACKS_DIR / "tum"
+TUM_TRACKS: dict[str, str] = {
+    "catalunya": "Catalunya.csv",
+    "monza": "Monza.csv",
+    "silverstone": "Silverstone.csv",
+    "spa": "Spa.csv",
+    "spielberg": "Spielberg.csv",
+    "suzuka_tum": "Suzuka.csv",
+    "yas_marina": "YasMarina.csv",
+    "zandvoort": "Zandvoort.csv",
+}
+SHIPPED_TRACKS: tuple[str, ...] = (*AUTHORED_TRACKS, *TUM_TRACKS)
 DEFAULT_TRACK = "yas_north"  # the training circuit (S10.4)
 
 _X = ("x_m",)
@@ -251,13 +266,16 @@ def write_track_csv(
 
 
 def known_tracks() -> tuple[str, ...]:
-    """Names of the tracks shipped in ``racing/data/tracks/`` (DESIGN §9)."""
+    """Names of the tracks shipped in ``racing/data/tracks/``: the authored ones, then the
+    TUM racetrack-database's (DESIGN §9)."""
     return SHIPPED_TRACKS
 
 
 def track_path(name: str) -> Path:
     """File of a shipped track; `UnknownTrackError` listing the known names otherwise."""
-    if name not in SHIPPED_TRACKS:
+    if name in TUM_TRACKS:
+        return TUM_DIR / TUM_TRACKS[name]
+    if name not in AUTHORED_TRACKS:
         raise UnknownTrackError(
             f"unknown track {name!r}; known tracks: {', '.join(SHIPPED_TRACKS)} "
             "(or pass the path of a .csv file)"
@@ -293,4 +311,6 @@ def load_track(
 
 @lru_cache(maxsize=16)
 def _load_shipped(name: str, settings: TrackSettings | None) -> Track:
+    if name in TUM_TRACKS:
+        return load_tum_csv(track_path(name), name=name, settings=settings)
     return read_track_csv(track_path(name), settings=settings)

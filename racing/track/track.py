@@ -606,6 +606,10 @@ class Track:
         )
 
 
+OPEN_LOOP_SPACINGS = 10.0  # a closing gap this many median spacings long is an open loop
+OPEN_LOOP_M = 25.0  # [m] … and at least this long
+
+
 def _validated(
     x: npt.ArrayLike,
     y: npt.ArrayLike,
@@ -645,4 +649,11 @@ def _validated(
     if np.any(bad):
         i = _first_bad(bad)
         raise TrackError(f"centerline points {i} and {(i + 1) % px.size} coincide")
+    spacing = float(np.median(seg[:-1]))
+    if seg[-1] > max(OPEN_LOOP_SPACINGS * spacing, OPEN_LOOP_M):
+        raise TrackError(
+            f"the centerline is not a closed loop: its last point is {seg[-1]:.1f} m from the "
+            f"first, the median spacing is {spacing:.1f} m (a track file lists one lap, in "
+            "driving order, ending just before its first point)"
+        )
     return px, py, wl, wr

@@ -50,3 +50,15 @@ def test_status_and_health_without_a_router_say_so_in_one_line(
     assert f"limitrace status: no Zenoh router at {where}" in err
     assert f"limitrace health: no Zenoh router at {where}" in err
     assert "Traceback" not in err
+
+
+def test_tracks_lists_every_shipped_circuit(capsys: pytest.CaptureFixture[str]) -> None:
+    from racing.track import known_tracks
+
+    assert main(["tracks"]) == 0
+    out = capsys.readouterr().out
+    for name in known_tracks():
+        assert f"| {name} " in out
+    assert "| monza " in out and "TUM racetrack-database" in out
+    assert main(["tracks", "no_such_circuit"]) == 2
+    assert "unknown track 'no_such_circuit'" in capsys.readouterr().err

@@ -34,10 +34,11 @@ from racing.planning import (
     speed_profile,
 )
 from racing.track import Track, load_track
+from racing.track.io import TUM_DIR
 from racing.vehicle import Envelope, EnvelopeGrid
 
 REPO = Path(__file__).resolve().parents[3]
-SHARED_TRACKS = REPO / ".." / "shared" / "tracks"
+SHARED_TRACKS = TUM_DIR  # the shipped TUM racetrack-database circuits
 TUM = ("Catalunya", "Monza", "Silverstone", "Spa", "Spielberg", "Suzuka", "YasMarina", "Zandvoort")
 SHIPPED = ("yas_north", "yas_gp", "autonodrome", "suzuka")
 CIRCUITS = SHIPPED + TUM

@@ -22,8 +22,9 @@ from racing.track import (
     turning_number,
     write_track_csv,
 )
+from racing.track.io import TUM_DIR
 
-SHARED_TRACKS = Path(__file__).resolve().parents[3] / ".." / "shared" / "tracks"
+SHARED_TRACKS = TUM_DIR  # the shipped TUM racetrack-database circuits
 # the TUM circuits and their direction of travel in file order (+1 anticlockwise)
 TUM = {
     "YasMarina": 1,
@@ -39,8 +40,6 @@ TUM = {
 
 @pytest.fixture(scope="module")
 def tum_dir() -> Path:
-    if not SHARED_TRACKS.is_dir():
-        pytest.skip(f"TUM racetrack-database files not found at {SHARED_TRACKS.resolve()}")
     return SHARED_TRACKS
 
 
@@ -119,7 +118,12 @@ def test_shipped_tracks_load_by_name_and_path(name: str) -> None:
 
 
 def test_registry() -> None:
-    assert known_tracks() == ("yas_north", "yas_gp", "autonodrome", "suzuka")
+    assert known_tracks() == (
+        "yas_north", "yas_gp", "autonodrome", "suzuka", "catalunya", "monza", "silverstone",
+        "spa", "spielberg", "suzuka_tum", "yas_marina", "zandvoort",
+    )  # fmt: skip
+    for name in known_tracks():
+        assert track_path(name).is_file(), name
     assert DEFAULT_TRACK == "yas_north"
     with pytest.raises(UnknownTrackError) as e:
         load_track("yas_south")
@@ -229,3 +233,34 @@ def test_track_constructor_errors() -> None:
     # a repeated first point at the end is accepted and dropped
     closed = Track(np.r_[x, x[0]], np.r_[y, y[0]], np.r_[w, 5.0], np.r_[w, 5.0])
     assert math.isclose(closed.L, Track(x, y, w, w).L)
+
+
+def test_bad_files_get_a_clear_error(tmp_path: Path) -> None:
+    """Non-numeric values, a negative width and an open loop each name what is wrong."""
+    import math
+
+    from racing.track import TrackError
+
+    def circle(n: int = 120, r: float = 150.0, arc: float = 2 * math.pi) -> list[list[float]]:
+        return [[r * math.cos(arc * k / n), r * math.sin(arc * k / n), 5.0, 5.0] for k in range(n)]
+
+    def write(rows: list[list[float | str]], name: str) -> Path:
+        p = tmp_path / name
+        body = "\n".join(",".join(str(v) for v in r) for r in rows)
+        p.write_text("# x_m,y_m,w_tr_right_m,w_tr_left_m\n" + body + "\n")
+        return p
+
+    rows: list[list[float | str]] = [list(r) for r in circle()]
+    rows[7][1] = "abc"
+    with pytest.raises(TrackFormatError, match=r"bad\.csv:9: cannot read 'abc' as a number"):
+        load_track(write(rows, "bad.csv"))
+    rows = [list(r) for r in circle()]
+    rows[3][2] = -1.0
+    with pytest.raises(TrackError, match="must be > 0"):
+        load_track(write(rows, "negative.csv"))
+    with pytest.raises(TrackError, match="not a closed loop"):
+        load_track(write([list(r) for r in circle(arc=1.5 * math.pi)], "open.csv"))
+    assert (
+        pytest.approx(2 * math.pi * 150.0, rel=1e-3)
+        == load_track(write([list(r) for r in circle()], "ok.csv")).L
+    )
