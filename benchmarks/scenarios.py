@@ -87,6 +87,11 @@ def _rate(s: dict[str, float], key: str) -> str:
     return f"{s[key]:.2f} [{s[key + '_ci_lo']:.2f}, {s[key + '_ci_hi']:.2f}]"
 
 
+def _label(track: str) -> str:
+    """A shipped circuit's name, or a track file's stem: safe in a file name."""
+    return Path(track).stem if track.endswith(".csv") or "/" in track else track
+
+
 def _read(path: Path) -> list[dict[str, Any]]:
     if not path.is_file():
         return []
@@ -159,7 +164,7 @@ def main(args: argparse.Namespace) -> int:
         trial = TrialSettings(
             planner=name, track=st.track, perception=st.perception, models=st.models
         )
-        path = out / f"{name}_{st.track}_{st.perception}.csv"
+        path = out / f"{name}_{_label(st.track)}_{st.perception}.csv"
         done = {int(r["seed"]): r for r in _read(path)}
         todo = [s for s in seeds if s not in done]
         if done:
@@ -227,7 +232,7 @@ def main(args: argparse.Namespace) -> int:
         _plot(p, summaries)
         print(f"wrote {p}")
     if st.doc:
-        update_doc_section(st.doc, f"scenarios_{st.track}_{st.perception}", text)
+        update_doc_section(st.doc, f"scenarios_{_label(st.track)}_{st.perception}", text)
     if st.json:
         first = summaries[st.planner[0]]
         metrics = dict(first)

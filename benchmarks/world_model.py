@@ -320,8 +320,11 @@ def main(args: argparse.Namespace) -> int:
 
     st = settings_from_args(WorldModelBenchSettings, args)
     torch.set_num_threads(1)
+    from services.train.record import TEST_SEEDS, ensure_recorded
+
     try:
         bundle = load_bundle(st.models)
+        ensure_recorded(st.test, TEST_SEEDS)  # a fresh clone has no held-out episodes yet
         episodes = load_episodes(st.test)
     except (FileNotFoundError, ValueError) as exc:
         print(f"limitrace bench world-model: {exc}")

@@ -228,3 +228,23 @@ def main(args: argparse.Namespace) -> int:
         f"data hash {total[:12]}"
     )
     return 0
+
+
+TRAIN_SEEDS = (0, 200)  # first seed, episodes of the default training set
+TEST_SEEDS = (100000, 30)  # ... and of the held-out set
+
+
+def ensure_recorded(folder: str | Path, seeds: tuple[int, int]) -> dict[str, Any]:
+    """The manifest of the dataset in ``folder``; recorded first (``seeds`` = first seed,
+    episodes) when the folder has none, so a fresh clone needs no manual step."""
+    from racing.world_model import load_manifest
+
+    path = Path(folder)
+    if not (path / "manifest.json").is_file():
+        print(f"{folder}: no recorded data; recording {seeds[1]} episodes from seed {seeds[0]}")
+        parser = argparse.ArgumentParser()
+        add_arguments(parser)
+        argv = ["--episodes", str(seeds[1]), "--seed", str(seeds[0]), "--out", str(folder)]
+        if main(parser.parse_args(argv)) != 0:
+            raise RuntimeError(f"recording {folder} failed")
+    return load_manifest(path)

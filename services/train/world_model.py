@@ -20,18 +20,16 @@ import json
 import time
 from dataclasses import asdict, dataclass, replace
 from datetime import UTC, datetime
-from pathlib import Path
 from typing import Any
 
 from benchmarks.report import progress_bar
 from services.runtime.settings import add_settings_args, settings_from_args
+from services.train.record import TEST_SEEDS, TRAIN_SEEDS, ensure_recorded
 
 __all__ = ["TrainWorldModelSettings", "add_arguments", "main", "train"]
 
 DEFAULT_TRAIN = "data/world_model/train"
 DEFAULT_TEST = "data/world_model/test"
-TRAIN_SEEDS = (0, 200)  # first seed, episodes of the default training set
-TEST_SEEDS = (100000, 30)  # ... and of the held-out set
 
 
 @dataclass(frozen=True)
@@ -52,22 +50,6 @@ class TrainWorldModelSettings:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_settings_args(p, TrainWorldModelSettings)
-
-
-def _ensure_data(folder: str, seeds: tuple[int, int]) -> dict[str, Any]:
-    from racing.world_model import load_manifest
-
-    path = Path(folder)
-    if not (path / "manifest.json").is_file():
-        from services.train import record
-
-        print(f"{folder}: no recorded data; recording {seeds[1]} episodes from seed {seeds[0]}")
-        parser = argparse.ArgumentParser()
-        record.add_arguments(parser)
-        argv = ["--episodes", str(seeds[1]), "--seed", str(seeds[0]), "--out", folder]
-        if record.main(parser.parse_args(argv)) != 0:
-            raise RuntimeError(f"recording {folder} failed")
-    return load_manifest(path)
 
 
 def _epoch_bar(label: str, total: int) -> Any:
@@ -108,8 +90,8 @@ def train(run: TrainWorldModelSettings) -> dict[str, Any]:
     from racing.world_model import interaction as inter
 
     torch.set_num_threads(max(1, run.threads))
-    man_train = _ensure_data(run.data, TRAIN_SEEDS)
-    man_test = _ensure_data(run.test, TEST_SEEDS)
+    man_train = ensure_recorded(run.data, TRAIN_SEEDS)
+    man_test = ensure_recorded(run.test, TEST_SEEDS)
     train_eps, test_eps = load_episodes(run.data), load_episodes(run.test)
     t_all = time.perf_counter()
 

@@ -53,3 +53,22 @@ def test_the_benchmark_resumes_from_its_csv(
     with pytest.raises(SystemExit) as exc:  # the registry's names are the choices
         p.parse_args(["--planner", "nonsense", "--out", str(tmp_path)])
     assert exc.value.code == 2
+
+
+def test_a_trial_on_a_track_file_that_is_not_a_shipped_name(tmp_path: Path) -> None:
+    """`--track some/dir/circuit.csv` (TUM layout): the trial runs and its CSV is named by
+    the file's stem (the path's slashes once made it a missing folder)."""
+    import shutil
+
+    from racing.track.io import TUM_DIR
+
+    track = tmp_path / "elsewhere" / "Circuit.csv"
+    track.parent.mkdir()
+    shutil.copy(TUM_DIR / "Monza.csv", track)
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    argv = ["--planner", "rule", "--trials", "1", "--track", str(track),
+            "--out", str(tmp_path / "out"), "--workers", "1"]  # fmt: skip
+    assert main(p.parse_args(argv)) == 0
+    rows = _rows(tmp_path / "out" / "rule_Circuit_ground_truth.csv")
+    assert len(rows) == 1 and rows[0]["track"] == str(track) and float(rows[0]["t_s"]) > 1.0

@@ -58,3 +58,17 @@ def test_the_same_seed_gives_the_same_data(tmp_path: Path) -> None:
 def test_settings_are_validated() -> None:
     with pytest.raises(ValueError, match="rho"):
         RecordSettings(rho=(0.9, 0.5))
+
+
+def test_missing_data_is_recorded_once_then_reused(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """What `limitrace bench world-model` and `train` call on a fresh clone."""
+    from services.train.record import ensure_recorded
+
+    folder = tmp_path / "held_out"
+    first = ensure_recorded(folder, (7, 1))
+    assert "no recorded data; recording 1 episodes from seed 7" in capsys.readouterr().out
+    assert len(first["episodes"]) == 1 and (folder / "manifest.json").is_file()
+    again = ensure_recorded(folder, (7, 1))
+    assert again == first and "recording" not in capsys.readouterr().out
