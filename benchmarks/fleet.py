@@ -372,6 +372,7 @@ def analyse(rec: FleetRecord, t0: float, t1: float) -> dict[str, Any]:
     elif events[0][0] > t0:
         time_in["none"] += events[0][0] - t0
     estops_dropout = 0
+    arming = 0.0  # [s] wall, held in the monitor's start-up E-stop
     prev_mode: Mode | None = before[-1][1] if before else None
     sim_elapsed = _sim_elapsed(rec.clock)
     for (w, mode, why), w_next in zip(events, marks[1:], strict=True):
@@ -381,6 +382,8 @@ def analyse(rec: FleetRecord, t0: float, t1: float) -> dict[str, Any]:
         if mode != Mode.normal:
             for r in {_reason_kind(r) for r in why}:
                 reasons[f"{MODE_NAMES[mode]}: {r}"] += held
+        if ARMING in why:
+            arming += held  # the monitor re-arming after a (re)start: the car being placed
         if (
             mode == Mode.emergency_stop
             and prev_mode != Mode.emergency_stop
@@ -394,6 +397,11 @@ def analyse(rec: FleetRecord, t0: float, t1: float) -> dict[str, Any]:
         f"{name}_frac": time_in[name] / wall for name in ("normal", "degradation", "estop")
     }
     out["nomode_frac"] = time_in["none"] / wall
+    # the share of the time the monitor was armed: a new episode places the car anew and the
+    # monitor starts again, a reset no race has, longer in wall time the slower the clock
+    out["arming_frac"] = arming / wall
+    racing = wall - arming
+    out["normal_frac_armed"] = time_in["normal"] / racing if racing > 0 else math.nan
     out["estops_dropout"] = estops_dropout
     out["reasons_s"] = dict(reasons.most_common())
     # missed cycles: gaps in simulated time within an episode (a reset sends the clock back)
@@ -563,6 +571,8 @@ def _report(st: FleetBenchSettings, res: dict[str, Any]) -> int:
         ["figure", "value"],
         [
             ["Normal / Degradation / E-stop / no mode [% of wall time]", _pcts(res)],
+            ["re-arming after new episodes [% of wall time]", f"{100 * res['arming_frac']:.1f}"],
+            ["Normal while armed [%]", f"{100 * res['normal_frac_armed']:.1f}"],
             ["E-stops for a sensor dropout", res["estops_dropout"]],
             ["control cycles missed (> 30 ms)", res["control_missed"]],
             ["plan cycles missed (> 150 ms)", res["plan_missed"]],

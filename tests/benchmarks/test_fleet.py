@@ -35,6 +35,23 @@ def test_mode_shares_reasons_and_dropout_estops_from_a_known_record() -> None:
     }
 
 
+def test_the_monitor_re_arming_after_a_new_episode_is_counted_apart() -> None:
+    """0–6 s Normal, 6–8 s the start-up E-stop of a new episode, 8–10 s Normal, then a
+    dropout E-stop: Normal is 0.7 of the wall time and 0.875 of the armed time."""
+    rec = FleetRecord()
+    arming = ("waiting for sensors", "dropout: imu (never seen)")
+    rec.modes += [(0.1 * k, Mode.normal, ()) for k in range(60)]
+    rec.modes += [(6.0 + 0.1 * k, Mode.emergency_stop, arming) for k in range(20)]
+    rec.modes += [(8.0 + 0.1 * k, Mode.normal, ()) for k in range(10)]
+    rec.modes += [(9.0 + 0.1 * k, Mode.emergency_stop, ("dropout: imu (silent 0.07 s)",))
+                  for k in range(10)]  # fmt: skip
+    out = analyse(rec, 0.0, 10.0)
+    assert out["normal_frac"] == pytest.approx(0.7, abs=1e-6)
+    assert out["arming_frac"] == pytest.approx(0.2, abs=1e-6)
+    assert out["normal_frac_armed"] == pytest.approx(0.7 / 0.8, abs=1e-6)
+    assert out["estops_dropout"] == 1  # the one at 9 s; the arming one is not
+
+
 def test_a_slowed_clock_spaces_the_heartbeat_without_counting_as_no_mode() -> None:
     rec = FleetRecord()
     # the clock at 0.1: 1 simulated second per 10 wall seconds; the monitor's 10 Hz
@@ -83,11 +100,18 @@ def test_reasons_lose_their_numbers_and_processes_are_named_by_service() -> None
 @pytest.mark.skipif(shutil.which("taskset") is None, reason="needs taskset (util-linux)")
 def test_the_whole_fleet_pinned_to_one_core_races_in_normal_at_the_rate_it_can_hold() -> None:
     """DESIGN §5 "Time": on a machine too small for the fleet, ``--rate auto`` slows the
-    simulated clock so every deadline still holds: the car races, mostly in Normal."""
+    simulated clock so every deadline still holds: the car races, mostly in Normal.
+
+    Normal is counted over the time the monitor is armed: each new episode of the scenario
+    loop places the car anew and the monitor re-arms ("waiting for sensors"); on a slowed
+    clock that took 7.2 s of a 60 s window in one CI run. That share is bounded on its own,
+    so a monitor that never arms fails."""
     run = measure_fleet(seconds=60.0, warmup_s=45.0, prefix=("taskset", "-c", "0"), progress=False)
     r = run.result
     where = f"(fleet log {run.log})"
-    assert r["normal_frac"] >= 0.9, f"{r['normal_frac']:.2f} Normal, {r['reasons_s']} {where}"
+    why = f"{r['normal_frac_armed']:.2f} Normal while armed, {r['reasons_s']} {where}"
+    assert r["normal_frac_armed"] >= 0.9, why
+    assert r["arming_frac"] <= 0.25, f"re-arming {r['arming_frac']:.2f} of the time {where}"
     assert 0.05 < r["rtf"] <= 1.05, where
     assert r["mean_speed_mps"] > 5.0, where  # it races, however slowly the clock runs
     assert r["control_messages"] > 100, where
