@@ -481,6 +481,7 @@ def measure_fleet(
 
                     _wait_http(dash, timeout_s=60.0)
                     stack.enter_context(chromium_page(f"http://127.0.0.1:{dash}/"))
+                _wait_racing(obs, proc, START_TIMEOUT_S)
                 _wait(warmup_s, "warming up", proc, None, progress)
                 cpu.start()
                 t0 = time.monotonic()
@@ -529,6 +530,24 @@ def _wait_http(port: int, timeout_s: float) -> None:
         except httpx.HTTPError:
             time.sleep(0.5)
     raise RuntimeError(f"the dashboard did not answer on port {port} in {timeout_s:.0f} s")
+
+
+START_TIMEOUT_S = 240.0  # [s] wall: from the launch to the first episode under way
+
+
+def _wait_racing(obs: Observer, proc: Any, timeout_s: float) -> None:
+    """Until the first episode runs: the warm-up is racing time, however long the fleet took
+    to start (a one-core machine imports ten processes one after the other)."""
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        if proc.poll() is not None:
+            raise RuntimeError(f"the fleet exited with code {proc.returncode}")
+        with obs.record.lock:
+            states = [st for _w, st, _r in obs.record.episodes.values()]
+        if EpisodeStatus.running in states:
+            return
+        time.sleep(0.2)
+    raise TimeoutError(f"no episode started within {timeout_s:.0f} s of the launch")
 
 
 def _wait(seconds: float, label: str, proc: Any, cpu: ProcessCpu | None, progress: bool) -> None:
