@@ -51,7 +51,7 @@ from schemas import (
     key,
     topic,
 )
-from services.harness.processes import ProcessFleet
+from services.harness.processes import PRACTICE, ProcessFleet
 from services.runtime import ZenohSettings, zenoh_config
 from services.runtime.settings import add_settings_args, settings_from_args
 
@@ -143,15 +143,7 @@ class _Fleet:
         # raceline-free trajectories from the planner, an HTTP port nobody else holds
         self.fleet = ProcessFleet(
             {
-                "sim_bridge": [
-                    "--rate",
-                    "1.0",
-                    "--mode",
-                    "practice",
-                    "--no-point-clouds",
-                    "--truth-hz",
-                    "50",
-                ],
+                "sim_bridge": PRACTICE,
                 "localizer": [],
                 "controller": [],
                 "safety_monitor": [],

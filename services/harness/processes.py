@@ -25,7 +25,13 @@ from services.fleet.compose import (
 )
 from services.fleet.observe import stop_process
 
-__all__ = ["ProcessFleet"]
+__all__ = ["PRACTICE", "ProcessFleet"]
+
+#: sim_bridge on top of compose's command for a test or a bench: the car in free practice
+#: (no scenario loop) at real time, no point clouds, the truth at 50 Hz
+PRACTICE: tuple[str, ...] = (
+    "--rate", "1.0", "--mode", "practice", "--no-point-clouds", "--truth-hz", "50",
+)  # fmt: skip
 
 
 class ProcessFleet:

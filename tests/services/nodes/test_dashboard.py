@@ -159,20 +159,12 @@ def _candidates_ahead(ego: EgoState, track: Any, t: float) -> Candidates:
 def fleet(router_endpoint: str, tmp_path: Path) -> Iterator[dict[str, Any]]:
     """sim_bridge, localizer, controller and safety_monitor as processes; the dashboard node
     in this process on a ZenohBus thread (so the test can read its scene)."""
-    from services.harness.processes import ProcessFleet
+    from services.harness.processes import PRACTICE, ProcessFleet
     from services.runtime import ZenohBus, ZenohSettings
 
     # compose's commands; no planner here, so the controller follows the racing line
     args = {
-        "sim_bridge": [
-            "--rate",
-            "1.0",
-            "--mode",
-            "practice",
-            "--no-point-clouds",
-            "--truth-hz",
-            "50",
-        ],
+        "sim_bridge": PRACTICE,
         "localizer": [f"--timeout-{s}=1.0" for s in ("imu", "gnss", "lidar", "wheels", "kis")],
         "world_model": ["--http-port", "0"],  # wm/envelope: E_t and E0 in the envelope panel
         "controller": ["--reference", "raceline"],
