@@ -85,14 +85,6 @@ class ProcessFleet:
     ) -> None:
         self.stop()
 
-    def exited(self) -> dict[str, int]:
-        """Services whose process has ended, with its exit code."""
-        return {n: rc for n, p in self.procs.items() if (rc := p.poll()) is not None}
-
-    def log(self, name: str) -> str:
-        """What service ``name`` wrote so far."""
-        return (self.log_dir / f"{name}.log").read_text(errors="replace")
-
     def stop(self, timeout_s: float = 10.0) -> None:
         """SIGTERM every process, SIGKILL what is left after ``timeout_s``; close the logs."""
         for p in self.procs.values():

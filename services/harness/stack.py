@@ -56,13 +56,13 @@ class Tape(Node):
         on: Mapping[str, Callable[[Any], None]] | None = None,
     ) -> None:
         super().__init__()
+        keep, latest, handlers = tuple(keep), tuple(latest), dict(on or {})
         self._kept: dict[str, list[Any]] = {}
-        self._last: dict[str, Any] = {}
-        handlers = dict(on or {})
-        for name in {*keep, *latest, *handlers}:
-            self.subscribe(name, self._recorder(name, name in set(keep), handlers.get(name)))
-        for name in latest:
-            self._last[name] = None
+        self._last: dict[str, Any] = dict.fromkeys(latest)
+        # in the order given (not a set's): LocalBus delivers to subscriptions in order, so
+        # the record of a seeded run is the same from one process to the next
+        for name in dict.fromkeys((*keep, *latest, *handlers)):
+            self.subscribe(name, self._recorder(name, name in keep, handlers.get(name)))
 
     def _recorder(
         self, name: str, keep: bool, handler: Callable[[Any], None] | None
@@ -125,9 +125,6 @@ class Stack:
         if reply is None or not reply.ok:
             raise RuntimeError(f"sim/control {command.value} failed: {reply}")
         return reply
-
-    def now(self) -> float:
-        return self.bus.now()
 
     def run(self, *, until: Callable[[], bool], max_s: float, step_s: float = 0.5) -> None:
         """Advance the bus in steps of ``step_s`` simulated seconds until ``until()`` holds
