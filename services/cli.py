@@ -408,9 +408,10 @@ def _cmd_tracks(args: argparse.Namespace) -> int:
         except (OSError, LookupError, TrackError) as exc:
             print(f"limitrace tracks: {name}: {exc}", file=sys.stderr)
             return 2
-        source = "TUM racetrack-database" if name in TUM_TRACKS else "authored"
         if name not in known_tracks():
             source = "file"
+        else:
+            source = "TUM racetrack-database" if name in TUM_TRACKS else "authored"
         rows.append(
             [
                 name,
@@ -612,13 +613,9 @@ BUILTINS: tuple[Builtin, ...] = (
 )
 
 
-def _tool_arguments(tool: Tool) -> Callable[[argparse.ArgumentParser], None]:
+def _tool_arguments(module: str) -> Callable[[argparse.ArgumentParser], None]:
     def arguments(p: argparse.ArgumentParser) -> None:
-        importlib.import_module(tool.module).add_arguments(p)
-        if tool.path == ("swap",):
-            from services.runtime import add_fleet_args
-
-            add_fleet_args(p)
+        importlib.import_module(module).add_arguments(p)
 
     return arguments
 
@@ -635,7 +632,8 @@ def build_parser() -> argparse.ArgumentParser:
         (b.path, b.run, b.arguments, b.help, b.description) for b in BUILTINS
     ]
     rows += [
-        (t.path, _module_main(t.module), _tool_arguments(t), t.help, t.description) for t in TOOLS
+        (t.path, _module_main(t.module), _tool_arguments(t.module), t.help, t.description)
+        for t in TOOLS
     ]
     for path, run, arguments, help_text, description in rows:
         parent = sub

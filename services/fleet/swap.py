@@ -46,7 +46,7 @@ from schemas import (
     key,
 )
 from services.fleet.observe import parse_alive_key
-from services.runtime import env
+from services.runtime import add_fleet_args, env
 from services.runtime.node import NOMINATION_SOURCE
 
 __all__ = [
@@ -454,6 +454,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--operator", default=os.environ.get("USER", "operator"), help="who asks")
     p.add_argument("--json", action="store_true", help="print the outcome as JSON")
+    add_fleet_args(p)
 
 
 def main(args: argparse.Namespace) -> int:
