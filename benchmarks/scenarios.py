@@ -88,8 +88,11 @@ def _rate(s: dict[str, float], key: str) -> str:
 
 
 def _label(track: str) -> str:
-    """A shipped circuit's name, or a track file's stem: safe in a file name."""
-    return Path(track).stem if track.endswith(".csv") or "/" in track else track
+    """The circuit's name (a file's stem, or the name its header gives): safe in a file name
+    where the ``--track`` argument, a path, is not."""
+    from racing.track import load_track
+
+    return load_track(track).name
 
 
 def _read(path: Path) -> list[dict[str, Any]]:
