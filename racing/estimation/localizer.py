@@ -12,8 +12,12 @@ the :class:`~racing.estimation.Eskf` with the IMU, and reports
 Channels (name → group): ``gnss_pos``, ``gnss_psi`` → gnss; ``lidar_pos``, ``lidar_psi``
 → lidar; ``optical_v`` → kis; ``wheels_vx`` → wheels. Positions are 3-D (x, y, z).
 
-The filter starts once a position (GNSS or LiDAR) and a heading (GNSS or LiDAR) have
-been received; until then ``EgoState.valid`` is False.
+The filter starts once a position (GNSS or LiDAR), a heading (GNSS or LiDAR) and a body
+velocity (optical, else the front wheels) have been received; until then
+``EgoState.valid`` is False. A car that starts moving (a new episode places it at speed)
+would otherwise start at rest, and the filter diverges before it has learnt its speed.
+Without any velocity sensor for ``init_wait_v_s`` after the pose, it starts at rest with
+a one-sigma velocity of ``init_sigma_v_unknown``.
 """
 
 from __future__ import annotations
@@ -62,6 +66,8 @@ class LocalizerSettings:
     wheel_sigma_rel: float = 0.02  # [-] plus this fraction of the speed (tire slip)
     use_wheels: bool = True  # fuse wheel speed (False: only checked by the safety monitor)
     reinit_after_s: float = 0.5  # [s] every position fix rejected this long: start again
+    init_wait_v_s: float = 0.3  # [s] wait this long after the pose for a body velocity
+    init_sigma_v_unknown: float = 30.0  # [m/s] one-sigma of a start at rest, speed unknown
     timeout_imu: float = 0.05  # [s] no IMU for this long → s_IMU = 0 (S9.1)
     timeout_gnss: float = 0.3  # [s]
     timeout_lidar: float = 0.5  # [s]
@@ -92,7 +98,9 @@ class Localizer:
         self.last_seen: dict[str, float] = {}  # group → t_meas of the newest sample
         self._last_pos: Measurement | None = None
         self._last_psi: Measurement | None = None
-        self._v_body0: FloatArray | None = None
+        self._v_body0: FloatArray | None = None  # newest optical velocity, else wheels
+        self._v_optical = False  # _v_body0 came from the optical sensor (vx and vy)
+        self._pose_since: float | None = None  # [s] first IMU sample with a pose to start at
         self._imu: tuple[float, FloatArray, FloatArray] | None = None
         self._s_hint: float | None = None
         self._gated_since: float | None = None  # [s] first of a streak of gated positions
@@ -103,6 +111,8 @@ class Localizer:
         fixes start the filter again. Sensor arrival times are kept."""
         self.eskf = Eskf(self.settings.eskf)
         self._last_pos = self._last_psi = self._v_body0 = None
+        self._v_optical = False
+        self._pose_since = None
         self._imu = None
         self._s_hint = None
         self._gated_since = None
@@ -174,7 +184,7 @@ class Localizer:
     def on_optical(self, msg: OpticalSpeed) -> None:
         self.last_seen["kis"] = msg.t_meas
         z = np.array([msg.vx, msg.vy])
-        self._v_body0 = np.array([msg.vx, msg.vy, 0.0])
+        self._v_body0, self._v_optical = np.array([msg.vx, msg.vy, 0.0]), True
         sigma = np.full(2, self.settings.optical_sigma)
         self._add(
             Measurement("optical_v", "kis", Kind.body_velocity, msg.t_meas, z, sigma, axes=(0, 1))
@@ -187,6 +197,8 @@ class Localizer:
         if not st.use_wheels:
             return
         v = 0.5 * float(msg.omega[0] + msg.omega[1]) * msg.radius
+        if not self._v_optical:
+            self._v_body0 = np.array([v, 0.0, 0.0])
         sigma = np.array([st.wheel_sigma + st.wheel_sigma_rel * abs(v)])
         self._add(
             Measurement(
@@ -213,15 +225,26 @@ class Localizer:
             self.eskf.add(meas)
 
     def _try_initialize(self, t: float, gyro: FloatArray, acc: FloatArray) -> bool:
+        st = self.settings
         pos, psi = self._last_pos, self._last_psi
         if pos is None or psi is None:
             return False
+        if self._pose_since is None:
+            self._pose_since = t
+        std = None
+        if self._v_body0 is not None:
+            v_b = self._v_body0
+        elif t - self._pose_since < st.init_wait_v_s:
+            return False
+        else:
+            v_b = np.zeros(3)
+            std = st.eskf.initial_std()
+            std[6:9] = max(st.init_sigma_v_unknown, st.eskf.init_sigma_v)
         R = so3.rot_z(float(psi.z[0]))
-        v_b = self._v_body0 if self._v_body0 is not None else np.zeros(3)
         v = R @ v_b
         # the fix was taken at pos.t_meas: carry it forward at the current velocity
         p = pos.z - R @ pos.lever + v * (t - pos.t_meas)
-        self.eskf.initialize(t, R, p, v, omega_m=gyro, a_m=acc)
+        self.eskf.initialize(t, R, p, v, omega_m=gyro, a_m=acc, std=std)
         return True
 
     # ---- outputs ---------------------------------------------------------------------------

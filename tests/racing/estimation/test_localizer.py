@@ -26,12 +26,14 @@ def _drive(
     gnss: bool = True,
     lidar: bool = True,
     jump: tuple[float, float] = (np.inf, 0.0),
+    speed_from: float = 0.0,
+    t_start: float = 0.0,
 ) -> None:
     """Feed 200 Hz IMU, 20 Hz GNSS + heading (60 ms late), 10 Hz LiDAR pose (100 ms
-    late), 100 Hz wheels and optical speed, of a car on the x axis at V."""
+    late), 100 Hz wheels and optical speed (from ``speed_from`` on), of a car on the x
+    axis at V."""
     queue: list[tuple[float, object]] = []
-    n = round(t_end / 0.005)
-    for k in range(n + 1):
+    for k in range(round(t_start / 0.005), round(t_end / 0.005) + 1):
         t = k * 0.005
         x = V * t + (jump[1] if t >= jump[0] else 0.0)  # the car "teleports" at jump[0]
         if gnss and k % 10 == 0:
@@ -55,7 +57,7 @@ def _drive(
                     ),
                 )
             )
-        if k % 2 == 0:
+        if k % 2 == 0 and t >= speed_from:
             queue.append((t, OpticalSpeed(t_meas=t, vx=V, vy=0.0)))
             queue.append((t, WheelSpeeds(t_meas=t, omega=np.full(4, V / 0.3), radius=0.3)))
         loc.on_imu(_imu(t))
@@ -83,6 +85,33 @@ def test_starts_invalid_then_tracks_a_straight_line() -> None:
     assert abs(ego.psi) < 1e-3 and abs(ego.r) < 1e-3 and abs(ego.a_x) < 0.05
     assert ego.cov.shape == (6, 6) and np.all(np.linalg.eigvalsh(ego.cov) > 0)
     assert math.sqrt(ego.cov[0, 0]) < 0.05  # GNSS-level position accuracy
+
+
+def test_waits_for_a_body_velocity_before_starting() -> None:
+    """A car placed at speed: the pose arrives first (60 ms), the speed sensors at 0.2 s.
+    Starting at rest would leave a 40 m/s error for the filter to learn (it diverged in
+    the fleet); the filter waits, and its first state has the car's speed."""
+    loc = Localizer()
+    _drive(loc, 0.19, speed_from=0.2)
+    assert not loc.ego_state().valid
+    _drive(loc, 0.25, speed_from=0.2, t_start=0.195)
+    first = loc.ego_state()
+    assert first.valid and first.vx == pytest.approx(V, abs=0.5)
+
+
+def test_without_speed_sensors_it_starts_at_rest_with_a_wide_velocity_sigma() -> None:
+    st = LocalizerSettings()
+    loc = Localizer(st)
+    t_wait = 0.06 + st.init_wait_v_s  # the first fix arrives 60 ms late
+    _drive(loc, t_wait - 0.02, speed_from=np.inf)
+    assert not loc.ego_state().valid
+    _drive(loc, t_wait + 0.02, speed_from=np.inf, t_start=t_wait - 0.015)
+    ego = loc.ego_state()
+    assert ego.valid and math.sqrt(ego.cov[3, 3]) > 10.0  # the speed is not known yet
+    # GNSS and LiDAR positions teach it the speed
+    _drive(loc, 3.0, speed_from=np.inf, t_start=t_wait + 0.025)
+    ego = loc.ego_state()
+    assert ego.vx == pytest.approx(V, abs=0.2) and ego.x == pytest.approx(V * 3.0, abs=0.1)
 
 
 def test_residual_channels_and_availability() -> None:

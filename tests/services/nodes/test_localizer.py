@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 from typing import Any
 
 import numpy as np
@@ -31,14 +32,12 @@ def test_cli_options() -> None:
 
 @pytest.mark.fleet
 def test_localizer_and_perception_over_zenoh(router_endpoint: str, client_session: Any) -> None:
-    # (the episode id when it arrived, message): a new episode places the car elsewhere and
-    # may restart the clock, so estimates and truth are compared within the current one
-    egos: list[tuple[int | None, EgoState]] = []
-    truths: list[tuple[int | None, GroundTruth]] = []
+    egos: list[EgoState] = []
+    truths: list[GroundTruth] = []
     residuals: list[Residuals] = []
     episodes: list[Episode] = []
     objects: list[TrackedObjects] = []
-    lock = threading.RLock()  # settled() takes it inside a held block
+    lock = threading.Lock()
 
     def cb(cls: type, sink: Any) -> Any:
         def f(sample: Any) -> None:
@@ -47,27 +46,36 @@ def test_localizer_and_perception_over_zenoh(router_endpoint: str, client_sessio
 
         return f
 
-    def episode_id() -> int | None:
-        return episodes[-1].episode_id if episodes else None
-
-    def tagged(sink: list[Any]) -> Any:
-        return lambda m: sink.append((episode_id(), m))
-
     subs = [
-        client_session.declare_subscriber(key("state/ego"), cb(EgoState, tagged(egos))),
-        client_session.declare_subscriber(key("sim/ground_truth"), cb(GroundTruth, tagged(truths))),
+        client_session.declare_subscriber(key("state/ego"), cb(EgoState, egos.append)),
+        client_session.declare_subscriber(key("sim/ground_truth"), cb(GroundTruth, truths.append)),
         client_session.declare_subscriber(key("state/residuals"), cb(Residuals, residuals.append)),
         client_session.declare_subscriber(key("sim/episode"), cb(Episode, episodes.append)),
         client_session.declare_subscriber(key("state/objects"), cb(TrackedObjects, objects.append)),
     ]
 
-    def settled() -> list[EgoState]:
-        """Valid estimates from 1 s after the current episode began (a new episode places
-        the car elsewhere and the localizer starts again)."""
+    def current() -> tuple[float, list[EgoState], list[GroundTruth]]:
+        """The latest episode's start [s, sim clock], its estimates from 1 s on and its truth.
+
+        A new episode places the car elsewhere and the localizer starts again. The sim clock
+        runs on over episodes, so the split is by stamp: Zenoh keeps no order across topics,
+        and a tag taken at arrival files a message sent just before a new episode's
+        ``sim/episode`` under the old one."""
         with lock:
-            n = episode_id()
             start = episodes[-1].header.stamp - episodes[-1].t if episodes else 0.0
-            return [e for k, e in egos if k == n and e.valid and e.header.stamp > start + 1.0]
+            est = [e for e in egos if e.valid and e.header.stamp > start + 1.0]
+            return start, est, [m for m in truths if m.header.stamp >= start]
+
+    def settled_window() -> tuple[list[EgoState], list[GroundTruth]] | None:
+        """1.5 s of settled estimates inside one episode, confirmed after a delivery margin
+        (a ``sim/episode`` announcing a new episode may trail that episode's first samples)."""
+        start, est, tru = current()
+        if len(est) <= 150:
+            return None
+        time.sleep(0.5)
+        if current()[0] != start:
+            return None
+        return est[-200:], tru
 
     common = ["--connect", router_endpoint]
     procs = [
@@ -85,10 +93,9 @@ def test_localizer_and_perception_over_zenoh(router_endpoint: str, client_sessio
     ]
     try:
         wait_for(lambda: alive(client_session, "localizer"), 30, "the localizer's token")
-        wait_for(lambda: len(settled()) > 150, 40, "1.5 s of settled estimates (100 Hz)")
+        est, tru = wait_for(settled_window, 60, "1.5 s of settled estimates inside one episode")
+        tru = sorted(tru, key=lambda m: m.header.stamp)
         with lock:
-            est = settled()[-200:]
-            tru = sorted((m for k, m in truths if k == episode_id()), key=lambda m: m.header.stamp)
             last_res = residuals[-1]
         # the truth's stamps come from the sim's clock, the estimate's from the IMU samples:
         # compare at the estimate's stamps, interpolating the truth (200 Hz)
