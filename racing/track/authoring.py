@@ -29,7 +29,13 @@ from pathlib import Path
 
 import numpy as np
 
-from racing.track.analysis import CornerSettings, TrackStats, find_corners, track_stats
+from racing.track.analysis import (
+    CornerSettings,
+    TrackStats,
+    find_corners,
+    self_intersections,
+    track_stats,
+)
 from racing.track.io import TRACKS_DIR, read_track_csv, write_track_csv
 from racing.track.track import FloatArray, Track, TrackSettings
 
@@ -232,10 +238,12 @@ def build(spec: CircuitSpec) -> Track:
     every = max(1, round(_OUT_DS / (s[1] - s[0])))
     idx = np.arange(0, x.size - 1, every)
     w = _widths(spec, p, s[idx])
+    crossings = self_intersections(np.column_stack([x[idx], y[idx]])).shape[0]
     meta = {
         "title": spec.title,
         "corners": str(spec.corners),
         "turning": str(spec.turning),
+        "crossings": str(crossings),
         "source": "authored by racing.track.authoring (python -m racing.track.authoring)",
         "facts": spec.facts,
         "corner_rule": "a stretch with |kappa| >= 1/400 1/m turning >= 10 deg (analysis.py)",

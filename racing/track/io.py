@@ -46,6 +46,9 @@ TUM_TRACKS: dict[str, str] = {
     "yas_marina": "YasMarina.csv",
     "zandvoort": "Zandvoort.csv",
 }
+#: the real circuits whose centerline crosses itself (Suzuka's bridge), as the database's
+#: files carry no header to say so
+TUM_CROSSINGS: dict[str, int] = {"suzuka_tum": 1}
 SHIPPED_TRACKS: tuple[str, ...] = (*AUTHORED_TRACKS, *TUM_TRACKS)
 DEFAULT_TRACK = "yas_north"  # the training circuit (S10.4)
 
@@ -155,6 +158,17 @@ def _columns(table: _Table, path: Path, order: tuple[str, ...]) -> npt.NDArray[n
     return data
 
 
+def _declared_crossings(path: Path, meta: Mapping[str, str]) -> int:
+    text = meta.get("crossings", "0")
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise TrackFormatError(f"{path}: crossings {text!r} is not a whole number ≥ 0")
+    return n
+
+
 def _build(
     path: Path,
     data: npt.NDArray[np.float64],
@@ -162,9 +176,15 @@ def _build(
     name: str,
     meta: Mapping[str, str],
     settings: TrackSettings | None,
+    crossings: int | None = None,
 ) -> Track:
+    """The track of a file's rows, with the file named in every error. The centerline may
+    cross itself only as often as the file declares (``# crossings: K``, default 0; or
+    ``crossings``): a figure-8 on a bridge says so, a mistyped point does not."""
+    from racing.track.analysis import centerline_crossings
+
     try:
-        return Track(
+        track = Track(
             data[:, 0],
             data[:, 1],
             data[:, 2],
@@ -177,6 +197,17 @@ def _build(
         raise
     except TrackError as e:
         raise TrackFormatError(f"{path}: {e}") from None
+    declared = _declared_crossings(path, meta) if crossings is None else crossings
+    found = centerline_crossings(track)
+    if found.shape[0] != declared:
+        where = ", ".join(f"({round(x, 1) + 0.0}, {round(y, 1) + 0.0})" for x, y in found[:3])
+        raise TrackFormatError(
+            f"{path}: the centerline crosses itself {found.shape[0]} times"
+            + (f" (at x, y = {where} m)" if where else "")
+            + f", the file declares {declared}: a circuit that crosses itself on a bridge "
+            "says so with a '# crossings: K' line at the top of the file"
+        )
+    return track
 
 
 def load_tum_csv(
@@ -186,6 +217,7 @@ def load_tum_csv(
     reverse: bool = False,
     clip_widths: bool = True,
     settings: TrackSettings | None = None,
+    crossings: int | None = None,
 ) -> Track:
     """Read a TUM racetrack-database file (``# x_m,y_m,w_tr_right_m,w_tr_left_m``).
 
@@ -195,18 +227,25 @@ def load_tum_csv(
     ``name`` defaults to the file's stem. ``clip_widths`` (default on for this measured
     data) cuts the few inner widths that reach the centerline's radius of curvature in
     the tightest hairpins (Spa's La Source, Yas Marina's hairpin) instead of rejecting the
-    file; ``Track.widths_clipped`` counts them.
+    file; ``Track.widths_clipped`` counts them. ``crossings``: how often the centerline
+    crosses itself (default: a ``# crossings: K`` line of the file, else what
+    :data:`TUM_CROSSINGS` says of a shipped file, else 0).
     """
     p = Path(path)
     table = _parse(p)
     data = _columns(table, p, _TUM_COLUMNS)
+    if crossings is None and "crossings" not in table.meta:
+        shipped = {(TUM_DIR / f).resolve(): n for n, f in TUM_TRACKS.items()}
+        crossings = TUM_CROSSINGS.get(shipped.get(p.resolve(), ""), 0)
+    elif crossings is None:
+        crossings = _declared_crossings(p, table.meta)
     if reverse:
         data = data[::-1][:, [0, 1, 3, 2]].copy()
     meta = {"source": f"TUM racetrack-database file {p.name}", "format": "tum"}
     if reverse:
         meta["direction"] = "reversed"
     cfg = replace(settings if settings is not None else TrackSettings(), clip_widths=clip_widths)
-    return _build(p, data, name=name or p.stem, meta=meta, settings=cfg)
+    return _build(p, data, name=name or p.stem, meta=meta, settings=cfg, crossings=crossings)
 
 
 def read_track_csv(path: str | os.PathLike[str], *, settings: TrackSettings | None = None) -> Track:
@@ -246,13 +285,16 @@ def write_track_csv(
 ) -> None:
     """Write ``track``'s resampled centerline and widths in the limitrace format.
 
-    ``meta`` (default ``track.meta``) becomes the ``# key: value`` header block; ``name``
-    and ``length_m`` are always written from the track. Coordinates are rounded to
-    ``decimals`` digits [m].
+    ``meta`` (default ``track.meta``) becomes the ``# key: value`` header block; ``name``,
+    ``length_m`` and ``crossings`` are always written from the track. Coordinates are
+    rounded to ``decimals`` digits [m].
     """
+    from racing.track.analysis import centerline_crossings
+
     info = {"name": track.name, **(track.meta if meta is None else meta)}
     info["name"] = track.name
     info["length_m"] = f"{track.L:.2f}"
+    info["crossings"] = str(centerline_crossings(track).shape[0])
     for k, v in info.items():
         if "\n" in k or "\n" in v or ":" in k:
             raise ValueError(f"meta entry {k!r}: {v!r} does not fit on one '# key: value' line")

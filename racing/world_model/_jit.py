@@ -207,7 +207,7 @@ def interaction_steps(
     x0: np.ndarray,  # (N, 4) opponent states [s − s_ego(t), l, v_s, v_l], N = B J
     c_ego: np.ndarray,  # (B, H, D) the ego's part of the first layer per step
     c_tr: np.ndarray,  # (N, D) the opponent's constant part (intention, bias)
-    table: np.ndarray,  # (3G, D + 2) context table
+    table: np.ndarray,  # (3G, D + 4) context table (columns D, D + 1: v_p, κ)
     inv_ds: float,  # [1/m] context cells per metre
     s_cell0: np.ndarray,  # (N,) cell offset of the ego's s at t (+ L)
     ego_r: np.ndarray,  # (H+1, B, 3) the ego's [s − s_ego(t), l, v_s] per step

@@ -8,7 +8,7 @@ Modules::
     settings     InteractionSettings
     equations    the network's math once, over numpy or torch (the model is described there)
     model        InteractionModel (torch), InteractionKernel (numpy float64), constant_velocity,
-                 track_context
+                 TrackContext, track_context
     data         InteractionWindows, windows
     training     train_interaction → InteractionTrainReport
     evaluation   displacement_errors → DisplacementErrors, evaluate → InteractionMetrics
@@ -30,6 +30,7 @@ from racing.world_model.interaction.evaluation import (
 from racing.world_model.interaction.model import (
     InteractionKernel,
     InteractionModel,
+    TrackContext,
     constant_velocity,
     track_context,
 )
@@ -46,6 +47,7 @@ __all__ = [
     "InteractionSettings",
     "InteractionTrainReport",
     "InteractionWindows",
+    "TrackContext",
     "constant_velocity",
     "displacement_errors",
     "evaluate",

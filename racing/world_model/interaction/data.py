@@ -31,6 +31,7 @@ class InteractionWindows:
     target: FloatArray  # (N, 4, H+1, 4) recorded opponent states at t … t+H
     relevant: BoolArray  # (N, 4) present over the whole window and |Δs| ≤ relevance_m at t
     track_length: FloatArray  # (N,) L [m]
+    track: npt.NDArray[np.str_]  # (N,) the episode's circuit (a name load_track reads)
 
     def __len__(self) -> int:
         return int(self.ego_future.shape[0])
@@ -47,13 +48,14 @@ def windows(
     """
     from racing.track import load_track
 
-    parts: dict[str, list[Any]] = {k: [] for k in ("e", "o", "p", "y", "r", "L")}
+    parts: dict[str, list[Any]] = {k: [] for k in ("e", "o", "p", "y", "r", "L", "n")}
     for ep in episodes:
         world = ep.world
         t_n = world.shape[0]
         if t_n < H + 1:
             continue
-        length = float(load_track(ep.meta["track"]).L)
+        name = ep.meta["track"]
+        length = float(load_track(name).L)
         idx = np.arange(t_n - H)[:, None] + np.arange(H + 1)[None, :]  # (n, H+1)
         win = world[idx]  # (n, H+1, 5, 5)
         ego = win[:, :, 0, :4]
@@ -67,6 +69,7 @@ def windows(
         parts["y"].append(opp[..., :4])
         parts["r"].append(pres.all(-1) & (np.abs(ds0) <= relevance_m))
         parts["L"].append(np.full(len(idx), length))
+        parts["n"].append(np.full(len(idx), name))
     if not parts["e"]:
         raise ValueError(f"no episode has the {H + 1} rows a {H}-step window needs")
     return InteractionWindows(
@@ -76,4 +79,5 @@ def windows(
         target=np.concatenate(parts["y"]),
         relevant=np.concatenate(parts["r"]),
         track_length=np.concatenate(parts["L"]),
+        track=np.concatenate(parts["n"]),
     )

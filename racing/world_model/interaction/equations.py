@@ -7,12 +7,14 @@ centerline [m/s]. Every agent state is ``[s, l, v_s, v_l]``.
 
 The model, per opponent j (S4.2):
 
-0. **Local track context** (part of w_t): the model is built for one circuit
-   (``settings.track``) and holds its centerline curvature ``κ(s)`` and a curvature-limited
-   speed profile ``v_p(s)`` (:func:`track_context`), looked up at each agent's ``s``.
+0. **Local track context** (part of w_t), of the circuit in use, given with each rollout
+   (:func:`track_context`): the centerline curvature ``κ(s)``, the widths ``w_left(s)``,
+   ``w_right(s)`` and a curvature-limited reference speed ``v_p(s)``, looked up at each
+   agent's ``s``. The weights hold no circuit.
 1. **Encoding at t.** The opponent relative to the ego: ``Δs`` (wrapped to ``(−L/2, L/2]``),
    ``Δl``, ``Δv_s``, ``Δv_l``, plus its own ``l``, ``v_s``, ``v_p`` around it (−25 … +50 m),
-   ``κ`` and ``v_s / v_p``, through the opponent encoder MLP, plus a learned slot embedding
+   ``κ`` at it and ahead (+25, +50 m), the widths at it and ``v_s / v_p``, through the
+   opponent encoder MLP, plus a learned slot embedding
    indexed by the relative bearing ``atan2(Δl, Δs)`` bucketed into ``sectors`` (ahead /
    behind × left / right …). The ego ``[l, v_s, v_l]`` and its acceleration go through the
    ego encoder MLP.
@@ -72,6 +74,9 @@ _S_V = 50.0  # [m/s] speeds
 _S_VL = 2.0  # [m/s] lateral speeds
 _S_A = 10.0  # [m/s²] ego accelerations
 _CTX_OFFSETS = (-25.0, 0.0, 25.0, 50.0)  # [m] where the encoder samples v_p around an agent
+_KAPPA_AHEAD = (25.0, 50.0)  # [m] where it samples κ ahead of the agent (and at it)
+_S_W = 10.0  # [m] track widths
+_N_ENC_O = 6 + len(_CTX_OFFSETS) + 1 + len(_KAPPA_AHEAD) + 2 + 1  # opponent encoder inputs
 _LANE_M = 2.3  # [m] a car within this lateral distance is in the same lane
 _FOLLOW_M = 60.0  # [m] cars ahead in lane within this distance are followed
 _T_H = 1.0  # [s] headway of the car-following feature v_k + gap / T_h
@@ -205,7 +210,7 @@ def _rollout(
 
     Args:
         p: the parameters by name (see :meth:`InteractionModel._shapes`).
-        table: (3G, D + 2) the context table of :func:`_context_table`.
+        table: (3G, D + 4) the context table of :func:`_context_table`.
         ego_future: (B, H+1, 4) ego ``[s, l, v_s, v_l]`` at t … t+H.
         opponents: (B, J, 4) opponent states at t.
         present: (B, J) bool.
@@ -221,7 +226,7 @@ def _rollout(
         return opponents[:, :, None, :] + 0.0 * ego_future[:, None, :, :]  # (B, 0, H+1, 4)
     n_g = table.shape[0] // 3
     inv_ds = n_g / track_length  # [1/m] context cells per metre
-    ctx = table[:n_g, -2:]  # (G, 2) [v_p, κ]
+    ctx = table[:n_g, p["tr.b2"].shape[0] :]  # (G, 4) [v_p, κ, w_left, w_right]
     e0 = ego_future[:, 0]  # (B, 4)
     a_ego = (ego_future[:, 1:, 2:4] - ego_future[:, :-1, 2:4]) * (1.0 / dt)  # (B, H, 2)
 
@@ -231,10 +236,16 @@ def _rollout(
     e0_rep = xp.repeat_rows(e0, n_j)  # (N, 4)
     ds0 = _wrap_half(xp, o_s - e0_rep[:, 0], track_length)  # (N,) [m]
     dl0 = o_l - e0_rep[:, 1]
-    c0 = ctx[xp.cell(o_s, inv_ds, track_length, n_g)]  # (N, 2) [v_p, κ] at the opponent
+    # the context at the opponent and around it: the speed profile (where it brakes, where
+    # it accelerates) and the bends ahead
+    near = {
+        off: ctx[xp.cell(o_s + off, inv_ds, track_length, n_g)]
+        for off in sorted({0.0, *_CTX_OFFSETS, *_KAPPA_AHEAD})
+    }  # (N, 4) each
+    c0 = near[0.0]
     v_p0 = c0[:, 0]
-    # the speed profile around it (where it brakes, where it accelerates)
-    v_near = [ctx[xp.cell(o_s + off, inv_ds, track_length, n_g)][:, 0] for off in _CTX_OFFSETS]
+    v_near = [near[off][:, 0] for off in _CTX_OFFSETS]
+    k_ahead = [near[off][:, 1] for off in _KAPPA_AHEAD]
     pace0 = o_vs / (xp.relu(v_p0 - 1.0) + 1.0)  # [-] its speed / the context speed
     x_o = xp.stack(
         [
@@ -246,10 +257,13 @@ def _rollout(
             o_vs * (1.0 / _S_V),
             *(v * (1.0 / _S_V) for v in v_near),
             c0[:, 1] * _S_K,
+            *(k * _S_K for k in k_ahead),
+            c0[:, 2] * (1.0 / _S_W),
+            c0[:, 3] * (1.0 / _S_W),
             pace0,
         ],
         -1,
-    )  # (N, 8 + len(_CTX_OFFSETS))
+    )  # (N, _N_ENC_O)
     slot = p["slot"][xp.sector(xp.atan2(dl0, ds0), sectors)]  # (N, D) by relative bearing
     h_o = _mlp2(xp, p, "enc_o", x_o) + slot  # (N, D)
     x_e = xp.cat(
@@ -288,7 +302,7 @@ def _rollout(
     # progress since t is unwrapped once, so Δs_k = x_0 − Δs_ego,k needs no wrap per step.
     # Transition MLP (ReLU) features at step k (Wx rows): [Δs/S_DS, Δl/S_L, Δv_s/S_DV,
     # Δv_l/S_VL, l/S_L, v_s/S_V, v_l/S_VL], then [l_ref/S_L, ρ, z] (Wc), the ego's
-    # acceleration / S_A (Wa), the context at the agent [v_p/S_V, κ S_K] (Wctx) and the car
+    # acceleration / S_A (Wa), the context at the agent [v_p/S_V, κ S_K, w/S_W] (Wctx), the car
     # ahead in lane [gap, allowed speed] (Wf). Its first layer is
     # x @ W1x + C1[k] + T[cell(s)] + f @ Wf, T the context table times Wctx.
     wx = p["tr.Wx"]  # (7, D)
@@ -347,7 +361,7 @@ def _rollout(
     c1 = xp.repeat_rows(c_ego, n_j).swapaxes(0, 1) + c_tr  # (H, N, D)
     states = [x]
     for k_step in range(horizon):
-        g = xp.take_rows(table, x[:, 0] * inv_ds + s_cell0)  # (N, D + 2)
+        g = xp.take_rows(table, x[:, 0] * inv_ds + s_cell0)  # (N, D + 4)
         if k_step % _FOLLOW_EVERY == 0:
             f_w = _follow(xp, x.reshape(n_b, n_j, 4), ego_r[k_step], keep).reshape(n, 2) @ w_f
         h = xp.relu(x @ w1x + c1[k_step] + g[:, :d] + f_w)
@@ -385,10 +399,23 @@ def _finish(
 
 
 def _context_table(xp: _Ops, p: Mapping[str, A], ctx: A) -> A:
-    """(3G, D + 2): per context cell ``[[v_p/S_V, κ S_K] @ Wctx, v_p, κ]``, three laps long
-    so that a cell index needs no wrap (``x_0 + s_ego(t) + L`` stays in [0, 3L) while
-    ``|x_0| < L/2 − 210 m``). Depends on the weights only: the kernel computes it once."""
-    feat = xp.stack([ctx[:, 0] * (1.0 / _S_V), ctx[:, 1] * _S_K], -1) @ p["tr.Wctx"]
+    """(3G, D + 4): per context cell ``[[v_p/S_V, κ S_K, w_l/S_W, w_r/S_W] @ Wctx, v_p, κ,
+    w_l, w_r]`` of ctx (G, 4), three laps long so that a cell index needs no wrap
+    (``x_0 + s_ego(t) + L`` stays in [0, 3L) while ``|x_0| < L/2 − 210 m``). Depends on the
+    weights and the circuit only: a kernel computes it once. The compiled transition reads
+    columns D (v_p) and D + 1 (κ)."""
+    feat = (
+        xp.stack(
+            [
+                ctx[:, 0] * (1.0 / _S_V),
+                ctx[:, 1] * _S_K,
+                ctx[:, 2] * (1.0 / _S_W),
+                ctx[:, 3] * (1.0 / _S_W),
+            ],
+            -1,
+        )
+        @ p["tr.Wctx"]
+    )
     table = xp.cat([feat, ctx], -1)
     return xp.cat([table, table, table], 0)
 
@@ -436,8 +463,8 @@ def _constant_velocity(xp: _Ops, opponents: A, horizon: int, dt: float, length: 
 def _check_length(track_length: float, expected: float, track: str) -> None:
     if abs(float(track_length) - expected) > 1e-3:
         raise ValueError(
-            f"track_length {track_length} m does not match the model's track {track!r} "
-            f"(L = {expected:.3f} m)"
+            f"track_length {track_length} m does not match the kernel's circuit {track!r} "
+            f"(L = {expected:.3f} m): use the kernel of the circuit the car is on"
         )
 
 

@@ -15,6 +15,7 @@ from racing.world_model.interaction.model import (
     InteractionKernel,
     InteractionModel,
     constant_velocity,
+    track_context,
 )
 
 __all__ = ["DisplacementErrors", "InteractionMetrics", "displacement_errors", "evaluate"]
@@ -38,7 +39,7 @@ class InteractionMetrics:
     horizon_s: float  # [s] H dt
 
 
-def _displacements(pred: FloatArray, target: FloatArray, length: FloatArray) -> FloatArray:
+def _displacements(pred: FloatArray, target: FloatArray, length: float) -> FloatArray:
     """(…, H) ‖(Δs, Δl)‖ [m] at steps 1…H, Δs wrapped; pred / target (…, H+1, 4)."""
     ds = np.mod(pred[..., 1:, 0] - target[..., 1:, 0], length)
     ds = np.where(ds > 0.5 * length, ds - length, ds)
@@ -65,17 +66,21 @@ def displacement_errors(
     batch: int = 4096,
 ) -> DisplacementErrors:
     """ADE / FDE (S3.1) over H steps of every relevant opponent in every window of
-    ``episodes`` (see :func:`windows`), for the model (its float64 kernel) and the CV
-    baseline. Raises ValueError if no window has a relevant opponent."""
-    kernel = (
-        model_or_kernel.kernel()
-        if isinstance(model_or_kernel, InteractionModel)
-        else model_or_kernel
-    )
+    ``episodes`` (see :func:`windows`), for the model (its float64 kernel, on each
+    episode's circuit) and the CV baseline. Raises ValueError if no window has a relevant
+    opponent."""
+    from racing.track import load_track
+
+    source, settings = model_or_kernel, model_or_kernel.settings
     wins = windows(episodes, H, relevance_m=relevance_m)
     ade, fde, ade_cv, fde_cv = [], [], [], []
-    for L in np.unique(wins.track_length):
-        idx = np.flatnonzero((wins.track_length == L) & wins.relevant.any(-1))
+    for name in np.unique(wins.track):
+        context = track_context(load_track(str(name)), settings)
+        kernel = (
+            source.kernel(context) if isinstance(source, InteractionModel) else source.on(context)
+        )
+        L = context.length
+        idx = np.flatnonzero((wins.track == name) & wins.relevant.any(-1))
         for i in range(0, idx.size, batch):
             b = idx[i : i + batch]
             pred = kernel.rollout(wins.ego_future[b], wins.opponents[b], wins.present[b], float(L))
@@ -90,7 +95,7 @@ def displacement_errors(
     if not ade:
         raise ValueError("no relevant opponent trajectory to evaluate")
     a, f, ac, fc = (np.concatenate(x) for x in (ade, fde, ade_cv, fde_cv))
-    return DisplacementErrors(a, f, ac, fc, H * kernel.dt)
+    return DisplacementErrors(a, f, ac, fc, H * settings.dt)
 
 
 def evaluate(

@@ -2,6 +2,10 @@
 numpy float64 (:class:`InteractionKernel`, for the planner), the constant-velocity baseline
 and the local track context; the math both run is :mod:`racing.world_model.interaction.equations`.
 
+The weights hold no circuit: the track context (:class:`TrackContext`) of the circuit in
+use is an input, built from its :class:`~racing.track.Track` when the model is deployed
+(``InteractionModel.kernel(context)``), so one trained model predicts on any circuit.
+
 Agent states are ``[s, l, v_s, v_l]`` [m, m, m/s, m/s] in track (Frenet) coordinates.
 """
 
@@ -9,6 +13,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import numpy.typing as npt
@@ -16,7 +22,7 @@ import torch
 from torch import Tensor, nn
 
 from racing.world_model.interaction.equations import (
-    _CTX_OFFSETS,
+    _N_ENC_O,
     _NP,
     _TORCH,
     _check_inputs,
@@ -27,7 +33,16 @@ from racing.world_model.interaction.equations import (
 )
 from racing.world_model.interaction.settings import InteractionSettings
 
-__all__ = ["InteractionKernel", "InteractionModel", "constant_velocity", "track_context"]
+if TYPE_CHECKING:
+    from racing.track import Track
+
+__all__ = [
+    "InteractionKernel",
+    "InteractionModel",
+    "TrackContext",
+    "constant_velocity",
+    "track_context",
+]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -51,28 +66,47 @@ def constant_velocity(
     return _constant_velocity(_NP, o, H, dt, 0.0 if track_length is None else float(track_length))
 
 
-def track_context(settings: InteractionSettings) -> tuple[FloatArray, float]:
-    """The local track context of ``settings.track`` (S4.2's w_t): (G, 2) ``[v_p, κ]`` on
-    the centerline grid ``s_i = i L / G`` and L [m].
+@dataclass(frozen=True, eq=False)
+class TrackContext:
+    """The local track context of one circuit (S4.2's w_t), on its centerline grid
+    ``s_i = i L / G``: ``table`` (G, 4) ``[v_p, κ, w_left, w_right]`` [m/s, 1/m, m, m]."""
 
-    ``κ`` [1/m] is the centerline curvature, ``v_p`` [m/s] a curvature-limited speed
-    profile (``√(a_lat/|κ|)`` capped at ``v_max``, then acceleration / braking passes with
-    the ``profile_*`` limits) — where a racing car can go fast and where it must brake.
+    name: str
+    length: float  # [m] L
+    table: FloatArray  # (G, 4)
+
+    def __post_init__(self) -> None:
+        t = self.table
+        if t.ndim != 2 or t.shape[1] != 4 or t.shape[0] < 3:
+            raise ValueError(f"TrackContext.table must be (G ≥ 3, 4), got {t.shape}")
+        if not (self.length > 0.0 and np.all(np.isfinite(t))):
+            raise ValueError(f"TrackContext {self.name!r}: non-finite table or L ≤ 0")
+
+
+def track_context(track: Track, settings: InteractionSettings | None = None) -> TrackContext:
+    """The local track context of ``track`` (S4.2's w_t), for the model of ``settings``.
+
+    ``κ`` [1/m] is the centerline curvature, ``w_left`` / ``w_right`` [m] the widths and
+    ``v_p`` [m/s] the reference speed: a curvature-limited profile (``√(a_lat/|κ|)`` capped
+    at ``v_max``, then acceleration / braking passes with the ``profile_*`` limits), where a
+    racing car can go fast and where it must brake. The opponents' pace is predicted
+    relative to it. Costs ~10 ms per km once per track and settings (cached by
+    :func:`racing.sim.opponents.speed_profile`).
     """
     from racing.sim.opponents import OpponentSettings, speed_profile
-    from racing.track import load_track
 
-    track = load_track(settings.track)
+    st = settings or InteractionSettings()
     v_p = speed_profile(
         track,
         OpponentSettings(
-            a_lat=settings.profile_a_lat,
-            a_acc=settings.profile_a_acc,
-            a_brake=settings.profile_a_brake,
-            v_max=settings.profile_v_max,
+            a_lat=st.profile_a_lat,
+            a_acc=st.profile_a_acc,
+            a_brake=st.profile_a_brake,
+            v_max=st.profile_v_max,
         ),
     )
-    return np.column_stack([v_p, track.kappa]).astype(np.float64), float(track.L)
+    table = np.column_stack([v_p, track.kappa, track.w_left, track.w_right])
+    return TrackContext(track.name, float(track.L), table.astype(np.float64))
 
 
 class InteractionModel(nn.Module):
@@ -82,9 +116,6 @@ class InteractionModel(nn.Module):
     def __init__(self, settings: InteractionSettings | None = None) -> None:
         super().__init__()
         self.settings = st = settings or InteractionSettings()
-        ctx, self.track_length = track_context(st)
-        self.ctx: Tensor
-        self.register_buffer("ctx", torch.as_tensor(ctx, dtype=torch.float32), persistent=False)
         torch.manual_seed(st.seed)
         self.p = nn.ParameterDict()
         for name, shape in self._shapes().items():
@@ -102,7 +133,7 @@ class InteractionModel(nn.Module):
         st = self.settings
         d, z = st.hidden, st.latent
         return {
-            "enc_o.W1": (8 + len(_CTX_OFFSETS), d),
+            "enc_o.W1": (_N_ENC_O, d),
             "enc_o.b1": (d,),
             "enc_o.W2": (d, d),
             "enc_o.b2": (d,),
@@ -123,7 +154,7 @@ class InteractionModel(nn.Module):
             "tr.Wx": (7, d),
             "tr.Wc": (2 + z, d),
             "tr.Wa": (2, d),
-            "tr.Wctx": (2, d),
+            "tr.Wctx": (4, d),
             "tr.Wf": (2, d),
             "tr.b1": (d,),
             "tr.W2": (d, d),
@@ -138,7 +169,7 @@ class InteractionModel(nn.Module):
         return {k.replace("__", "."): v for k, v in self.p.items()}
 
     def rollout(
-        self, ego_future: Tensor, opponents: Tensor, present: Tensor, track_length: float
+        self, ego_future: Tensor, opponents: Tensor, present: Tensor, context: TrackContext
     ) -> Tensor:
         """Predicted opponent states (B, J, H+1, 4) [m, m, m/s, m/s] (eq. supp_wm_rollout).
 
@@ -146,68 +177,64 @@ class InteractionModel(nn.Module):
             ego_future: (B, H+1, 4) the ego candidate's ``[s, l, v_s, v_l]`` at t … t+H.
             opponents: (B, J, 4) opponent states at t, J ∈ 0…4.
             present: (B, J) bool, absent opponents do not influence the others.
-            track_length: L [m].
+            context: the circuit's :class:`TrackContext` (its L wraps ``s``).
         Index 0 of the result is the input state; ``s`` is wrapped to [0, L); absent
         opponents' rows are their constant-velocity extrapolation. Computed in the
         parameters' dtype.
         """
-        _check_inputs(ego_future, opponents, present, track_length)
-        _check_length(track_length, self.track_length, self.settings.track)
+        _check_inputs(ego_future, opponents, present, context.length)
         dtype = self.p["gains"].dtype
         params = self.params()
         return _rollout(
             _TORCH,
             params,
-            _context_table(_TORCH, params, self.ctx.to(dtype)),
+            _context_table(_TORCH, params, torch.as_tensor(context.table, dtype=dtype)),
             ego_future.to(dtype),
             opponents.to(dtype),
             present.to(torch.bool),
-            float(track_length),
+            context.length,
             self.settings.dt,
             self.settings.sectors,
         )
 
-    def kernel(self) -> InteractionKernel:
-        """A float64 numpy snapshot of the current weights."""
+    def kernel(self, context: TrackContext) -> InteractionKernel:
+        """A float64 numpy snapshot of the current weights, on the circuit of ``context``."""
         with torch.no_grad():
             weights = {
                 k: v.detach().to(torch.float64).numpy().copy() for k, v in self.params().items()
             }
-        return InteractionKernel(
-            weights,
-            self.ctx.to(torch.float64).numpy().copy(),
-            self.track_length,
-            dt=self.settings.dt,
-            sectors=self.settings.sectors,
-            track=self.settings.track,
-        )
+        return InteractionKernel(weights, context, self.settings)
 
 
 class InteractionKernel:
-    """The interaction model in numpy float64, for the planner (no torch in its methods).
+    """The interaction model in numpy float64 on one circuit, for the planner (no torch in
+    its methods).
 
-    ``rollout`` takes and returns the shapes of :meth:`InteractionModel.rollout`.
+    ``rollout`` takes and returns the shapes of :meth:`InteractionModel.rollout`; its
+    ``track_length`` must be the context's L (a guard against the kernel of another
+    circuit). :meth:`on` gives the same weights on another circuit.
     """
 
     def __init__(
         self,
         weights: Mapping[str, FloatArray],
-        ctx: FloatArray,
-        track_length: float,
+        context: TrackContext,
+        settings: InteractionSettings,
         *,
-        dt: float,
-        sectors: int,
-        track: str,
         compiled: bool = True,
     ) -> None:
         self.weights = {k: np.ascontiguousarray(v, dtype=np.float64) for k, v in weights.items()}
         self.compiled = compiled  # the transition compiled (``_jit``); False: numpy steps
-        self.ctx = np.ascontiguousarray(ctx, dtype=np.float64)  # (G, 2) [v_p, κ]
-        self.track_length = float(track_length)  # [m] L of the context's track
-        self.dt = float(dt)  # [s] step
-        self.sectors = int(sectors)
-        self.track = track
-        self._table = _context_table(_NP, self.weights, self.ctx)  # (3G, D + 2)
+        self.settings = settings
+        self.context = context
+        self.track_length = context.length  # [m] L of the context's circuit
+        self.dt = float(settings.dt)  # [s] step
+        self.sectors = int(settings.sectors)
+        self._table = _context_table(_NP, self.weights, context.table)  # (3G, D + 4)
+
+    def on(self, context: TrackContext) -> InteractionKernel:
+        """The same weights on the circuit of ``context``."""
+        return InteractionKernel(self.weights, context, self.settings, compiled=self.compiled)
 
     def rollout(
         self,
@@ -221,7 +248,7 @@ class InteractionKernel:
         o = np.asarray(opponents, dtype=np.float64)
         pr = np.asarray(present, dtype=bool)
         _check_inputs(e, o, pr, track_length)
-        _check_length(track_length, self.track_length, self.track)
+        _check_length(track_length, self.track_length, self.context.name)
         return _rollout(
             _NP,
             self.weights,

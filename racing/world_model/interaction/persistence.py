@@ -14,7 +14,9 @@ from racing.world_model.interaction.settings import InteractionSettings
 
 __all__ = ["FORMAT", "load", "save"]
 
-FORMAT = "limitrace.interaction/1"
+# /2: the track context is an input (κ ahead and the widths added), the weights hold no
+# circuit; a /1 file cannot be read into the /2 network
+FORMAT = "limitrace.interaction/2"
 
 
 def save(
@@ -38,7 +40,10 @@ def load(path: str | Path) -> tuple[InteractionModel, dict[str, Any]]:
     data = torch.load(path, map_location="cpu", weights_only=True)
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         got = data.get("format") if isinstance(data, dict) else type(data).__name__
-        raise ValueError(f"{path}: not an interaction model (format {got!r}, want {FORMAT!r})")
+        raise ValueError(
+            f"{path}: not an interaction model of this version (format {got!r}, want "
+            f"{FORMAT!r}); train one with `limitrace train world-model`"
+        )
     model = InteractionModel(InteractionSettings.from_json(data["settings"]))
     state = data["state_dict"]
     dtype = next(iter(state.values())).dtype

@@ -6,7 +6,6 @@ import dataclasses
 import json
 from dataclasses import dataclass
 
-from racing.track import DEFAULT_TRACK
 from racing.world_model.dataset import WORLD_HZ
 
 __all__ = ["InteractionSettings"]
@@ -14,7 +13,8 @@ __all__ = ["InteractionSettings"]
 
 @dataclass(frozen=True)
 class InteractionSettings:
-    """Network size and training of the interaction model (S4.2, S7.2)."""
+    """Network size and training of the interaction model (S4.2, S7.2). No circuit: the
+    track context is an input (:func:`~racing.world_model.interaction.track_context`)."""
 
     dt: float = 1.0 / WORLD_HZ  # [s] rollout step (the 10 Hz world rate, S8.2)
     horizon_steps: int = 30  # [-] H, training / evaluation horizon (3 s)
@@ -22,7 +22,6 @@ class InteractionSettings:
     latent: int = 8  # [-] size of the latent intention z_j
     sectors: int = 8  # [-] relative-bearing sectors of the slot embedding
     relevance_m: float = 100.0  # [m] evaluate / train on opponents within |Δs| ≤ this at t
-    track: str = DEFAULT_TRACK  # circuit whose local context (κ, speed profile) the model holds
     profile_a_lat: float = 22.0  # [m/s²] lateral acceleration of the context speed profile
     profile_a_acc: float = 8.0  # [m/s²] its acceleration limit
     profile_a_brake: float = 25.0  # [m/s²] its braking limit
@@ -32,7 +31,10 @@ class InteractionSettings:
     lr: float = 5e-3  # [-] Adam learning rate (cosine-decayed to lr / 20)
     grad_clip: float = 1.0  # [-] gradient-norm clip
     velocity_weight: float = 0.2  # [s] weight of the velocity error [m/s] in the loss [m]
-    max_train_s: float = 540.0  # [s] wall-clock budget of train_interaction
+    horizon_weight: float = (
+        1.0  # [-] step k's loss weight ∝ 1 + this · k/H (> 0: the far steps, FDE)
+    )
+    max_train_s: float = 1500.0  # [s] wall-clock budget of train_interaction
     seed: int = 0  # [-] torch seed of initialisation and shuffling
 
     def __post_init__(self) -> None:
@@ -58,8 +60,9 @@ class InteractionSettings:
                 raise ValueError(f"InteractionSettings.{name} must be an int ≥ 1, got {v!r}")
         if self.sectors < 2:
             raise ValueError(f"InteractionSettings.sectors must be ≥ 2, got {self.sectors}")
-        if self.velocity_weight < 0.0:
-            raise ValueError(f"velocity_weight must be ≥ 0, got {self.velocity_weight}")
+        for name in ("velocity_weight", "horizon_weight"):
+            if getattr(self, name) < 0.0:
+                raise ValueError(f"{name} must be ≥ 0, got {getattr(self, name)}")
 
     def to_json(self) -> str:
         return json.dumps(dataclasses.asdict(self), sort_keys=True)

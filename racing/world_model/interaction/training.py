@@ -15,7 +15,7 @@ from torch import Tensor, nn
 
 from racing.world_model.dataset import RecordedEpisode
 from racing.world_model.interaction.data import windows
-from racing.world_model.interaction.model import InteractionModel
+from racing.world_model.interaction.model import InteractionModel, TrackContext, track_context
 from racing.world_model.interaction.persistence import FORMAT
 from racing.world_model.interaction.settings import InteractionSettings
 
@@ -34,17 +34,25 @@ class InteractionTrainReport:
 
 
 def _loss(
-    pred: Tensor, target: Tensor, mask: Tensor, length: Tensor, velocity_weight: float
+    pred: Tensor,
+    target: Tensor,
+    mask: Tensor,
+    length: Tensor,
+    velocity_weight: float,
+    horizon_weight: float = 0.0,
 ) -> Tensor:
-    """Multi-step eq. supp_s7_update_int: mean over steps 1…H and relevant opponents of the
-    displacement ``‖(Δs, Δl)‖`` [m] plus ``velocity_weight`` × ``‖(Δv_s, Δv_l)‖``."""
+    """Multi-step eq. supp_s7_update_int: mean over relevant opponents, and over steps
+    k = 1…H with weights ∝ ``1 + horizon_weight k/H`` (mean 1), of the displacement
+    ``‖(Δs, Δl)‖`` [m] plus ``velocity_weight`` × ``‖(Δv_s, Δv_l)‖``."""
     ds = torch.remainder(pred[..., 1:, 0] - target[..., 1:, 0], length[:, None, None])
     ds = torch.where(ds > 0.5 * length[:, None, None], ds - length[:, None, None], ds)
     dl = pred[..., 1:, 1] - target[..., 1:, 1]
     pos = torch.sqrt(ds * ds + dl * dl + 1e-4)
     dv = pred[..., 1:, 2:4] - target[..., 1:, 2:4]
     vel = torch.sqrt((dv * dv).sum(-1) + 1e-4)
-    per = (pos + velocity_weight * vel).mean(-1)  # (B, J)
+    n_h = pos.shape[-1]
+    w = 1.0 + horizon_weight * torch.arange(1, n_h + 1, dtype=pos.dtype) / n_h
+    per = ((pos + velocity_weight * vel) * (w / w.mean())).mean(-1)  # (B, J)
     m = mask.to(per.dtype)
     return (per * m).sum() / m.sum().clamp(min=1.0)
 
@@ -61,8 +69,11 @@ def train_interaction(
 
     Stops after ``settings.epochs`` or when ``settings.max_train_s`` [s] have passed.
     ``progress(epoch, mean_loss)`` is called after each epoch. Returns the per-epoch
-    losses and metadata (settings, sample counts, time, data files).
+    losses and metadata (settings, sample counts, time, data files). Each batch holds
+    windows of one circuit, rolled out on that circuit's context.
     """
+    from racing.track import load_track
+
     st = settings or model.settings
     if model.settings.hidden != st.hidden or model.settings.latent != st.latent:
         raise ValueError("settings must describe the model's network (hidden, latent)")
@@ -75,29 +86,35 @@ def train_interaction(
     tgt = torch.as_tensor(wins.target[keep], dtype=torch.float32)
     rel = torch.as_tensor(wins.relevant[keep])
     length = torch.as_tensor(wins.track_length[keep], dtype=torch.float32)
+    names = wins.track[keep]
     n = int(ego.shape[0])
     if n == 0:
         raise ValueError("no training window has a relevant opponent")
-    for ep in train_episodes:
-        if ep.meta.get("track") != st.track:
-            raise ValueError(
-                f"{ep.path}: track {ep.meta.get('track')!r}, the model's is {st.track!r}"
-            )
+    circuits = sorted(set(names.tolist()))
+    contexts: dict[str, TrackContext] = {c: track_context(load_track(c), st) for c in circuits}
+    of_circuit = {c: torch.as_tensor((names == c).nonzero()[0]) for c in circuits}
     model.float().train()
     gen = torch.Generator().manual_seed(st.seed)
     opt = torch.optim.Adam(model.parameters(), lr=st.lr)
-    steps_per_epoch = math.ceil(n / st.batch)
+    steps_per_epoch = sum(math.ceil(len(i) / st.batch) for i in of_circuit.values())
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(
         opt, T_max=st.epochs * steps_per_epoch, eta_min=st.lr / 20.0
     )
     losses: list[float] = []
     for epoch in range(st.epochs):
-        perm = torch.randperm(n, generator=gen)
+        shuffled = {
+            c: idx[torch.randperm(len(idx), generator=gen)] for c, idx in of_circuit.items()
+        }
+        batches = [
+            (c, idx[i : i + st.batch])
+            for c, idx in shuffled.items()
+            for i in range(0, len(idx), st.batch)
+        ]
+        order = torch.randperm(len(batches), generator=gen).tolist()
         total, count = 0.0, 0
-        for i in range(0, n, st.batch):
-            b = perm[i : i + st.batch]
-            pred = model.rollout(ego[b], opp[b], pres[b], model.track_length)
-            loss = _loss(pred, tgt[b], rel[b], length[b], st.velocity_weight)
+        for c, b in (batches[k] for k in order):
+            pred = model.rollout(ego[b], opp[b], pres[b], contexts[c])
+            loss = _loss(pred, tgt[b], rel[b], length[b], st.velocity_weight, st.horizon_weight)
             opt.zero_grad()
             loss.backward()
             nn.utils.clip_grad_norm_(model.parameters(), st.grad_clip)

@@ -86,7 +86,11 @@ class WorldModelCore:
         self.bundle = bundle
         self.track = track
         self.dynamics = bundle.dynamics.kernel()
-        self.interaction = bundle.interaction.kernel()
+        from racing.world_model.interaction import track_context  # (torch, as the bundle)
+
+        # the bundle holds no circuit: its interaction model runs on the context of this one
+        context = track_context(track, bundle.interaction.settings)
+        self.interaction = bundle.interaction.kernel(context)
         self.model = WorldModel(
             self.dynamics,
             track,

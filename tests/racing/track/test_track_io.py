@@ -264,3 +264,30 @@ def test_bad_files_get_a_clear_error(tmp_path: Path) -> None:
         pytest.approx(2 * math.pi * 150.0, rel=1e-3)
         == load_track(write([list(r) for r in circle()], "ok.csv")).L
     )
+
+
+def test_a_crossing_centerline_must_be_declared(tmp_path: Path) -> None:
+    """A figure-8 (Gerono's lemniscate, one crossing at the origin) is rejected as a
+    self-intersection unless the file declares it; a wrong count is an error too."""
+    t = np.linspace(0.0, 2.0 * math.pi, 400, endpoint=False)
+    rows = "\n".join(
+        f"{300.0 * math.cos(a):.4f},{300.0 * math.sin(a) * math.cos(a):.4f},5,5" for a in t
+    )
+
+    def write(header: str, name: str) -> Path:
+        p = tmp_path / name
+        p.write_text(header + "# x_m,y_m,w_tr_right_m,w_tr_left_m\n" + rows + "\n")
+        return p
+
+    with pytest.raises(
+        TrackFormatError, match=r"crosses itself 1 times \(at x, y = \(0\.0, 0\.0\)"
+    ):
+        load_track(write("", "eight.csv"))
+    with pytest.raises(TrackFormatError, match=r"crosses itself 1 times.*declares 2"):
+        load_track(write("# crossings: 2\n", "eight2.csv"))
+    with pytest.raises(TrackFormatError, match="'one' is not a whole number"):
+        load_track(write("# crossings: one\n", "eight_one.csv"))
+    eight = load_track(write("# crossings: 1\n", "eight1.csv"))
+    assert eight.L > 1000.0
+    # the shipped figure-8s declare theirs
+    assert load_track("suzuka").meta["crossings"] == "1" and load_track("suzuka_tum").L > 5000

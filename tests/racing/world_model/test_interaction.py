@@ -11,10 +11,13 @@ import numpy as np
 import pytest
 import torch
 
+from racing.track import load_track
 from racing.world_model.dataset import RecordedEpisode
 from racing.world_model.interaction import (
+    InteractionKernel,
     InteractionModel,
     InteractionSettings,
+    TrackContext,
     constant_velocity,
     evaluate,
     load,
@@ -27,7 +30,8 @@ from racing.world_model.interaction import (
 torch.set_num_threads(1)
 
 SETTINGS = InteractionSettings(hidden=16, latent=4, epochs=1, batch=64)
-_, L = track_context(SETTINGS)  # yas_north
+CTX = track_context(load_track("yas_north"), SETTINGS)
+L = CTX.length
 H = 30
 DT = 0.1
 
@@ -68,7 +72,9 @@ def _perturbed(settings: InteractionSettings = SETTINGS, scale: float = 0.3) -> 
 
 def _torch_rollout(model: InteractionModel, ego, opp, present) -> np.ndarray:  # type: ignore[no-untyped-def]
     with torch.no_grad():
-        out = model.rollout(torch.as_tensor(ego), torch.as_tensor(opp), torch.as_tensor(present), L)
+        out = model.rollout(
+            torch.as_tensor(ego), torch.as_tensor(opp), torch.as_tensor(present), CTX
+        )
     return out.numpy()
 
 
@@ -89,11 +95,12 @@ def test_constant_velocity_hand_computed() -> None:
 
 
 def _context_free(model: InteractionModel) -> InteractionModel:
-    """Switch off every path of the track context (v_p, κ), so that the model depends on s
-    only through the gaps to the ego: shifting the scene along the track shifts the output."""
+    """Switch off every path of the track context (v_p, κ, widths), so that the model
+    depends on s only through the gaps to the ego: shifting the scene along the track
+    shifts the output."""
     with torch.no_grad():
         model.p["tr__Wctx"].zero_()
-        model.p["enc_o__W1"][6:].zero_()  # v_p, κ, pace features at t
+        model.p["enc_o__W1"][6:].zero_()  # v_p, κ, width and pace features at t
         model.p["tr__Wc"][1].zero_()  # the pace intention ρ
         model.p["gains"][0] = 0.0  # k_v ρ v_p(s)
         model.p["gains"][3] = 0.0  # g_κ κ l v_s
@@ -103,7 +110,7 @@ def _context_free(model: InteractionModel) -> InteractionModel:
 def test_relative_gap_wraps_at_the_start_line() -> None:
     """Ego 1 m before the line, an opponent 4 m past it: 5 m ahead, not L − 5 behind. The
     (context-free) model predicts exactly what it predicts for the same scene mid-lap."""
-    k = _context_free(_perturbed()).kernel()
+    k = _context_free(_perturbed()).kernel(CTX)
     ego, opp, present = _scene(b=1, j=2)
     present[:] = True
     ego[..., 0] = np.mod(L - 1.0 + 40.0 * np.arange(H + 1) * DT, L)
@@ -125,9 +132,9 @@ def test_untrained_model_is_constant_velocity() -> None:
     model = InteractionModel(SETTINGS)
     ego, opp, present = _scene()
     cv = constant_velocity(opp, H, DT, L)
-    np.testing.assert_allclose(model.kernel().rollout(ego, opp, present, L), cv, atol=1e-9)
+    np.testing.assert_allclose(model.kernel(CTX).rollout(ego, opp, present, L), cv, atol=1e-9)
     out = model.rollout(
-        torch.as_tensor(ego), torch.as_tensor(opp), torch.as_tensor(present), L
+        torch.as_tensor(ego), torch.as_tensor(opp), torch.as_tensor(present), CTX
     ).detach()
     np.testing.assert_allclose(out.numpy(), cv, atol=1e-2)  # float32 parameters
 
@@ -137,7 +144,7 @@ def test_untrained_model_is_constant_velocity() -> None:
 
 def test_output_shape_and_index_zero_is_the_input() -> None:
     ego, opp, present = _scene()
-    out = _perturbed().kernel().rollout(ego, opp, present, L)
+    out = _perturbed().kernel(CTX).rollout(ego, opp, present, L)
     assert out.shape == (5, 4, H + 1, 4)
     np.testing.assert_allclose(out[:, :, 0], opp, atol=1e-9)
     assert np.all((out[..., 0] >= 0.0) & (out[..., 0] < L))
@@ -145,7 +152,7 @@ def test_output_shape_and_index_zero_is_the_input() -> None:
 
 
 def test_absent_opponents_do_not_change_present_ones() -> None:
-    k = _perturbed().kernel()
+    k = _perturbed().kernel(CTX)
     ego, opp, present = _scene()
     present[:, 2] = False
     a = k.rollout(ego, opp, present, L)
@@ -161,7 +168,7 @@ def test_absent_opponents_do_not_change_present_ones() -> None:
 
 
 def test_permuting_slots_permutes_the_output() -> None:
-    k = _perturbed().kernel()
+    k = _perturbed().kernel(CTX)
     ego, opp, present = _scene()
     perm = [2, 0, 3, 1]
     a = k.rollout(ego, opp, present, L)
@@ -170,7 +177,7 @@ def test_permuting_slots_permutes_the_output() -> None:
 
 
 def test_model_reacts_to_the_ego_and_other_opponents() -> None:
-    k = _perturbed().kernel()
+    k = _perturbed().kernel(CTX)
     ego, opp, present = _scene()
     present[:] = True
     a = k.rollout(ego, opp, present, L)
@@ -186,14 +193,14 @@ def test_kernel_equals_torch_rollout() -> None:
     model = _perturbed()
     for j in (0, 1, 4):
         ego, opp, present = _scene(b=7, j=j, seed=j)
-        a = model.kernel().rollout(ego, opp, present, L)
+        a = model.kernel(CTX).rollout(ego, opp, present, L)
         b = _torch_rollout(model, ego, opp, present)
         assert a.shape == b.shape == (7, j, H + 1, 4)
         np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-9)
 
 
 def test_no_opponents_and_a_short_horizon() -> None:
-    k = InteractionModel(SETTINGS).kernel()
+    k = InteractionModel(SETTINGS).kernel(CTX)
     ego, opp, present = _scene(b=3, j=0)
     assert k.rollout(ego, opp, present, L).shape == (3, 0, H + 1, 4)
     ego, opp, present = _scene(b=2, j=2)
@@ -210,16 +217,17 @@ def test_no_opponents_and_a_short_horizon() -> None:
         ((2, 31, 4), (2, 5, 4), (2, 5), L, "at most 4 opponents"),
         ((2, 31, 4), (2, 4, 4), (2, 3), L, "present must be"),
         ((2, 31, 4), (2, 4, 4), (2, 4), 0.0, "track_length must be"),
-        ((2, 31, 4), (2, 4, 4), (2, 4), 1000.0, "does not match the model's track"),
+        ((2, 31, 4), (2, 4, 4), (2, 4), 1000.0, "does not match the kernel's circuit"),
     ],
 )
 def test_bad_inputs_raise(ego_shape, opp_shape, present_shape, length, match) -> None:  # type: ignore[no-untyped-def]
     model = InteractionModel(SETTINGS)
     args = (np.zeros(ego_shape), np.zeros(opp_shape), np.ones(present_shape, bool), length)
     with pytest.raises(ValueError, match=match):
-        model.kernel().rollout(*args)
-    with pytest.raises(ValueError, match=match):
-        model.rollout(*(torch.as_tensor(a) for a in args[:3]), length)
+        model.kernel(CTX).rollout(*args)
+    if length == L:  # (the torch model takes the context itself, and with it L)
+        with pytest.raises(ValueError, match=match):
+            model.rollout(*(torch.as_tensor(a) for a in args[:3]), CTX)
 
 
 def test_settings_are_validated() -> None:
@@ -240,8 +248,8 @@ def _synthetic_episodes(n: int, rows: int = 45, seed: int = 0) -> list[RecordedE
     """Opponents that converge to a lateral offset (critically damped, ω = 1.2 rad/s) and a
     target speed ``pace × v_p(s)`` (first order, τ = 0.5 s), the context's speed profile,
     while the ego drives the centerline at its own pace."""
-    ctx, length = track_context(SETTINGS)
-    v_p = ctx[:, 0]
+    length = CTX.length
+    v_p = CTX.table[:, 0]
     cell = len(v_p) / length
 
     def profile(s: np.ndarray) -> np.ndarray:
@@ -294,7 +302,7 @@ def test_gradients_reach_every_parameter() -> None:
         torch.as_tensor(w.ego_future, dtype=torch.float32),
         torch.as_tensor(w.opponents, dtype=torch.float32),
         torch.as_tensor(w.present),
-        L,
+        CTX,
     )
     loss = pred[..., 1:, :2] - torch.as_tensor(w.target[..., 1:, :2], dtype=torch.float32)
     loss = (loss.square() * torch.as_tensor(w.relevant)[..., None, None]).mean()
@@ -331,7 +339,8 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
     assert loaded.settings == model.settings
     ego, opp, present = _scene()
     np.testing.assert_array_equal(
-        loaded.kernel().rollout(ego, opp, present, L), model.kernel().rollout(ego, opp, present, L)
+        loaded.kernel(CTX).rollout(ego, opp, present, L),
+        model.kernel(CTX).rollout(ego, opp, present, L),
     )
     torch.save({"format": "something else"}, tmp_path / "other.pt")
     with pytest.raises(ValueError, match="not an interaction model"):
@@ -341,7 +350,7 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
 def test_compiled_transition_equals_numpy() -> None:
     """The compiled recursive transition (``_jit``) is the numpy one to round-off, absent
     opponents, car following and a NaN input included."""
-    k = _perturbed().kernel()
+    k = _perturbed().kernel(CTX)
     for j, seed in ((1, 3), (4, 4)):
         ego, opp, present = _scene(b=6, j=j, seed=seed)
         opp[0, :, 0] = ego[0, 0, 0] + 10.0 * np.arange(1, j + 1)  # a queue ahead of the ego
@@ -359,3 +368,69 @@ def test_compiled_transition_equals_numpy() -> None:
         b = k.rollout(ego, opp, present, L)
     assert np.array_equal(np.isnan(a), np.isnan(b))
     np.testing.assert_allclose(a[2:], b[2:], rtol=0.0, atol=1e-9)
+
+
+# ---------------------------------------------------------------------- circuits
+
+
+def test_track_context_is_the_circuit_in_use() -> None:
+    """κ and the widths are the track's own; v_p respects the profile's bounds; a model's
+    weights run on any circuit's context, and the context changes the prediction."""
+    monza = load_track("monza")
+    ctx = track_context(monza, SETTINGS)
+    assert ctx.name == monza.name and ctx.length == pytest.approx(monza.L)
+    assert ctx.table.shape == (monza.N, 4)
+    np.testing.assert_array_equal(ctx.table[:, 1], monza.kappa)
+    np.testing.assert_array_equal(ctx.table[:, 2:], np.column_stack([monza.w_left, monza.w_right]))
+    v_p = ctx.table[:, 0]
+    assert v_p.max() <= SETTINGS.profile_v_max + 1e-9 and v_p.min() > 10.0
+    with pytest.raises(ValueError, match=r"\(G ≥ 3, 4\)"):
+        dataclasses.replace(ctx, table=ctx.table[:, :2])
+
+    model = _perturbed()
+    on_monza = model.kernel(ctx)
+    assert isinstance(on_monza, InteractionKernel) and on_monza.track_length == ctx.length
+    ego, opp, present = _scene(b=3, j=2, seed=5)
+    ego[..., 0] = np.mod(ego[..., 0], ctx.length)
+    opp[..., 0] = np.mod(opp[..., 0], ctx.length)
+    a = on_monza.rollout(ego, opp, present, ctx.length)
+    with torch.no_grad():
+        b = model.rollout(*(torch.as_tensor(x) for x in (ego, opp, present)), ctx).numpy()
+    np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-9)  # numpy == torch on any circuit
+    np.testing.assert_array_equal(
+        model.kernel(CTX).on(ctx).rollout(ego, opp, present, ctx.length), a
+    )
+    # the same scene read on a context whose bends and widths differ predicts differently
+    flat = TrackContext(
+        "flat",
+        ctx.length,
+        np.tile([60.0, 0.0, 6.0, 6.0], (monza.N, 1)),
+    )
+    assert np.abs(on_monza.on(flat).rollout(ego, opp, present, ctx.length) - a).max() > 1e-3
+    with pytest.raises(ValueError, match="kernel's circuit 'yas_north'"):
+        model.kernel(CTX).rollout(ego, opp, present, ctx.length)
+
+
+def test_training_batches_each_circuit_on_its_own_context() -> None:
+    """Episodes of two circuits: each window keeps its circuit, and training and
+    evaluation run each on its own context (a window rolled out on the other circuit's
+    length would raise)."""
+    eps = _synthetic_episodes(3)
+    other = [
+        RecordedEpisode(
+            e.path.with_name(f"monza_{i}.npz"),
+            e.ego,
+            e.world,
+            e.action,
+            {**e.meta, "track": "monza"},
+        )
+        for i, e in enumerate(_synthetic_episodes(3, seed=1))
+    ]
+    w = windows(eps + other, H)
+    assert set(w.track.tolist()) == {"yas_north", "monza"}
+    assert np.all(w.track_length[w.track == "monza"] == pytest.approx(load_track("monza").L))
+    model = InteractionModel(SETTINGS)
+    report = train_interaction(model, eps + other, dataclasses.replace(SETTINGS, batch=16))
+    assert math.isfinite(report.epoch_losses[-1]) and "track" not in report.metadata["settings"]
+    m = evaluate(model, eps + other)
+    assert m.n_samples == int(w.relevant.sum())

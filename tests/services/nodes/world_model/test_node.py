@@ -230,6 +230,49 @@ def test_the_shipped_bundle_loads_and_names_its_data() -> None:
     assert b.dynamics.kernel().dt == pytest.approx(0.1)
 
 
+@pytest.mark.parametrize("circuit", ["monza", "file"])
+def test_one_bundle_predicts_on_any_circuit(
+    tiny_bundle: Path, tmp_path: Path, circuit: str
+) -> None:
+    """The bundle holds no circuit: the server builds its interaction model's context from
+    the track it is given (a shipped one, or a TUM-layout file that is not shipped) and
+    predicts the opponents there."""
+    import shutil
+
+    from racing.track.io import TUM_DIR
+    from racing.world_model import WorldState
+
+    if circuit == "file":
+        shutil.copy(TUM_DIR / "Zandvoort.csv", tmp_path / "some_circuit.csv")
+        track = load_track(tmp_path / "some_circuit.csv")
+    else:
+        track = load_track(circuit)
+    core = WorldModelCore(load_bundle(tiny_bundle), track)
+    assert core.interaction.context.name == track.name
+    assert core.interaction.track_length == pytest.approx(track.L)
+    s0, v0 = 400.0, 40.0
+    p = track.to_cartesian(s0, 0.0)
+    ego = EgoState(
+        x=float(p.x),
+        y=float(p.y),
+        psi=float(p.psi),
+        vx=v0,
+        vy=0.0,
+        r=0.0,
+        s=s0,
+        l=0.0,
+        cov=np.zeros((6, 6)),
+    )
+    w = core.world_state(ego)
+    w = WorldState(
+        w.x_hist, w.u_hist, w.ego_frenet, np.array([[s0 + 20.0, 1.0, 38.0, 0.0]]), np.array([7])
+    )
+    f = core.rollout(w, candidate_set(s0, 0.0, v0), 0.1)
+    assert f.opponents.shape == (36, 1, 31, 4) and np.all(np.isfinite(f.opponents))
+    # the opponent moves along this circuit: s wraps at its L
+    assert np.all((f.opponents[..., 0] >= 0.0) & (f.opponents[..., 0] < track.L))
+
+
 def test_a_missing_bundle_names_the_command_that_builds_it(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="limitrace train world-model"):
         load_bundle(tmp_path)
