@@ -76,6 +76,52 @@ def _frenet_velocity(track: Any, s: float, vx: float, vy: float, psi: float) -> 
     return vx * math.cos(d) - vy * math.sin(d), vx * math.sin(d) + vy * math.cos(d)
 
 
+def _line(seed: int, settings: RecordSettings) -> tuple[float, float]:
+    """The ego line's speed factor ρ and edge margin [m] of scenario ``seed``."""
+    rng = np.random.default_rng([seed, 7041])
+    return float(rng.uniform(*settings.rho)), float(rng.uniform(*settings.margin))
+
+
+def _settings_json(settings: RecordSettings) -> dict[str, Any]:
+    return {**asdict(settings), "rho": list(settings.rho), "margin": list(settings.margin)}
+
+
+def _row(path: Path, meta: dict[str, Any], ego_samples: int, world_samples: int) -> dict[str, Any]:
+    return {
+        "file": path.name,
+        "sha256": hashlib.sha256(path.read_bytes()).hexdigest(),
+        "ego_samples": ego_samples,
+        "world_samples": world_samples,
+        **{k: meta[k] for k in ("seed", "rho", "margin_m", "mu", "status", "reason")},
+    }
+
+
+def recorded_row(seed: int, settings: RecordSettings, out: Path) -> dict[str, Any] | None:
+    """The manifest row of ``episode_{seed:05d}.npz`` in ``out`` if that file holds scenario
+    ``seed`` recorded under ``settings`` (its stored settings, or for a file without them
+    the track and the seed's line), else None: a rerun records only what is missing."""
+    path = out / f"episode_{seed:05d}.npz"
+    if not path.is_file():
+        return None
+    try:
+        with np.load(path, allow_pickle=False) as d:
+            meta = json.loads(str(d["meta"]))
+            n_ego, n_world = int(d["ego"].shape[0]), int(d["world"].shape[0])
+    except (OSError, ValueError, KeyError):
+        return None  # a truncated or foreign file: recorded again
+    rho, margin = _line(seed, settings)
+    same = meta.get("seed") == seed and (
+        meta["settings"] == _settings_json(settings)
+        if "settings" in meta
+        else meta.get("track") == settings.track
+        and math.isclose(meta.get("rho", math.nan), rho)
+        and math.isclose(meta.get("margin_m", math.nan), margin)
+        and meta.get("ego_columns") == list(EGO_COLUMNS)
+        and math.isclose(n_ego / max(n_world, 1), settings.ego_hz / WORLD_HZ, rel_tol=0.05)
+    )
+    return _row(path, meta, n_ego, n_world) if same else None
+
+
 def record_episode(seed: int, settings: RecordSettings, out: Path) -> dict[str, Any]:
     """Run scenario ``seed`` and write ``episode_{seed:05d}.npz``; returns its manifest row."""
     from racing.control import ControlLoopSettings
@@ -84,9 +130,7 @@ def record_episode(seed: int, settings: RecordSettings, out: Path) -> dict[str, 
     from services.nodes.controller import ControllerNode, ControllerSettings
     from services.nodes.sim_bridge import SimBridgeSettings
 
-    rng = np.random.default_rng([seed, 7041])
-    rho = float(rng.uniform(*settings.rho))
-    margin = float(rng.uniform(*settings.margin))
+    rho, margin = _line(seed, settings)
     cmds: list[tuple[float, float, float]] = []
 
     def on_cmd(c: ControlCommand) -> None:
@@ -149,6 +193,7 @@ def record_episode(seed: int, settings: RecordSettings, out: Path) -> dict[str, 
         "reason": sim.sim.reason,
         "ego_columns": list(EGO_COLUMNS),
         "world_columns": list(WORLD_COLUMNS),
+        "settings": _settings_json(settings),
     }
     path = out / f"episode_{seed:05d}.npz"
     np.savez_compressed(
@@ -160,14 +205,7 @@ def record_episode(seed: int, settings: RecordSettings, out: Path) -> dict[str, 
         action=np.asarray(actions, dtype=np.float64).reshape(-1, 2),
         meta=np.array(json.dumps(meta)),
     )
-    digest = hashlib.sha256(path.read_bytes()).hexdigest()
-    return {
-        "file": path.name,
-        "sha256": digest,
-        "ego_samples": len(ego_rows),
-        "world_samples": len(world_rows),
-        **{k: meta[k] for k in ("seed", "rho", "margin_m", "mu", "status", "reason")},
-    }
+    return _row(path, meta, len(ego_rows), len(world_rows))
 
 
 def _job(args: tuple[int, RecordSettings, Path]) -> dict[str, Any]:
@@ -200,20 +238,27 @@ def main(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     seeds = list(range(run.seed, run.seed + run.episodes))
     t0 = time.perf_counter()
-    rows: list[dict[str, Any]] = []
+    kept = {s: row for s in seeds if (row := recorded_row(s, st, out)) is not None}
+    todo = [s for s in seeds if s not in kept]
+    if kept:
+        print(f"{out}: {len(kept)} of the {len(seeds)} episodes on record, {len(todo)} to record")
+    new: dict[int, dict[str, Any]] = {}
     with ProcessPoolExecutor(max_workers=max(1, run.workers)) as pool:
-        for i, row in enumerate(pool.map(_job, [(s, st, out) for s in seeds]), start=1):
-            rows.append(row)
+        for i, row in enumerate(pool.map(_job, [(s, st, out) for s in todo]), start=1):
+            new[int(row["seed"])] = row
             progress_bar(
-                i, len(seeds), f"{i}/{len(seeds)} episodes ({time.perf_counter() - t0:.0f} s)"
+                i, len(todo), f"{i}/{len(todo)} episodes ({time.perf_counter() - t0:.0f} s)"
             )
-    print()
+    if todo:
+        print()
+    rows = [kept[s] if s in kept else new[s] for s in seeds]
     total = hashlib.sha256("".join(r["sha256"] for r in rows).encode()).hexdigest()
     manifest = {
         "format": "npz",
-        "settings": {**asdict(st), "rho": list(st.rho), "margin": list(st.margin)},
+        "settings": _settings_json(st),
         "command": (
             f"limitrace record --episodes {run.episodes} --seed {run.seed} --out {run.out}"
+            + (f" --track {st.track}" if st.track != DEFAULT_TRACK else "")
         ),
         "episodes": rows,
         "ego_samples": sum(r["ego_samples"] for r in rows),
@@ -230,21 +275,28 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
-TRAIN_SEEDS = (0, 200)  # first seed, episodes of the default training set
+TRAIN_SEEDS = (0, 800)  # first seed, episodes of the default training set
 TEST_SEEDS = (100000, 30)  # ... and of the held-out set
 
 
-def ensure_recorded(folder: str | Path, seeds: tuple[int, int]) -> dict[str, Any]:
+def ensure_recorded(
+    folder: str | Path, seeds: tuple[int, int], *, track: str = DEFAULT_TRACK
+) -> dict[str, Any]:
     """The manifest of the dataset in ``folder``; recorded first (``seeds`` = first seed,
-    episodes) when the folder has none, so a fresh clone needs no manual step."""
+    episodes, on ``track``) when the folder has none, so a fresh clone needs no manual
+    step."""
     from racing.world_model import load_manifest
 
     path = Path(folder)
     if not (path / "manifest.json").is_file():
-        print(f"{folder}: no recorded data; recording {seeds[1]} episodes from seed {seeds[0]}")
+        print(
+            f"{folder}: no recorded data; recording {seeds[1]} episodes on {track} "
+            f"from seed {seeds[0]}"
+        )
         parser = argparse.ArgumentParser()
         add_arguments(parser)
         argv = ["--episodes", str(seeds[1]), "--seed", str(seeds[0]), "--out", str(folder)]
+        argv += ["--track", track]
         if main(parser.parse_args(argv)) != 0:
             raise RuntimeError(f"recording {folder} failed")
     return load_manifest(path)

@@ -68,7 +68,35 @@ def test_missing_data_is_recorded_once_then_reused(
 
     folder = tmp_path / "held_out"
     first = ensure_recorded(folder, (7, 1))
-    assert "no recorded data; recording 1 episodes from seed 7" in capsys.readouterr().out
+    assert (
+        "no recorded data; recording 1 episodes on yas_north from seed 7" in capsys.readouterr().out
+    )
     assert len(first["episodes"]) == 1 and (folder / "manifest.json").is_file()
     again = ensure_recorded(folder, (7, 1))
     assert again == first and "recording" not in capsys.readouterr().out
+
+
+def test_a_rerun_records_only_what_is_missing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Episodes already on disk under the same settings are kept (files untouched); a
+    changed setting or a truncated file is recorded again."""
+
+    def record(episodes: int, *extra: str) -> dict[str, object]:
+        p = argparse.ArgumentParser()
+        add_arguments(p)
+        argv = ["--episodes", str(episodes), "--seed", "0", "--out", str(tmp_path)]
+        assert main(p.parse_args([*argv, "--duration-s", "1", "--workers", "1", *extra])) == 0
+        return json.loads((tmp_path / "manifest.json").read_text())
+
+    two = record(2)
+    first = (tmp_path / "episode_00000.npz").stat().st_mtime_ns
+    three = record(3)
+    assert "2 of the 3 episodes on record, 1 to record" in capsys.readouterr().out
+    assert three["episodes"][:2] == two["episodes"] and len(three["episodes"]) == 3
+    assert (tmp_path / "episode_00000.npz").stat().st_mtime_ns == first
+    (tmp_path / "episode_00001.npz").write_bytes(b"truncated")
+    record(3)
+    assert "2 of the 3 episodes on record, 1 to record" in capsys.readouterr().out
+    record(3, "--rho", "0.5", "0.6")  # another line for every seed: all again
+    assert "on record" not in capsys.readouterr().out
