@@ -40,6 +40,7 @@ bench: setup
 	$(VENV)/bin/limitrace bench sim-speed --doc docs/performance.md
 	$(VENV)/bin/limitrace bench world-model --doc docs/world_model.md --plots docs/img
 	$(VENV)/bin/limitrace bench scenarios --planner world_model no_world_model rule --trials 100 --doc docs/planner.md --plots docs/img
+	$(VENV)/bin/limitrace bench circuits --doc docs/circuits.md --plots docs/img
 	$(VENV)/bin/limitrace bench hot-swap --doc docs/performance.md
 	$(VENV)/bin/limitrace bench fleet --doc docs/performance.md --plots docs/img
 	$(VENV)/bin/limitrace bench fleet --browser --doc docs/performance.md --plots docs/img

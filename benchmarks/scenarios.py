@@ -40,7 +40,15 @@ from racing.track import DEFAULT_TRACK
 from services.harness.trial import FIELDS, TrialSettings, run_trial
 from services.runtime.settings import add_settings_args, settings_from_args
 
-__all__ = ["ScenariosBenchSettings", "add_arguments", "main", "summarize", "wilson"]
+__all__ = [
+    "ScenariosBenchSettings",
+    "add_arguments",
+    "main",
+    "run_trials",
+    "summarize",
+    "table_row",
+    "wilson",
+]
 
 OUTCOMES = ("success", "collision", "boundary", "instability")
 
@@ -78,6 +86,7 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, float]:
         sum(float(r["v_avg_mps"]) * float(r["t_s"]) for r in rows) / t if t else math.nan
     )
     out["overtakes_per_km"] = sum(int(r["overtakes"]) for r in rows) / dist_km if dist_km else 0.0
+    out["wm_errors"] = sum(int(r.get("wm_errors") or 0) for r in rows)
     out["planner_cycle_p95_ms"] = float(np.median([float(r["cycle_p95_ms"]) for r in rows]))
     out["trial_wall_s_median"] = float(np.median([float(r["wall_s"]) for r in rows]))
     return out
@@ -96,10 +105,85 @@ def _label(track: str) -> str:
 
 
 def _read(path: Path) -> list[dict[str, Any]]:
+    """The rows of a trial CSV. A file with other columns (an older version's) is moved
+    aside to ``*.old.csv``, and its trials run again."""
     if not path.is_file():
         return []
     with path.open() as f:
-        return list(csv.DictReader(f))
+        reader = csv.DictReader(f)
+        rows = list(reader)
+        columns = tuple(reader.fieldnames or ())
+    if columns != FIELDS:
+        old = path.with_suffix(".old.csv")
+        path.replace(old)
+        print(f"{path}: columns of another version; moved to {old}, its trials run again")
+        return []
+    return rows
+
+
+def run_trials(
+    trial: TrialSettings, seeds: list[int], path: Path, *, workers: int = 2, label: str = ""
+) -> list[dict[str, Any]]:
+    """The rows of ``seeds`` under ``trial``: those on record in the CSV ``path``, and the
+    others run on ``workers`` processes and appended as they finish (an interrupted run
+    resumes where it stopped). Rows in the order of ``seeds``."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    done = {int(r["seed"]): r for r in _read(path)}
+    todo = [s for s in seeds if s not in done]
+    if done:
+        print(f"{path}: {len(done)} trials on record, {len(todo)} to run")
+    label = label or trial.planner
+    new_file = not path.is_file()
+    with path.open("a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=FIELDS)
+        if new_file:
+            w.writeheader()
+        t0 = time.perf_counter()
+        with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+            for i, row in enumerate(pool.map(_job, [(s, trial) for s in todo]), start=1):
+                w.writerow(row)
+                f.flush()
+                done[int(row["seed"])] = row
+                progress_bar(
+                    i,
+                    len(todo),
+                    f"{label}: {i}/{len(todo)} trials ({time.perf_counter() - t0:.0f} s)",
+                )
+        if todo:
+            print()
+    return [done[s] for s in seeds]
+
+
+def table_row(name: str, s: dict[str, float]) -> list[Any]:
+    """One line of :data:`HEADERS` from a :func:`summarize` result."""
+    return [
+        name,
+        int(s["trials"]),
+        _rate(s, "success_rate"),
+        f"{s['collision_rate']:.2f}",
+        f"{s['boundary_rate']:.2f}",
+        f"{s['instability_rate']:.2f}",
+        s["safe_mileage_km"],
+        s["v_avg_mps"],
+        s["overtakes_per_km"],
+        s["planner_cycle_p95_ms"],
+        s["trial_wall_s_median"],
+    ]
+
+
+HEADERS = (
+    "planner",
+    "trials",
+    "success [95 % CI]",
+    "collision",
+    "boundary",
+    "instability",
+    "safe mileage [km]",
+    "v_avg [m/s]",
+    "overtakes/km",
+    "cycle p95 [ms]",
+    "trial wall [s]",
+)
 
 
 def _plot(path: Path, summaries: dict[str, dict[str, float]]) -> None:
@@ -160,7 +244,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def main(args: argparse.Namespace) -> int:
     st = settings_from_args(ScenariosBenchSettings, args)
     out = Path(st.out)
-    out.mkdir(parents=True, exist_ok=True)
     seeds = list(range(st.seed, st.seed + st.trials))
     summaries: dict[str, dict[str, float]] = {}
     for name in st.planner:
@@ -168,62 +251,8 @@ def main(args: argparse.Namespace) -> int:
             planner=name, track=st.track, perception=st.perception, models=st.models
         )
         path = out / f"{name}_{_label(st.track)}_{st.perception}.csv"
-        done = {int(r["seed"]): r for r in _read(path)}
-        todo = [s for s in seeds if s not in done]
-        if done:
-            print(f"{path}: {len(done)} trials on record, {len(todo)} to run")
-        new_file = not path.is_file()
-        with path.open("a", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=FIELDS)
-            if new_file:
-                w.writeheader()
-            t0 = time.perf_counter()
-            with ProcessPoolExecutor(max_workers=max(1, st.workers)) as pool:
-                for i, row in enumerate(pool.map(_job, [(s, trial) for s in todo]), start=1):
-                    w.writerow(row)
-                    f.flush()
-                    done[int(row["seed"])] = row
-                    progress_bar(
-                        i,
-                        len(todo),
-                        f"{name}: {i}/{len(todo)} trials ({time.perf_counter() - t0:.0f} s)",
-                    )
-            if todo:
-                print()
-        rows = [done[s] for s in seeds]
-        summaries[name] = summarize(rows)
-    headers = [
-        "planner",
-        "trials",
-        "success [95 % CI]",
-        "collision",
-        "boundary",
-        "instability",
-        "safe mileage [km]",
-        "v_avg [m/s]",
-        "overtakes/km",
-        "cycle p95 [ms]",
-        "trial wall [s]",
-    ]
-    table = format_table(
-        headers,
-        [
-            [
-                n,
-                int(s["trials"]),
-                _rate(s, "success_rate"),
-                f"{s['collision_rate']:.2f}",
-                f"{s['boundary_rate']:.2f}",
-                f"{s['instability_rate']:.2f}",
-                s["safe_mileage_km"],
-                s["v_avg_mps"],
-                s["overtakes_per_km"],
-                s["planner_cycle_p95_ms"],
-                s["trial_wall_s_median"],
-            ]
-            for n, s in summaries.items()
-        ],
-    )
+        summaries[name] = summarize(run_trials(trial, seeds, path, workers=st.workers))
+    table = format_table(list(HEADERS), [table_row(n, s) for n, s in summaries.items()])
     text = (
         f"{st.trials} seeded scenarios (seeds {seeds[0]}–{seeds[-1]}) on {st.track}, "
         f"perception `{st.perception}`; command: `limitrace bench scenarios --planner "

@@ -142,6 +142,14 @@ TOOLS: tuple[Tool, ...] = (
         "rates with 95 % intervals, safe mileage, speed, overtakes.",
     ),
     Tool(
+        ("bench", "circuits"),
+        "benchmarks.circuits",
+        "zero-shot on every shipped circuit: flying lap, scenarios, interaction ADE/FDE",
+        "Per circuit (trained on Yas North only): the racing line's preparation time, a "
+        "flying lap, seeded S8.3 scenarios and the interaction model's ADE/FDE on held-out "
+        "episodes recorded there; resumable, with a Fig. 5e-like plot.",
+    ),
+    Tool(
         ("bench", "dashboard"),
         "benchmarks.dashboard",
         "the dashboard: scene redraw cost and rate, store handler time, REST latency",

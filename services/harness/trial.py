@@ -27,7 +27,7 @@ __all__ = ["FIELDS", "TrialSettings", "run_trial"]
 FIELDS = (
     "seed", "planner", "track", "perception", "status", "reason", "t_s", "distance_m",
     "v_avg_mps", "v_max_mps", "overtakes", "overtaken", "min_gap_m", "fallbacks",
-    "cycle_p50_ms", "cycle_p95_ms", "wall_s",
+    "wm_errors", "cycle_p50_ms", "cycle_p95_ms", "wall_s",
 )  # fmt: skip
 
 
@@ -123,7 +123,7 @@ def run_trial(seed: int, st: TrialSettings) -> dict[str, Any]:
         "v_max_mps": round(m.get("v_max_mps", 0.0), 3),
         "overtakes": int(m.get("overtakes", 0)), "overtaken": int(m.get("overtaken", 0)),
         "min_gap_m": round(m.get("min_gap_m", math.nan), 3),
-        "fallbacks": planner.fallbacks,
+        "fallbacks": planner.fallbacks, "wm_errors": planner.wm_errors,
         "cycle_p50_ms": round(float(np.percentile(cyc, 50)), 2),
         "cycle_p95_ms": round(float(np.percentile(cyc, 95)), 2),
         "wall_s": round(time.perf_counter() - wall0, 2),

@@ -78,6 +78,7 @@ class PlannerNode(Node):
         self.objects: TrackedObjects | None = None
         self.cycle_ms: list[float] = []
         self.fallbacks = 0  # cycles in which every candidate was rejected
+        self.wm_errors = 0  # cycles whose wm/rollout query got no reply (an error or late)
         self.ready = False
         self.traj_out = self.publisher("plan/trajectory")
         self.cand_out = self.publisher("plan/candidates")
@@ -156,6 +157,7 @@ class PlannerNode(Node):
         try:
             result = planner.plan(w, self.envelope, mode=mode)
         except TimeoutError as exc:
+            self.wm_errors += 1
             self.log.warning("%s: braking along the hold path this cycle", exc)
             result = planner.plan(w, self.envelope, mode=Mode.emergency_stop)
         ms = (time.perf_counter() - t0) * 1e3
