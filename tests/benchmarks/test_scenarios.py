@@ -50,6 +50,12 @@ def test_the_benchmark_resumes_from_its_csv(
     assert main(p.parse_args(argv)) == 0
     assert "1 trials on record, 0 to run" in capsys.readouterr().out
     assert len(_rows(path)) == 1
+    # a CSV of an older version (a column fewer) is moved aside and its trials run again
+    lines = path.read_text().splitlines()
+    path.write_text("\n".join(",".join(v.split(",")[:-1]) for v in lines) + "\n")
+    assert main(p.parse_args(argv)) == 0
+    assert "columns of another version" in capsys.readouterr().out
+    assert path.with_suffix(".old.csv").is_file() and len(_rows(path)) == 1
     with pytest.raises(SystemExit) as exc:  # the registry's names are the choices
         p.parse_args(["--planner", "nonsense", "--out", str(tmp_path)])
     assert exc.value.code == 2
