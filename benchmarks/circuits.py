@@ -28,6 +28,7 @@ import math
 import sys
 import time
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -89,22 +90,28 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 # ---------------------------------------------------------------------------------- parts
 
 
+@lru_cache(maxsize=4)
+def _bundle(models: str) -> Any:
+    """The world-model bundle under test, loaded once per run (``""``: the shipped one)."""
+    from racing.world_model import load_bundle
+
+    return load_bundle(models or None)
+
+
 def _prep(track: Any, st: CircuitsBenchSettings) -> dict[str, float]:
     """Seconds to build what a circuit needs at load: the racing line (cold) and the world
     model's track context."""
     from racing.planning.raceline import racing_line
     from racing.vehicle import car_envelope
-    from racing.world_model import load_bundle
     from racing.world_model.interaction import track_context
 
+    settings = _bundle(st.models).interaction.settings
     t0 = time.perf_counter()
     racing_line(track, car_envelope(), cache=False)
     t1 = time.perf_counter()
-    bundle = load_bundle(st.models or None)
+    track_context(track, settings)
     t2 = time.perf_counter()
-    track_context(track, bundle.interaction.settings)
-    t3 = time.perf_counter()
-    return {"prep_raceline_s": t1 - t0, "prep_context_s": t3 - t2, "track_length_m": track.L}
+    return {"prep_raceline_s": t1 - t0, "prep_context_s": t2 - t1, "track_length_m": track.L}
 
 
 def _lap(name: str, st: CircuitsBenchSettings) -> dict[str, float]:
@@ -145,7 +152,7 @@ def _scenarios(name: str, label: str, st: CircuitsBenchSettings) -> dict[str, fl
 
 
 def _interaction(name: str, label: str, st: CircuitsBenchSettings) -> dict[str, float]:
-    from racing.world_model import load_bundle, load_episodes
+    from racing.world_model import load_episodes
     from racing.world_model.interaction import evaluate
     from services.train.record import TEST_SEEDS, ensure_recorded
 
@@ -155,7 +162,7 @@ def _interaction(name: str, label: str, st: CircuitsBenchSettings) -> dict[str, 
     else:
         folder = str(Path(st.data) / label)
         ensure_recorded(folder, (TEST_SEEDS[0], st.episodes), track=name)
-    m = evaluate(load_bundle(st.models or None).interaction, load_episodes(folder))
+    m = evaluate(_bundle(st.models).interaction, load_episodes(folder))
     return {
         "ade_mean_m": m.ade_mean_m,
         "fde_mean_m": m.fde_mean_m,
@@ -177,11 +184,9 @@ def _cached(path: Path, key: dict[str, Any], compute: Any) -> dict[str, float]:
     return dict(result)
 
 
-def run_circuit(name: str, st: CircuitsBenchSettings) -> dict[str, float]:
-    """Every part of ``st.parts`` on one circuit (from the record where one exists)."""
-    from racing.track import load_track
-
-    track = load_track(name)
+def run_circuit(name: str, track: Any, st: CircuitsBenchSettings) -> dict[str, float]:
+    """Every part of ``st.parts`` on one circuit, ``name`` as given and ``track`` as
+    loaded (from the record where one exists)."""
     label = track.name
     out = Path(st.out)
     result: dict[str, float] = {}
@@ -193,10 +198,8 @@ def run_circuit(name: str, st: CircuitsBenchSettings) -> dict[str, float]:
     if "scenarios" in st.parts:
         result.update(_scenarios(name, label, st))
     if "interaction" in st.parts:
-        key = {"models": st.models, "episodes": st.episodes, "length": track.L}
-        bundle = Path(st.models or "models/world_model") / "metadata.json"
-        if bundle.is_file():
-            key["version"] = json.loads(bundle.read_text()).get("version", "")
+        version = _bundle(st.models).version
+        key = {"models": st.models, "episodes": st.episodes, "length": track.L, "version": version}
         result.update(
             _cached(out / f"{label}_interaction.json", key, lambda: _interaction(name, label, st))
         )
@@ -305,9 +308,9 @@ def main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     results: dict[str, dict[str, float]] = {}
     for i, name in enumerate(st.circuits, start=1):
-        label = load_track(name).name
-        print(f"[{i}/{len(st.circuits)}] {label} ({time.perf_counter() - t0:.0f} s)")
-        results[label] = run_circuit(name, st)
+        track = load_track(name)
+        print(f"[{i}/{len(st.circuits)}] {track.name} ({time.perf_counter() - t0:.0f} s)")
+        results[track.name] = run_circuit(name, track, st)
     table = _table(results)
     misses = check(results)
     verdict = "every bar met" if not misses else "misses:\n" + "\n".join(f"- {m}" for m in misses)

@@ -234,11 +234,11 @@ def load_tum_csv(
     p = Path(path)
     table = _parse(p)
     data = _columns(table, p, _TUM_COLUMNS)
-    if crossings is None and "crossings" not in table.meta:
+    if crossings is None and "crossings" in table.meta:
+        crossings = _declared_crossings(p, table.meta)
+    elif crossings is None:  # a shipped file is declared here, any other crosses nowhere
         shipped = {(TUM_DIR / f).resolve(): n for n, f in TUM_TRACKS.items()}
         crossings = TUM_CROSSINGS.get(shipped.get(p.resolve(), ""), 0)
-    elif crossings is None:
-        crossings = _declared_crossings(p, table.meta)
     if reverse:
         data = data[::-1][:, [0, 1, 3, 2]].copy()
     meta = {"source": f"TUM racetrack-database file {p.name}", "format": "tum"}

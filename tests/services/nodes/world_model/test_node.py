@@ -49,8 +49,8 @@ def core(tiny_bundle: Path) -> WorldModelCore:
     return WorldModelCore(load_bundle(tiny_bundle), TRACK)
 
 
-def _ego(s: float = 300.0, v: float = 30.0) -> EgoState:
-    p = TRACK.to_cartesian(s, 0.0)
+def _ego(s: float = 300.0, v: float = 30.0, track: Any = TRACK) -> EgoState:
+    p = track.to_cartesian(s, 0.0)
     return EgoState(
         x=float(p.x),
         y=float(p.y),
@@ -251,18 +251,7 @@ def test_one_bundle_predicts_on_any_circuit(
     assert core.interaction.context.name == track.name
     assert core.interaction.track_length == pytest.approx(track.L)
     s0, v0 = 400.0, 40.0
-    p = track.to_cartesian(s0, 0.0)
-    ego = EgoState(
-        x=float(p.x),
-        y=float(p.y),
-        psi=float(p.psi),
-        vx=v0,
-        vy=0.0,
-        r=0.0,
-        s=s0,
-        l=0.0,
-        cov=np.zeros((6, 6)),
-    )
+    ego = _ego(s0, v0, track)
     w = core.world_state(ego)
     w = WorldState(
         w.x_hist, w.u_hist, w.ego_frenet, np.array([[s0 + 20.0, 1.0, 38.0, 0.0]]), np.array([7])
