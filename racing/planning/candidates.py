@@ -229,6 +229,21 @@ class CandidateSet:
         return np.asarray(np.max(self.speed.eta_env, axis=1), dtype=np.float64)
 
 
+def _speed_ceilings(
+    factors: FloatArray, v_ref: FloatArray, s_nodes: FloatArray, v0: float, st: CandidateSettings
+) -> FloatArray:
+    """(K, N) speed ceilings [m/s]: factor f of τ_ref's speed, reached over the distance
+    D_m of the lateral modes (a quintic step from f = 1): every row starts at τ_ref's own
+    speed, which starts at v0, so that a slower row does not brake by (1 − f) v0 at once
+    and a faster one does not claim (f − 1) v0 it cannot have. The braking row (f = 0) has
+    its ceiling 0 from the start (the hardest braking E_t allows)."""
+    D_m = max(v0 * st.T_mode, st.D_mode_min)
+    ramp = quintic_step((s_nodes - s_nodes[0]) / D_m)  # (N,)
+    f = factors[:, None]
+    scale = np.where(f == 0.0, 0.0, 1.0 + (f - 1.0) * ramp[None, :])
+    return np.asarray(scale * v_ref[None, :], dtype=np.float64)
+
+
 def build_candidates(
     ref: Reference,
     delta: DeltaPlanner,
@@ -274,7 +289,7 @@ def build_candidates(
     l_nodes[:, 0] = ref.l[0]
     _, _, ds, psi, kappa = path_geometry(track, s_nodes, l_nodes)
     v_ref_nodes = ref.v_at(s_nodes)
-    v_cap = m.speed_factor[:, None] * v_ref_nodes[None, :]
+    v_cap = _speed_ceilings(m.speed_factor, v_ref_nodes, s_nodes, v0, st)
     plan = replan_speed(ds, kappa, v_cap, v0, envelope, speed)
     t_out = np.arange(1, H + 1, dtype=np.float64) * dt
     ts = resample_in_time(plan, ds, t_out)

@@ -213,13 +213,26 @@ class Planner:
         raw = score_futures(
             f, self.track, v_ref, kappa_path=c.points[..., 6], settings=self.settings.scores
         )
-        sc = select(raw, _brake_rows(c), hold_brake=c.modes.brake_index)
+        sc = self._select(raw, c)
         opp = (
             f.opponents[sc.selected, :, :, :2]
             if f.opponents.shape[1]
             else np.zeros((0, f.H + 1, 2))
         )
         return sc, np.asarray(opp, dtype=np.float64), fut_ms
+
+    def _select(self, raw: Scores, c: CandidateSet) -> Scores:
+        """argmax S, near-ties to the candidate closest to τ_ref: |Δl mode| [m] plus the
+        speed factor's distance from 1 (so at equal scores the decision's own path wins)."""
+        m = c.modes
+        deviation = np.abs(m.lateral_mode) + np.abs(m.speed_factor - 1.0)
+        return select(
+            raw,
+            _brake_rows(c),
+            hold_brake=m.brake_index,
+            deviation=deviation,
+            tie_tol=self.settings.scores.tie_tol,
+        )
 
 
 class NoWorldModelPlanner(Planner):
@@ -239,8 +252,7 @@ class NoWorldModelPlanner(Planner):
             field=self.settings.field,
             settings=self.settings.scores,
         )
-        sc = select(raw, _brake_rows(c), hold_brake=c.modes.brake_index)
-        return sc, np.zeros((0, c.H + 1, 2)), 0.0
+        return self._select(raw, c), np.zeros((0, c.H + 1, 2)), 0.0
 
 
 class RulePlanner(Planner):

@@ -128,12 +128,16 @@ class ScoreSettings:
     eta_stability_reject: float = 1.5  # [-] max η_stability above this rejects
     beta_reject: float = 0.15  # [rad] |sideslip| atan(vy / vx) above this rejects
     yaw_mismatch_reject: float = 0.6  # [rad/s] |r − v_x κ_path| above this rejects
+    reject_hold_s: float = 0.2  # [s] a loss-of-control test must fail this long to reject
+    control_v_min: float = 8.0  # [m/s] below this speed no loss-of-control rejection, and
+    # S_violation fades in linearly up to it
+    tie_tol: float = 0.02  # [-] scores this close to the best tie; the one nearest τ_ref wins
 
     def __post_init__(self) -> None:
         for name in ("w_car", "l_car", "d_s_th", "d_l_th", "v_ref_min", "eta_lim_reject"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"ScoreSettings.{name} must be > 0")
-        for name in ("lambda_opponent", "lambda_track", "lambda_r", "lambda_eta"):
+        for name in ("lambda_opponent", "lambda_track", "lambda_r", "lambda_eta", "tie_tol"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"ScoreSettings.{name} must be >= 0")
 
@@ -179,6 +183,17 @@ def _rho_opponent(
     return np.max(risk.reshape(risk.shape[0], -1), axis=1), hit, d_s, d_l
 
 
+def _held(x: FloatArray, n: int) -> FloatArray:
+    """(K,) max over h of min(x[h : h + n]) for x (K, H): the worst value x keeps for n
+    consecutive steps (the plain max for n = 1; the last steps count with what is left)."""
+    if n <= 1:
+        return np.asarray(np.max(x, axis=1), dtype=np.float64)
+    H = x.shape[1]
+    pad = np.concatenate((x, np.repeat(x[:, -1:], n - 1, axis=1)), axis=1)
+    win = np.lib.stride_tricks.sliding_window_view(pad, n, axis=1)[:, :H]
+    return np.asarray(np.max(np.min(win, axis=2), axis=1), dtype=np.float64)
+
+
 def score_futures(
     futures: PredictedFutures,
     track: Track,
@@ -210,7 +225,13 @@ def score_futures(
         -st.lambda_opponent * rho_opp - st.lambda_track * rho_track - st.lambda_r * r_max
     )
     eta_max = np.max(futures.eta_lim, axis=1)
-    s_violation = st.lambda_eta * np.maximum(eta_max - st.eta_th, 0.0) ** 2
+    # a car slower than control_v_min cannot lose control: there the η tests do not reject,
+    # and their penalty fades in linearly with the speed now (else a stopped car, whose
+    # launch the model predicts poorly, would prefer to stay stopped for ever)
+    v_now = float(futures.ego[0, 0, 3])
+    control = v_now >= st.control_v_min
+    fade = min(max(v_now / st.control_v_min, 0.0), 1.0)
+    s_violation = fade * st.lambda_eta * np.maximum(eta_max - st.eta_th, 0.0) ** 2
     s_speed = ego[:, -1, 3] / np.maximum(np.asarray(v_ref, dtype=np.float64), st.v_ref_min)
     score = s_safety + s_speed - s_violation
 
@@ -218,12 +239,16 @@ def score_futures(
     reasons = [""] * K
     dt = futures.dt
     ids = futures.opponent_ids
-    beta = np.arctan2(np.abs(ego[..., 4]), np.maximum(ego[..., 3], 1.0))
-    eta_stab = np.max(futures.eta_stability, axis=1) if futures.eta_stability is not None else None
+    # loss of control is a state that lasts: each test takes the worst value held for
+    # reject_hold_s (a spike of one step in a predicted transient is not a spin)
+    n_hold = max(1, round(st.reject_hold_s / dt))
+    eta_held = _held(futures.eta_lim, n_hold)
+    beta = _held(np.arctan2(np.abs(ego[..., 4]), np.maximum(ego[..., 3], 1.0)), n_hold)
+    eta_stab = _held(futures.eta_stability, n_hold) if futures.eta_stability is not None else None
     yaw_err: FloatArray | None = None
     if kappa_path is not None:
         kp = np.asarray(kappa_path, dtype=np.float64).reshape(K, H)
-        yaw_err = np.max(np.abs(ego[..., 5] - ego[..., 3] * kp), axis=1)
+        yaw_err = _held(np.abs(ego[..., 5] - ego[..., 3] * kp), n_hold)
     for k in range(K):
         if hit.shape[1] and np.any(hit[k]):
             j, h = np.argwhere(hit[k])[0]
@@ -231,12 +256,14 @@ def score_futures(
         elif rho_track[k] > st.boundary_tol:
             h = int(np.argmax(over[k]))
             reasons[k] = f"boundary: {rho_track[k]:.2f} m over at {(h + 1) * dt:.1f} s"
-        elif eta_max[k] > st.eta_lim_reject:
-            reasons[k] = f"loss of control: eta_lim {eta_max[k]:.2f}"
+        elif not control:
+            continue
+        elif eta_held[k] > st.eta_lim_reject:
+            reasons[k] = f"loss of control: eta_lim {eta_held[k]:.2f}"
         elif eta_stab is not None and eta_stab[k] > st.eta_stability_reject:
             reasons[k] = f"loss of control: eta_stability {eta_stab[k]:.2f}"
-        elif np.max(beta[k]) > st.beta_reject:
-            reasons[k] = f"loss of control: sideslip {np.max(beta[k]):.2f} rad"
+        elif beta[k] > st.beta_reject:
+            reasons[k] = f"loss of control: sideslip {beta[k]:.2f} rad"
         elif yaw_err is not None and yaw_err[k] > st.yaw_mismatch_reject:
             reasons[k] = f"loss of control: yaw-rate mismatch {yaw_err[k]:.2f} rad/s"
     rejected = np.array([bool(r) for r in reasons])
@@ -255,14 +282,31 @@ def score_futures(
     )
 
 
-def select(scores: Scores, braking: npt.ArrayLike, *, hold_brake: int = -1) -> Scores:
+def select(
+    scores: Scores,
+    braking: npt.ArrayLike,
+    *,
+    hold_brake: int = -1,
+    deviation: npt.ArrayLike | None = None,
+    tie_tol: float = 0.0,
+) -> Scores:
     """τ* = argmax S over the candidates not rejected (eq. supp_selected_candidate); if all
     are rejected, the braking candidate (indices ``braking``) with the largest
-    S_safety − S_violation (ties: ``hold_brake``), flagged ``fallback``."""
+    S_safety − S_violation (ties: ``hold_brake``), flagged ``fallback``.
+
+    Scores within ``tie_tol`` of the best are a tie, broken by the smallest ``deviation``
+    (K,) from the decision's τ_ref: the argmax alone would pick among near-equal futures by
+    their rounding, and the decision (S5.1) would steer nothing.
+    """
     ok = ~scores.rejected
     if np.any(ok):
         masked = np.where(ok, scores.score, -np.inf)
-        return replace(scores, selected=int(np.argmax(masked)), fallback=False)
+        best = int(np.argmax(masked))
+        if deviation is not None and tie_tol > 0.0:
+            dev = np.asarray(deviation, dtype=np.float64).reshape(-1)
+            tied = np.nonzero(masked >= masked[best] - tie_tol)[0]
+            best = int(tied[np.argmin(dev[tied])])
+        return replace(scores, selected=best, fallback=False)
     idx = np.asarray(braking, dtype=np.intp).reshape(-1)
     if idx.size == 0:
         idx = np.arange(scores.score.size)

@@ -61,9 +61,10 @@ class LimitSettings:
     L: float = 3.0  # [m] wheelbase of eq. supp_desired_yaw_rate
     K: float = 3.73e-5  # [s²/m²] yaw-rate gain coefficient (stability factor; > 0 understeer)
     eta_clip: float = 2.0  # [-] clip of η_tire, η_control, η_stability (the paper's 2)
+    v_active: float = 5.0  # [m/s] below this, predicted slip angles and η_stability fade out
 
     def __post_init__(self) -> None:
-        for name in ("s_x_th", "s_y_th", "e_y_th", "e_v_th", "r_th", "L", "eta_clip"):
+        for name in ("s_x_th", "s_y_th", "e_y_th", "e_v_th", "r_th", "L", "eta_clip", "v_active"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"LimitSettings.{name} must be finite and > 0, got {v!r}")

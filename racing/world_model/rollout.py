@@ -306,11 +306,18 @@ class WorldModel:
         lim = envelope.limits(vx_e)
         ax_cap = np.where(acc[..., 0] >= 0.0, lim.a_x_acc, lim.a_x_dec)
         s_x = st.limits.s_x_th * np.abs(acc[..., 0]) / np.maximum(ax_cap, 1e-3)
+        # a car that barely moves cannot lose control, and slip angles and r^des are
+        # ill-conditioned as v_x → 0: below v_active they fade out linearly to 0 at rest
+        fade = np.clip(end[..., 3] / st.limits.v_active, 0.0, 1.0)
         s_x4 = np.repeat(s_x[..., None], 4, axis=-1)
-        s_y4 = np.stack((alpha_f, alpha_f, alpha_r, alpha_r), axis=-1)
+        s_y4 = np.stack((alpha_f, alpha_f, alpha_r, alpha_r), axis=-1) * fade[..., None]
         e_tire = eta_tire(s_x4, s_y4, st.limits)
-        e_ctrl = eta_control(ego_l[:, 1:] - cl_full[:, 1:], end[..., 3] - cv_full[:, 1:], st.limits)
-        e_stab = eta_stability(end[..., 5], vx_e, u_mean[..., 1], st.limits)
+        # e_y^trk is the cross-track error (the candidate's l at the ego's own s, as a
+        # tracking controller measures it: a car running late on a lane change is not off
+        # its path); e_v^trk the speed error at the same time
+        e_y = ego_l[:, 1:] - _at_s(ego_s[:, 1:], cs_full, cl_full)
+        e_ctrl = eta_control(e_y, end[..., 3] - cv_full[:, 1:], st.limits)
+        e_stab = eta_stability(end[..., 5], vx_e, u_mean[..., 1], st.limits) * fade
         e_lim = np.maximum(np.maximum(e_tire, e_ctrl), e_stab)
         return Futures(
             dt=dt,
@@ -455,6 +462,14 @@ def _interp_rows(
         w = np.clip(w, 0.0, 1.0)
     lo, hi = values[:, idx], values[:, idx + 1]
     return np.asarray(lo + w * (hi - lo), dtype=np.float64)
+
+
+def _at_s(s: FloatArray, grid_s: FloatArray, values: FloatArray) -> FloatArray:
+    """Row-wise values (K, G) given along s grid_s (K, G), non-decreasing, at s (K, n)."""
+    out = np.empty_like(s)
+    for k in range(s.shape[0]):
+        out[k] = np.interp(s[k], grid_s[k], values[k])
+    return out
 
 
 def _body_accelerations(xs: FloatArray, dt: float) -> FloatArray:

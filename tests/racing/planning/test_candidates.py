@@ -52,3 +52,31 @@ def test_modes_spread_to_both_sides_and_the_braking_candidate_exists() -> None:
 def test_unknown_delta_planner() -> None:
     with pytest.raises(ValueError, match="known: geometric"):
         make_delta_planner("transformer")
+
+
+def test_every_speed_row_starts_at_the_current_speed_and_reaches_its_factor() -> None:
+    """A slower row must not brake by (1 − f) v0 at once: the factor is reached over D_m."""
+    from racing.planning.candidates import _speed_ceilings
+
+    st = CandidateSettings()
+    s = 100.0 + np.linspace(0.0, 120.0, 61)
+    v_ref = np.full(s.size, 30.0)
+    cap = _speed_ceilings(np.array([1.1, 1.0, 0.85, 0.0]), v_ref, s, 30.0, st)
+    np.testing.assert_allclose(cap[:3, 0], 30.0)  # no jump at the start
+    D_m = max(30.0 * st.T_mode, st.D_mode_min)
+    far = s - s[0] >= D_m
+    np.testing.assert_allclose(
+        cap[:3, far], np.array([[33.0], [30.0], [25.5]]) * np.ones(far.sum())
+    )
+    assert np.all(cap[3] == 0.0)  # braking: as hard as E_t allows from the start
+    assert np.all(np.diff(cap[0]) >= 0.0) and np.all(np.diff(cap[2]) <= 0.0)  # monotone blend
+
+
+def test_a_slower_row_plans_no_braking_dip_at_the_start() -> None:
+    w = on_line(40, v=30.0)
+    ref = transition(w, Decision(v_d=90.0, l_d=0.0, on_line=True), TRACK, REF)
+    c = build_candidates(ref, make_delta_planner("geometric"), TRACK, ENV, float(w.x[3]))
+    slow = np.nonzero(c.modes.speed_factor == 0.85)[0]
+    v0 = float(w.x[3])
+    # 0.85 v0 at once would take a_x = −0.15 v0 / Δt; the blend keeps the first step gentle
+    assert np.all(c.points[slow, 0, 4] > v0 - 0.05 * v0)

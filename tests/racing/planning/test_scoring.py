@@ -74,16 +74,59 @@ def test_the_faster_of_two_safe_candidates_wins_and_the_parts_add_up() -> None:
 
 
 def test_limit_violation_is_penalised_and_loss_of_control_rejected() -> None:
-    f = _futures([45.0, 44.0, 43.0], [0.0, 0.0, 0.0])
+    f = _futures([45.0, 44.0, 43.0, 42.0], [0.0, 0.0, 0.0, 0.0])
+    f.ego[:, 0, 3] = 40.0  # the speed now: well above control_v_min
     eta = f.eta_lim.copy()
     eta[0, 10] = 1.4  # over η_th: penalised
-    eta[1, 12] = 1.95  # beyond the rejection threshold
+    eta[1, 12:14] = 1.95  # beyond the rejection threshold for 0.2 s: rejected
+    eta[3, 12] = 1.95  # for one step only: a transient, penalised but not rejected
     f = PredictedFutures(**{**f.__dict__, "eta_lim": eta})
     st = ScoreSettings()
-    sc = score_futures(f, TRACK, np.full(3, 50.0), settings=st)
+    sc = score_futures(f, TRACK, np.full(4, 50.0), settings=st)
     assert sc.s_violation[0] == pytest.approx(st.lambda_eta * 0.4**2)
     assert sc.rejected[1] and "loss of control" in sc.reasons[1]
+    assert not sc.rejected[3] and sc.s_violation[3] == pytest.approx(st.lambda_eta * 0.95**2)
     assert select(sc, braking=[]).selected == 2  # 0.9 - 0.8 penalty < 0.86
+
+
+def test_a_car_below_control_v_min_is_not_rejected_for_loss_of_control() -> None:
+    """From rest every launch the model predicts poorly would be "loss of control", and a
+    stopped car would brake for ever: below control_v_min η does not reject, and its
+    penalty fades in with the speed."""
+    st = ScoreSettings()
+    for v0, rejected in ((0.5 * st.control_v_min, False), (st.control_v_min + 0.5, True)):
+        f = _futures([v0, v0], [0.0, 0.0])
+        f.ego[:, 0, 3] = v0  # the speed now
+        eta = f.eta_lim.copy()
+        eta[:, 12:14] = np.array([1.95, 1.2])[:, None]
+        f = PredictedFutures(**{**f.__dict__, "eta_lim": eta})
+        sc = score_futures(f, TRACK, np.full(2, 50.0), settings=st)
+        assert bool(sc.rejected[0]) is rejected
+        fade = min(v0 / st.control_v_min, 1.0)
+        assert sc.s_violation[0] == pytest.approx(fade * st.lambda_eta * 0.95**2)
+        assert select(sc, braking=[]).selected == 1  # the penalty still ranks them
+
+
+def test_collisions_and_boundaries_are_rejected_at_any_speed() -> None:
+    f = _futures([3.0, 3.0], [0.0, 6.9], opp=[[S0 + 2.0, 0.0, 0.0, 0.0]])
+    sc = score_futures(f, TRACK, np.full(2, 50.0))
+    assert sc.reasons[0].startswith("collision") and sc.reasons[1].startswith("boundary")
+
+
+def test_near_ties_go_to_the_candidate_closest_to_the_decision() -> None:
+    # three free lanes at one speed: equal scores; lane 0 is the decision's own path
+    f = _futures([40.0, 40.0, 39.9], [3.0, 0.0, -3.0])
+    sc = score_futures(f, TRACK, np.full(3, 50.0))
+    assert sc.score[0] == pytest.approx(sc.score[1])
+    dev = np.array([0.0, 3.0, 3.0])
+    assert select(sc, braking=[], deviation=dev, tie_tol=0.02).selected == 0
+    # without a tolerance, or when the best is clearly better, the argmax stands
+    assert select(sc, braking=[], deviation=dev[::-1], tie_tol=0.0).selected == 0
+    far = _futures([30.0, 40.0], [0.0, 3.0])
+    sc = score_futures(far, TRACK, np.full(2, 50.0))
+    assert select(sc, braking=[], deviation=np.array([0.0, 3.0]), tie_tol=0.02).selected == 1
+    with pytest.raises(ValueError, match="tie_tol"):
+        ScoreSettings(tie_tol=-0.1)
 
 
 def test_all_rejected_falls_back_to_the_braking_candidate() -> None:

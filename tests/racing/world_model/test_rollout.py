@@ -66,6 +66,27 @@ def test_an_impossible_speed_demand_exceeds_the_envelope() -> None:
     assert float(np.max(f.eta_control)) >= 1.0  # and the speed cannot be tracked
 
 
+def test_at_rest_slip_angles_and_yaw_mismatch_fade_out() -> None:
+    """Steering while standing is no loss of control: below v_active the slip angles and
+    η_stability fade linearly to 0 at rest (the longitudinal part of η_tire stays)."""
+    from dataclasses import replace
+
+    from racing.world_model.limits import LimitSettings
+
+    w = _state_on_line(S0, 0.0)
+    cand = _candidate(S0, np.linspace(0.2, 6.0, 30), np.full(30, 2.0))[None]  # launch aside
+    f = WorldModel(PhysicsStepper(), TRACK).rollout(w, cand, ENV)
+    unfaded = RolloutSettings(limits=replace(LimitSettings(), v_active=1e-9))
+    g = WorldModel(PhysicsStepper(), TRACK, settings=unfaded).rollout(w, cand, ENV)
+    np.testing.assert_allclose(f.ego, g.ego)  # the same motion
+    fade = np.clip(f.ego[0, 1:, 3] / LimitSettings().v_active, 0.0, 1.0)
+    np.testing.assert_allclose(f.eta_stability, g.eta_stability * fade, atol=1e-12)
+    assert np.all(f.eta_tire <= g.eta_tire + 1e-12)
+    assert float(np.max(g.eta_tire - f.eta_tire)) > 0.1
+    # above v_active nothing fades
+    np.testing.assert_allclose(f.eta_tire[0, fade >= 1.0], g.eta_tire[0, fade >= 1.0])
+
+
 def test_lateral_offset_is_followed_and_batch_rows_are_independent() -> None:
     wm = WorldModel(PhysicsStepper(), TRACK)
     w = _state_on_line(S0, 40.0)
