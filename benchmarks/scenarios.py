@@ -11,7 +11,17 @@ A trial succeeds when the scenario's horizon passes without a collision, a bound
 violation or a loss of control (S3.1). Rows go to a CSV per (planner, track, perception)
 under ``--out`` as trials finish, so an interrupted run resumes where it stopped; trials run
 in parallel on ``--workers`` processes. The summary gives rates with Wilson 95 % intervals,
-safe mileage (distance per incident), average speed and overtakes per km.
+safe mileage (distance per incident), average speed and overtakes per km, and the
+interaction metrics measured against each scenario's free run (racing.sim.free_run: the ego
+alone on the racing line's profile from its start state, the opponents reacting to it):
+
+* **racing success**: a success at an average speed ≥ 75 % of the free run's over the same
+  stretch of track (a car that crawls through 20 s survives, but does not race);
+* **reachable overtakes**: opponents ahead at the start that the free run has passed at the
+  horizon; **overtake conversion** = completed overtakes ÷ reachable ones (ForzaETH's
+  "overtaking success"; above 1 where the ego passes a car its free run would not have);
+* **collision per interaction**: collisions ÷ trials in which an opponent came within
+  30 m (body to body) at some point.
 """
 
 from __future__ import annotations
@@ -51,6 +61,8 @@ __all__ = [
 ]
 
 OUTCOMES = ("success", "collision", "boundary", "instability")
+RACING_PACE = 0.75  # [-] a racing success keeps this fraction of the free run's average speed
+INTERACTION_GAP_M = 30.0  # [m] a trial with an opponent this close (body to body) interacted
 
 
 def _job(args: tuple[int, TrialSettings]) -> dict[str, Any]:
@@ -86,6 +98,28 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, float]:
         sum(float(r["v_avg_mps"]) * float(r["t_s"]) for r in rows) / t if t else math.nan
     )
     out["overtakes_per_km"] = sum(int(r["overtakes"]) for r in rows) / dist_km if dist_km else 0.0
+    # racing success: a success at ≥ RACING_PACE of the free run's average over the same track
+    racing = sum(
+        r["status"] == "success"
+        and float(r["v_avg_mps"]) >= RACING_PACE * float(r["free_v_avg_mps"])
+        for r in rows
+    )
+    lo, hi = wilson(racing, n)
+    out.update(
+        racing_success_rate=racing / n if n else math.nan,
+        racing_success_rate_ci_lo=lo,
+        racing_success_rate_ci_hi=hi,
+    )
+    reachable = sum(int(r["reachable"]) for r in rows)
+    out["reachable_overtakes"] = reachable
+    out["overtake_conversion"] = (
+        sum(int(r["overtakes"]) for r in rows) / reachable if reachable else math.nan
+    )
+    met = [r for r in rows if float(r["min_gap_m"]) < INTERACTION_GAP_M]
+    out["interactions"] = len(met)
+    out["collision_per_interaction"] = (
+        sum(r["status"] == "collision" for r in met) / len(met) if met else math.nan
+    )
     out["wm_errors"] = sum(int(r.get("wm_errors") or 0) for r in rows)
     out["planner_cycle_p95_ms"] = float(np.median([float(r["cycle_p95_ms"]) for r in rows]))
     out["trial_wall_s_median"] = float(np.median([float(r["wall_s"]) for r in rows]))
@@ -160,12 +194,15 @@ def table_row(name: str, s: dict[str, float]) -> list[Any]:
         name,
         int(s["trials"]),
         _rate(s, "success_rate"),
+        _rate(s, "racing_success_rate"),
         f"{s['collision_rate']:.2f}",
+        f"{s['collision_per_interaction']:.3f}",
         f"{s['boundary_rate']:.2f}",
         f"{s['instability_rate']:.2f}",
         s["safe_mileage_km"],
         s["v_avg_mps"],
         s["overtakes_per_km"],
+        f"{s['overtake_conversion']:.2f} ({int(s['reachable_overtakes'])})",
         s["planner_cycle_p95_ms"],
         s["trial_wall_s_median"],
     ]
@@ -175,12 +212,15 @@ HEADERS = (
     "planner",
     "trials",
     "success [95 % CI]",
+    "racing success",
     "collision",
+    "collision / interaction",
     "boundary",
     "instability",
     "safe mileage [km]",
     "v_avg [m/s]",
     "overtakes/km",
+    "conversion (reachable)",
     "cycle p95 [ms]",
     "trial wall [s]",
 )

@@ -26,7 +26,35 @@ from .scenario import Scenario
 from .sensors import BoxTruth, SensorSettings, SensorSuite, TruthFrame
 from .vehicle import Vehicle, VehicleStepResult
 
-__all__ = ["Box", "OutcomeSettings", "Rect", "SimSettings", "Simulator", "boxes_overlap"]
+__all__ = [
+    "Box",
+    "OutcomeSettings",
+    "Rect",
+    "SimSettings",
+    "Simulator",
+    "boxes_overlap",
+    "scenario_opponents",
+]
+
+
+def scenario_opponents(
+    track: Track, scenario: Scenario, settings: OpponentSettings | None = None
+) -> Opponents | None:
+    """The scenario's opponents at its start (None without any), as the simulator runs
+    them: each at the ego's s0 + Δs with its offset, speed, pace, line and behaviour."""
+    ops = scenario.opponents
+    if not ops:
+        return None
+    return Opponents(
+        track,
+        s0=np.array([scenario.s0 + o.ds for o in ops]),
+        l0=np.array([o.l for o in ops]),
+        v0=np.array([o.v for o in ops]),
+        pace=np.array([o.pace for o in ops]),
+        line_l=np.array([o.line_l for o in ops]),
+        behaviour=tuple(o.behaviour for o in ops),
+        settings=settings,
+    )
 
 
 @dataclass(frozen=True)
@@ -174,20 +202,7 @@ class Simulator:
         self.l = scenario.l0
         self._lap_start = t_now
         ops = scenario.opponents
-        self.opponents = (
-            Opponents(
-                tr,
-                s0=np.array([scenario.s0 + o.ds for o in ops]),
-                l0=np.array([o.l for o in ops]),
-                v0=np.array([o.v for o in ops]),
-                pace=np.array([o.pace for o in ops]),
-                line_l=np.array([o.line_l for o in ops]),
-                behaviour=tuple(o.behaviour for o in ops),
-                settings=st.opponents,
-            )
-            if ops
-            else None
-        )
+        self.opponents = scenario_opponents(tr, scenario, st.opponents)
         self._ahead = [o.ds > 0 for o in ops]
         sensor_settings = SensorSettings(**{**st.sensors.__dict__, "degraded": scenario.degraded})
         self.sensors = SensorSuite(sensor_settings, np.random.default_rng([scenario.seed, 7]))

@@ -26,8 +26,8 @@ __all__ = ["FIELDS", "TrialSettings", "run_trial"]
 #: the columns of a trial's row, in the order of the benchmark's CSV
 FIELDS = (
     "seed", "planner", "track", "perception", "status", "reason", "t_s", "distance_m",
-    "v_avg_mps", "v_max_mps", "overtakes", "overtaken", "min_gap_m", "fallbacks",
-    "wm_errors", "cycle_p50_ms", "cycle_p95_ms", "wall_s",
+    "v_avg_mps", "v_max_mps", "overtakes", "overtaken", "reachable", "free_v_avg_mps",
+    "min_gap_m", "fallbacks", "wm_errors", "cycle_p50_ms", "cycle_p95_ms", "wall_s",
 )  # fmt: skip
 
 
@@ -43,6 +43,26 @@ def _truth_sensors() -> Any:
         wheels_hz=off,
         optical_hz=off,
         point_clouds=False,
+    )
+
+
+def _free_run(sim: Any, track: Any) -> Any:
+    """The free-run counterfactual of the simulator's scenario (racing.sim.free_run): the
+    ego alone on the racing line's profile under E0, the opponents reacting to it."""
+    from racing.planning import ReferenceLine, racing_line
+    from racing.sim.free_run import free_run
+    from racing.vehicle import car_envelope
+
+    e0 = car_envelope()
+    ref = ReferenceLine(racing_line(track, e0), track)
+    return free_run(
+        track,
+        sim.scenario,
+        ref.v,
+        ref.l,
+        e0,
+        opponents=sim.settings.opponents,
+        clear_m=sim.settings.ego_length + 1.0,
     )
 
 
@@ -114,6 +134,9 @@ def run_trial(seed: int, st: TrialSettings) -> dict[str, Any]:
     run.run(until=ended, max_s=st.max_sim_s, step_s=0.5)
     m = dict(sim.sim.metrics)
     status = sim.sim.status.value if first is not None else "idle"
+    free = _free_run(sim.sim, track) if first is not None else None
+    reachable = free.reachable if free is not None else 0
+    free_v = free.v_avg(m.get("distance_m", 0.0)) if free is not None else math.nan
     cyc = np.asarray(planner.cycle_ms) if planner.cycle_ms else np.zeros(1)
     return {
         "seed": seed, "planner": st.planner, "track": st.track, "perception": st.perception,
@@ -122,6 +145,7 @@ def run_trial(seed: int, st: TrialSettings) -> dict[str, Any]:
         "v_avg_mps": round(m.get("v_avg_mps", 0.0), 3),
         "v_max_mps": round(m.get("v_max_mps", 0.0), 3),
         "overtakes": int(m.get("overtakes", 0)), "overtaken": int(m.get("overtaken", 0)),
+        "reachable": reachable, "free_v_avg_mps": round(free_v, 3),
         "min_gap_m": round(m.get("min_gap_m", math.nan), 3),
         "fallbacks": planner.fallbacks, "wm_errors": planner.wm_errors,
         "cycle_p50_ms": round(float(np.percentile(cyc, 50)), 2),

@@ -25,15 +25,26 @@ def test_wilson_interval_known_values() -> None:
 def test_summary_rates_and_mileage() -> None:
     rows = [
         {"status": "success", "distance_m": 1000.0, "t_s": 20.0, "v_avg_mps": 50.0,
-         "overtakes": 2, "cycle_p95_ms": 20.0, "wall_s": 8.0},
+         "overtakes": 2, "reachable": 2, "free_v_avg_mps": 60.0, "min_gap_m": 4.0,
+         "cycle_p95_ms": 20.0, "wall_s": 8.0},
         {"status": "collision", "distance_m": 500.0, "t_s": 10.0, "v_avg_mps": 50.0,
-         "overtakes": 1, "cycle_p95_ms": 30.0, "wall_s": 4.0},
+         "overtakes": 1, "reachable": 2, "free_v_avg_mps": 55.0, "min_gap_m": 0.0,
+         "cycle_p95_ms": 30.0, "wall_s": 4.0},
+        {"status": "success", "distance_m": 400.0, "t_s": 20.0, "v_avg_mps": 20.0,
+         "overtakes": 0, "reachable": 0, "free_v_avg_mps": 50.0, "min_gap_m": 80.0,
+         "cycle_p95_ms": 25.0, "wall_s": 6.0},
     ]  # fmt: skip
     s = summarize(rows)
-    assert s["success_rate"] == 0.5 and s["collision_rate"] == 0.5 and s["boundary_rate"] == 0
-    assert s["safe_mileage_km"] == pytest.approx(1.5)  # 1.5 km per incident
-    assert s["overtakes_per_km"] == pytest.approx(2.0)
-    assert s["v_avg_mps"] == pytest.approx(50.0)
+    assert s["success_rate"] == pytest.approx(2 / 3) and s["collision_rate"] == pytest.approx(1 / 3)
+    assert s["boundary_rate"] == 0
+    assert s["safe_mileage_km"] == pytest.approx(1.9)  # 1.9 km per incident
+    assert s["overtakes_per_km"] == pytest.approx(3 / 1.9)
+    assert s["v_avg_mps"] == pytest.approx((50 * 20 + 50 * 10 + 20 * 20) / 50)
+    # the crawl (20 of a free 50 m/s) survived but did not race; 50 of 60 m/s did
+    assert s["racing_success_rate"] == pytest.approx(1 / 3)
+    assert s["reachable_overtakes"] == 4 and s["overtake_conversion"] == pytest.approx(3 / 4)
+    # the lone run never came within 30 m of anyone: two interactions, one collision
+    assert s["interactions"] == 2 and s["collision_per_interaction"] == pytest.approx(0.5)
 
 
 def test_the_benchmark_resumes_from_its_csv(
