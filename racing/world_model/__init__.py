@@ -6,7 +6,8 @@ Public surface::
     eta_stability, eta_lim, r_des, stability_factor          S3.2 indicators (limits)
     WorldModel, WorldState, Futures, RolloutSettings, frenet_velocity
                                                               closed-loop rollouts S5.4 (rollout)
-    OnlineWorldState, OnlineSettings, objects_from_opponents, opponents_from_objects, steady_history
+    OnlineWorldState, OnlineSettings, objects_from_opponents, opponents_from_objects,
+    steady_history, with_present
                                                               live inputs of the rollout (online)
     WorldModelBundle, DEFAULT_BUNDLE, load_bundle, save_bundle
                                                               the trained models on disk (bundle)
@@ -51,6 +52,7 @@ from racing.world_model.online import (
     objects_from_opponents,
     opponents_from_objects,
     steady_history,
+    with_present,
 )
 from racing.world_model.rollout import (
     Futures,
@@ -93,4 +95,5 @@ __all__ = [
     "save_bundle",
     "stability_factor",
     "steady_history",
+    "with_present",
 ]

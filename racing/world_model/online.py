@@ -39,6 +39,7 @@ __all__ = [
     "objects_from_opponents",
     "opponents_from_objects",
     "steady_history",
+    "with_present",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -126,9 +127,13 @@ def objects_from_opponents(
     return TrackedObjects(objects=objs, ego_s=ego.s)
 
 
-def steady_history(ego: EgoState, h: int, dt: float) -> tuple[FloatArray, FloatArray]:
+def steady_history(
+    ego: EgoState, h: int, dt: float, u: tuple[float, float] = (0.0, 0.0)
+) -> tuple[FloatArray, FloatArray]:
     """An ego history (h, 6) / (h, 2) for a caller that gives only the present state: the car
-    on its current velocity and yaw rate, back-propagated, with zero inputs."""
+    on its current velocity and yaw rate, back-propagated, with the inputs u = (a_x, δ) held
+    (zeros unless the latest command is known: a cornering car started from δ = 0 would
+    first run wide in the prediction)."""
     x = np.array([ego.x, ego.y, ego.psi, ego.vx, ego.vy, ego.r], dtype=np.float64)
     k = np.arange(h - 1, -1, -1, dtype=np.float64) * dt  # time before now, oldest first
     psi = ego.psi - ego.r * k
@@ -138,7 +143,18 @@ def steady_history(ego: EgoState, h: int, dt: float) -> tuple[FloatArray, FloatA
     xh[:, 0] = ego.x - vx_w * k
     xh[:, 1] = ego.y - vy_w * k
     xh[:, 2] = psi
-    return xh, np.zeros((h, 2))
+    return xh, np.tile(np.asarray(u, dtype=np.float64), (h, 1))
+
+
+def with_present(w: WorldState, ego: EgoState) -> WorldState:
+    """w_t with a newer ego state as its newest sample: the history's older samples and every
+    input are kept (the model's dynamics and actuator state), the present is the caller's."""
+    xh = np.array(w.x_hist, dtype=np.float64, copy=True)
+    x = np.array([ego.x, ego.y, ego.psi, ego.vx, ego.vy, ego.r], dtype=np.float64)
+    if xh.shape[0] > 1:  # ψ continuous along the history
+        x[2] = xh[-2, 2] + wrap_angle(x[2] - xh[-2, 2])
+    xh[-1] = x
+    return WorldState(xh, w.u_hist, (ego.s, ego.l), w.opponents, w.ids)
 
 
 class OnlineWorldState:
@@ -191,6 +207,11 @@ class OnlineWorldState:
         """The latest control command u = [a_x, δ] [m/s², rad]."""
         if math.isfinite(a_x) and math.isfinite(delta):
             self._u = (float(a_x), float(delta))
+
+    @property
+    def command(self) -> tuple[float, float]:
+        """The latest control command (a_x [m/s²], δ [rad]); zeros before the first."""
+        return self._u
 
     def on_tires(self, temps_c: npt.ArrayLike) -> None:
         """Tire temperatures (4,) fl, fr, rl, rr [°C]."""

@@ -37,6 +37,7 @@ from racing.world_model import (
     load_bundle,
     opponents_from_objects,
     steady_history,
+    with_present,
 )
 from schemas import (
     ControlCommand,
@@ -119,14 +120,16 @@ class WorldModelCore:
         opponents where given (ValueError if neither has an ego state)."""
         with self.lock:
             own = self.online.world_state(self.now) if self.online.ready(self.now) else None
+            u_now = self.online.command
         if ego is None:
             if own is None:
                 raise LookupError("the server has no ego state yet; pass one in the request")
             w = own
-        elif own is not None and _same_state(own, ego):
-            w = own
+        elif own is not None and _same_car(own, ego, self.dynamics.dt):
+            # the caller's state is newer than the history's last sample (≤ one model step)
+            w = with_present(own, ego)
         else:
-            xh, uh = steady_history(ego, self.dynamics.h, self.dynamics.dt)
+            xh, uh = steady_history(ego, self.dynamics.h, self.dynamics.dt, u_now)
             w = WorldState(
                 xh,
                 uh,
@@ -170,9 +173,12 @@ class WorldModelCore:
         }
 
 
-def _same_state(w: WorldState, ego: EgoState) -> bool:
+def _same_car(w: WorldState, ego: EgoState, dt: float) -> bool:
+    """The request's ego is the history's car at most ~2 model steps on (position within the
+    distance driven, speed within 3 m/s): its history and inputs still describe it."""
     x = w.x
-    return math.hypot(x[0] - ego.x, x[1] - ego.y) < 2.0 and abs(x[3] - ego.vx) < 1.0
+    reach = 2.0 * dt * max(abs(float(x[3])), abs(ego.vx)) + 1.0
+    return math.hypot(x[0] - ego.x, x[1] - ego.y) < reach and abs(x[3] - ego.vx) < 3.0
 
 
 def futures_reply(f: Futures, model: str) -> RolloutReply:

@@ -18,7 +18,9 @@ from racing.world_model import (
     objects_from_opponents,
     opponents_from_objects,
     steady_history,
+    with_present,
 )
+from racing.world_model.rollout import WorldState
 from schemas import EgoState
 
 TRACK = load_track(DEFAULT_TRACK)
@@ -78,6 +80,25 @@ def test_steady_history_heading_and_velocity_along_a_turn() -> None:
     psi = xh[:, 2]
     vx_w = 20.0 * np.cos(psi) - 0.5 * np.sin(psi)
     np.testing.assert_allclose(xh[:, 0], 2.0 - vx_w * 0.05 * np.arange(3, -1, -1), atol=1e-12)
+
+
+def test_a_steady_history_holds_the_latest_command() -> None:
+    _, uh = steady_history(_ego(vx=30.0, r=0.3), 4, 0.1, u=(1.5, 0.04))
+    np.testing.assert_array_equal(uh, np.tile([1.5, 0.04], (4, 1)))
+
+
+def test_the_present_replaces_the_newest_sample_and_keeps_the_inputs() -> None:
+    xh = np.array([[0.0, 0.0, 3.1, 20.0, 0.0, 0.1], [2.0, 0.0, 3.12, 20.0, 0.0, 0.1]])
+    uh = np.array([[0.5, 0.02], [0.6, 0.03]])
+    w = WorldState(xh, uh, (10.0, 0.2), np.zeros((0, 4)), np.zeros(0, dtype=np.int64))
+    now = with_present(w, _ego(x=3.0, y=0.1, psi=-3.14, vx=20.5, vy=0.1, r=0.12, s=11.0, l=0.3))
+    np.testing.assert_array_equal(now.x_hist[0], xh[0])
+    np.testing.assert_array_equal(now.u_hist, uh)
+    assert now.ego_frenet == (11.0, 0.3)
+    # the heading stays continuous across ±π: −3.14 is 3.1432 after 3.12
+    assert now.x[2] == pytest.approx(-3.14 + 2 * math.pi)
+    np.testing.assert_allclose(now.x[[0, 1, 3, 4, 5]], [3.0, 0.1, 20.5, 0.1, 0.12])
+    np.testing.assert_array_equal(w.x_hist, xh)  # the history it came from is untouched
 
 
 # ---- objects ↔ opponents -----------------------------------------------------------------------

@@ -262,6 +262,25 @@ def test_one_bundle_predicts_on_any_circuit(
     assert np.all((f.opponents[..., 0] >= 0.0) & (f.opponents[..., 0] < track.L))
 
 
+def test_a_request_just_ahead_of_the_history_keeps_its_inputs(tiny_bundle: Path) -> None:
+    """The planner's ego is up to a model step newer than the server's last sample: the
+    rollout starts from the server's history and commands with the caller's present, not
+    from a made-up steady history with zero inputs (a cornering car would run wide)."""
+    core = WorldModelCore(load_bundle(tiny_bundle), TRACK)
+    dt, h = core.dynamics.dt, core.dynamics.h
+    for i in range(h):
+        core.online.on_command(1.0, 0.05)
+        core.online.on_ego(_ego(300.0 + 40.0 * dt * i, 40.0), i * dt)
+    core.now = (h - 1) * dt + 0.05
+    newer = _ego(300.0 + 40.0 * dt * (h - 0.5), 40.0)
+    w = core.world_state(newer)
+    np.testing.assert_allclose(w.u_hist[-1], [1.0, 0.05])
+    assert w.ego_frenet == (newer.s, newer.l) and w.x[0] == pytest.approx(newer.x)
+    # a car somewhere else: a steady history, still with the latest command held
+    far = core.world_state(_ego(900.0, 40.0))
+    np.testing.assert_allclose(far.u_hist, np.tile([1.0, 0.05], (h, 1)))
+
+
 def test_a_missing_bundle_names_the_command_that_builds_it(tmp_path: Path) -> None:
     with pytest.raises(FileNotFoundError, match="limitrace train world-model"):
         load_bundle(tmp_path)
