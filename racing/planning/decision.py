@@ -27,11 +27,13 @@ import numpy.typing as npt
 from racing.geometry import wrap_angle
 from racing.planning.raceline import RacingLine
 from racing.track import Track
+from racing.vehicle.envelope import Envelope
 from racing.world_model.rollout import WorldState
 
 __all__ = [
     "DECISION_POLICIES",
     "Decision",
+    "DecisionContext",
     "DecisionPolicy",
     "Reference",
     "ReferenceLine",
@@ -133,10 +135,19 @@ class Decision:
         return np.array([self.v_d, self.l_d], dtype=np.float64)
 
 
+@dataclass(frozen=True)
+class DecisionContext:
+    """What the planner knows beyond w_t when it asks for ξ_d: E_t and the world model's
+    intention ι (J, 2) [m] of each opponent of w_t (``policy_state.intentions``)."""
+
+    envelope: Envelope | None = None
+    intention: FloatArray | None = None
+
+
 class DecisionPolicy(Protocol):
     """What the planner needs of a decision policy (S5.1): w_t → ξ_d, possibly stateful."""
 
-    def decide(self, w: WorldState) -> Decision:
+    def decide(self, w: WorldState, context: DecisionContext | None = None) -> Decision:
         """ξ_d for the world state w_t."""
         ...
 
@@ -269,8 +280,8 @@ class RuleDecisionPolicy:
             self._state.calls_in_mode += 1
 
     # ---- the state machine ----------------------------------------------------------------
-    def decide(self, w: WorldState) -> Decision:
-        """ξ_d for w_t (see the class docstring)."""
+    def decide(self, w: WorldState, context: DecisionContext | None = None) -> Decision:
+        """ξ_d for w_t (see the class docstring; the context is not used)."""
         st, state = self.settings, self._state
         s0, l0 = float(w.ego_frenet[0]), float(w.ego_frenet[1])
         v0 = float(w.x[3])

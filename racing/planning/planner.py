@@ -1,13 +1,17 @@
 """The planner: decision → τ_ref → candidates → R(τ, E_t) → futures → scores → τ* (S5).
 
-Variants by name (:data:`PLANNERS`, :func:`make_planner`):
+Variants by name (:data:`PLANNERS`, :func:`make_planner`), each an evaluation and a
+decision policy (``DECISION_POLICIES``):
 
-* ``"world_model"``: the 36 candidates go to one batched futures call (S5.4) and are scored
-  on the predicted futures (S5.5);
+* ``"world_model"`` (ours): the 36 candidates go to one batched futures call (S5.4) and are
+  scored on the predicted futures (S5.5);
+* ``"world_model_rule"``: the same scoring around the rule state machine's decision;
 * ``"no_world_model"``: the S10.1 ablation — the same candidates scored on the *current*
   world state with a driving-safety field (no prediction of any kind);
 * ``"rule"``: the rule-based state machine's own τ_ref (S8.4), replanned under E_t, no
-  candidate evaluation.
+  candidate evaluation;
+* ``"bc"``, ``"sac"``: the behaviour-cloning and model-free SAC baselines (S8.4): the
+  learned decision's own τ_ref, no world-model scoring (``models/policy/``).
 
 The futures come from a callable ``futures_fn(w, candidates (K, H, 3) [s, l, v_x], dt) ->
 PredictedFutures``: the service plugs in the ``wm/rollout`` query, tests a `WorldModel`.
@@ -24,6 +28,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import numpy.typing as npt
 
+from racing.planning import learned as _learned  # noqa: F401  (registers "learned", "bc", "sac")
 from racing.planning.candidates import (
     CandidateSet,
     CandidateSettings,
@@ -32,12 +37,14 @@ from racing.planning.candidates import (
 )
 from racing.planning.decision import (
     Decision,
+    DecisionContext,
     ReferenceLine,
     TransitionSettings,
     make_decision_policy,
     transition,
     with_speed_cap,
 )
+from racing.planning.policy_state import intentions
 from racing.planning.scoring import (
     FieldSettings,
     PredictedFutures,
@@ -53,7 +60,15 @@ from racing.vehicle.envelope import Envelope
 from racing.world_model.rollout import WorldState
 from schemas.safety import Mode
 
-__all__ = ["PLANNERS", "FuturesFn", "PlanResult", "Planner", "PlannerSettings", "make_planner"]
+__all__ = [
+    "PLANNERS",
+    "FuturesFn",
+    "PlanResult",
+    "Planner",
+    "PlannerSettings",
+    "Variant",
+    "make_planner",
+]
 
 FloatArray = npt.NDArray[np.float64]
 FuturesFn = Callable[[WorldState, FloatArray, float], PredictedFutures]
@@ -96,6 +111,7 @@ class PlanResult:
     speed_limit: float | None  # [m/s] the Degradation cap, if applied
     compute_ms: float  # [ms] the cycle without the futures call
     futures_ms: float  # [ms] the futures call
+    context: DecisionContext | None = None  # what the decision policy was given
 
     @property
     def selected(self) -> int:
@@ -146,9 +162,27 @@ class Planner:
         self.futures_fn = futures_fn
         self.policy = make_decision_policy(self.settings.decision, track, reference)
         self.delta = make_delta_planner(self.settings.delta, self.settings.candidates)
+        # the last cycle's predicted opponents along τ*: ids (J,), (J, H+1, 2) s, l, and Δt
+        self._predicted: tuple[npt.NDArray[np.int64], FloatArray, float] | None = None
+        self._future_ids = np.zeros(0, dtype=np.int64)
 
     def reset(self) -> None:
         self.policy.reset()
+        self._predicted = None
+
+    def context(self, w: WorldState, envelope: Envelope) -> DecisionContext:
+        """E_t and the intention ι of w_t's opponents from the last cycle's futures."""
+        opp = np.asarray(w.opponents, dtype=np.float64).reshape(-1, 4)
+        p = self._predicted
+        iota = intentions(
+            w.ids,
+            opp,
+            p[1] if p else None,
+            p[0] if p else None,
+            p[2] if p else 0.1,
+            track_length=self.track.L,
+        )
+        return DecisionContext(envelope=envelope, intention=iota)
 
     # ---- the cycle --------------------------------------------------------------------------
     def plan(
@@ -159,7 +193,8 @@ class Planner:
         st = self.settings
         m = _as_mode(mode)
         env, speed, trans, cap = envelope, st.speed, st.transition, None
-        decision = self.policy.decide(w)
+        ctx = self.context(w, envelope)
+        decision = self.policy.decide(w, ctx)
         if m is Mode.degradation:
             cap = st.degradation_v_max
             env = envelope.scaled(
@@ -180,6 +215,7 @@ class Planner:
             opp_f = np.zeros((0, ref.H + 1, 2))
         else:
             scores, opp_f, fut_ms = self._evaluate(w, cands)
+            self._predicted = (self._future_ids, opp_f, cands.dt) if opp_f.shape[0] else None
         k = scores.selected
         ms = (time.perf_counter() - t0) * 1e3 - fut_ms
         return PlanResult(
@@ -195,6 +231,7 @@ class Planner:
             speed_limit=cap,
             compute_ms=ms,
             futures_ms=fut_ms,
+            context=ctx,
         )
 
     def _only(self, mode: Mode) -> npt.NDArray[np.intp] | None:
@@ -209,6 +246,7 @@ class Planner:
         t = time.perf_counter()
         f = self.futures_fn(w, c.rollout_request(), c.dt)
         fut_ms = (time.perf_counter() - t) * 1e3
+        self._future_ids = np.asarray(f.opponent_ids, dtype=np.int64)
         v_ref = self._v_ref_terminal(f.ego_frenet[:, -1, 0])
         raw = score_futures(
             f, self.track, v_ref, kappa_path=c.points[..., 6], settings=self.settings.scores
@@ -295,11 +333,34 @@ def _unscored(K: int, selected: int, reason: str) -> Scores:
     )
 
 
-#: planner variants by name
-PLANNERS: dict[str, type[Planner]] = {
-    "world_model": Planner,
-    "no_world_model": NoWorldModelPlanner,
-    "rule": RulePlanner,
+@dataclass(frozen=True)
+class Variant:
+    """A planner variant: the evaluation (the class) and the decision policy it runs."""
+
+    cls: type[Planner]
+    decision: str  # DECISION_POLICIES name
+    description: str
+
+    @property
+    def world_model(self) -> bool:
+        """Whether it asks the world model for futures."""
+        return self.cls is Planner
+
+
+#: planner variants by name (S8.4, S10.1)
+PLANNERS: dict[str, Variant] = {
+    "world_model": Variant(
+        Planner, "learned", "world-model scoring around the learned decision (ours)"
+    ),
+    "world_model_rule": Variant(
+        Planner, "rule", "world-model scoring around the rule state machine's decision"
+    ),
+    "no_world_model": Variant(
+        NoWorldModelPlanner, "rule", "the S10.1 ablation: the candidates on the present state"
+    ),
+    "rule": Variant(RulePlanner, "rule", "the rule state machine's own trajectory"),
+    "bc": Variant(RulePlanner, "bc", "behaviour-cloned decision, its own trajectory"),
+    "sac": Variant(RulePlanner, "sac", "model-free SAC decision, its own trajectory"),
 }
 
 
@@ -311,12 +372,16 @@ def make_planner(
     futures_fn: FuturesFn | None = None,
     settings: PlannerSettings | None = None,
 ) -> Planner:
-    """The planner variant called ``name``; ValueError listing the known names otherwise."""
+    """The planner variant called ``name``; ValueError listing the known names otherwise.
+    The variant sets the decision policy of ``settings``."""
     try:
-        cls = PLANNERS[name]
+        v = PLANNERS[name]
     except KeyError:
         known = ", ".join(sorted(PLANNERS))
         raise ValueError(f"unknown planner {name!r}; known: {known}") from None
-    if cls is Planner and futures_fn is None:
-        raise ValueError("the world_model planner needs a futures_fn")
-    return cls(track, reference, futures_fn=futures_fn, settings=settings)
+    if v.world_model and futures_fn is None:
+        raise ValueError(f"the {name} planner needs a futures_fn")
+    st = replace(settings or PlannerSettings(), decision=v.decision)
+    p = v.cls(track, reference, futures_fn=futures_fn, settings=st)
+    p.name = name
+    return p

@@ -85,6 +85,7 @@ class Transitions:
     s_next: FloatArray  # (N, S)
     done: FloatArray  # (N,) 1.0 where the episode ended in that transition
     source: npt.NDArray[np.int8] = field(default_factory=lambda: np.zeros(0, dtype=np.int8))
+    a_expert: FloatArray | None = None  # (N, 2) a^e of the BC term (None: the data's a)
 
     def __post_init__(self) -> None:
         n = self.s.shape[0]
@@ -98,6 +99,15 @@ class Transitions:
             raise ValueError("transitions contain NaN or infinite values")
         if np.any(np.abs(self.a) > 1.0 + 1e-9):
             raise ValueError("actions must lie in [-1, 1]")
+        if self.a_expert is not None and (
+            self.a_expert.shape != (n, 2) or np.any(np.abs(self.a_expert) > 1.0 + 1e-9)
+        ):
+            raise ValueError("a_expert must be (N, 2) in [-1, 1] like a")
+
+    @property
+    def expert(self) -> FloatArray:
+        """a^e (N, 2): the demonstrations of the BC term."""
+        return self.a if self.a_expert is None else self.a_expert
 
     @property
     def N(self) -> int:
@@ -114,6 +124,7 @@ class Transitions:
             s_next=np.concatenate([p.s_next for p in parts]),
             done=np.concatenate([p.done for p in parts]),
             source=np.concatenate([_source(p) for p in parts]),
+            a_expert=np.concatenate([p.expert for p in parts]),
         )
 
 
@@ -182,6 +193,7 @@ class PolicyNetworks:
         return MeanActor(
             weights=[m.weight.detach().double().numpy().copy() for m in layers],
             biases=[m.bias.detach().double().numpy().copy() for m in layers],
+            log_std_range=self.settings.log_std_range,
         )
 
 
@@ -192,18 +204,24 @@ class OfflineSAC:
         import torch
 
         self.settings = st = settings or SACSettings()
-        self.data = data
         self.nets = PolicyNetworks(data.s.shape[1], st, seed)
         self.gen = torch.Generator().manual_seed(seed)
-        self._t = {
-            k: torch.as_tensor(getattr(data, k), dtype=torch.float32)
-            for k in ("s", "a", "r", "s_next", "done")
-        }
+        self.use(data)
         n = self.nets
         self.opt_actor = torch.optim.Adam(n.actor.parameters(), lr=st.lr)
         self.opt_q = torch.optim.Adam([*n.q1.parameters(), *n.q2.parameters()], lr=st.lr)
         self.opt_alpha = torch.optim.Adam([n.log_alpha], lr=st.lr)
         self.target_entropy = -2.0
+
+    def use(self, data: Transitions) -> None:
+        """Train on ``data`` from now on (a replay buffer that grew, online)."""
+        import torch
+
+        self.data = data
+        self._t = {
+            k: torch.as_tensor(getattr(data, k), dtype=torch.float32)
+            for k in ("s", "a", "r", "s_next", "done", "expert")
+        }
 
     def _batch(self) -> dict[str, Any]:
         import torch
@@ -217,11 +235,11 @@ class OfflineSAC:
 
         st, n = self.settings, self.nets
         b = self._batch()
-        s, a, r, s2, done = b["s"], b["a"], b["r"], b["s_next"], b["done"]
+        s, a, r, s2, done, a_e = b["s"], b["a"], b["r"], b["s_next"], b["done"], b["expert"]
         out: dict[str, float] = {}
         if st.bc_only:
             _, _, mean = n.sample(s)
-            loss = ((mean - a) ** 2).sum(1).mean()
+            loss = ((mean - a_e) ** 2).sum(1).mean()
             self.opt_actor.zero_grad()
             loss.backward()
             self.opt_actor.step()
@@ -259,7 +277,7 @@ class OfflineSAC:
         scale = qn.abs().mean().detach().clamp_min(1e-3)
         loss_pi = (alpha * logp - qn / scale).mean()
         if st.bc_weight > 0.0:
-            bc = ((mean - a) ** 2).sum(1).mean()
+            bc = ((mean - a_e) ** 2).sum(1).mean()
             loss_pi = loss_pi + st.bc_weight * bc
             out["bc"] = _item(bc)
         self.opt_actor.zero_grad()
@@ -303,14 +321,28 @@ class MeanActor:
     weights: list[FloatArray]  # per layer (out, in)
     biases: list[FloatArray]  # per layer (out,)
 
-    def __call__(self, s: npt.ArrayLike) -> FloatArray:
-        """(…, 2) actions for states (…, S)."""
+    log_std_range: tuple[float, float] = (-5.0, 1.0)  # [-] the clamp the actor trained with
+
+    def _head(self, s: npt.ArrayLike) -> FloatArray:
         h = np.asarray(s, dtype=np.float64)
         for i, (W, b) in enumerate(zip(self.weights, self.biases, strict=True)):
             h = h @ W.T + b
             if i < len(self.weights) - 1:
                 h = np.maximum(h, 0.0)
-        return np.asarray(np.tanh(h[..., :2]), dtype=np.float64)
+        return h
+
+    def __call__(self, s: npt.ArrayLike) -> FloatArray:
+        """(…, 2) actions tanh μ(s) for states (…, S)."""
+        return np.asarray(np.tanh(self._head(s)[..., :2]), dtype=np.float64)
+
+    def sample(self, s: npt.ArrayLike, rng: np.random.Generator) -> FloatArray:
+        """(…, 2) actions drawn from π(·|s) = tanh N(μ(s), σ(s)²) (exploration online);
+        an actor without a σ head (2 outputs) returns its mean."""
+        h = self._head(s)
+        if h.shape[-1] < 4:
+            return np.asarray(np.tanh(h[..., :2]), dtype=np.float64)
+        std = np.exp(np.clip(h[..., 2:4], *self.log_std_range))
+        return np.asarray(np.tanh(h[..., :2] + std * rng.standard_normal(std.shape)))
 
     @property
     def state_dim(self) -> int:

@@ -103,10 +103,12 @@ def intentions(
     future_ids: npt.ArrayLike | None,
     dt: float,
     horizon_s: float = 1.0,
+    track_length: float | None = None,
 ) -> FloatArray:
     """ι (J, 2) [m]: per opponent (rows of ``opponents`` (J, 4) s, l, v_s, v_l), the world
     model's predicted (s, l) at +horizon_s less the constant-velocity guess, from futures
-    (J', H+1, 2) of ids ``future_ids`` with step dt; zeros for an opponent not predicted."""
+    (J', H+1, 2) of ids ``future_ids`` with step dt; zeros for an opponent not predicted.
+    With ``track_length`` the s part is wrapped into ±L/2 (a car that crossed the line)."""
     ids_a = np.asarray(ids, dtype=np.int64).reshape(-1)
     out = np.zeros((ids_a.size, 2))
     if futures is None or future_ids is None or np.size(futures) == 0:
@@ -120,6 +122,8 @@ def intentions(
             o = opponents[i]
             guess = np.array([o[0] + o[2] * h * dt, o[1] + o[3] * h * dt])
             out[i] = f[j, h] - guess
+    if track_length:
+        out[:, 0] = np.mod(out[:, 0] + 0.5 * track_length, track_length) - 0.5 * track_length
     return out
 
 

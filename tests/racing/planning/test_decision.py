@@ -69,8 +69,8 @@ def test_no_one_around_races_the_line_and_hysteresis_keeps_the_side() -> None:
 
 
 def test_unknown_policy_lists_the_known_ones() -> None:
-    with pytest.raises(ValueError, match="known: rule"):
-        make_decision_policy("learned", TRACK, REF)
+    with pytest.raises(ValueError, match="known: bc, learned, rule, sac"):
+        make_decision_policy("timid", TRACK, REF)
 
 
 def test_transition_blends_to_the_command_smoothly() -> None:

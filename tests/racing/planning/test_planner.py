@@ -63,7 +63,7 @@ def test_variants_run_end_to_end_and_produce_a_feasible_trajectory(name: str) ->
     i = 300
     s_i = float(LINE.s_center[i])
     opp = np.array([[s_i + 35.0, float(LINE.l[i]), float(LINE.v[i]) - 12.0, 0.0]])
-    kw = {"futures_fn": futures_fn} if name == "world_model" else {}
+    kw = {"futures_fn": futures_fn} if PLANNERS[name].world_model else {}
     planner = make_planner(name, TRACK, REF, **kw)
     res = planner.plan(on_line(i, opp), ENV)
     _check_feasible(res.trajectory)
@@ -72,7 +72,7 @@ def test_variants_run_end_to_end_and_produce_a_feasible_trajectory(name: str) ->
     assert len(res.scores.reasons) == K
     assert 0 <= res.selected < K and res.planner == name
     np.testing.assert_allclose(res.trajectory, res.candidates[res.selected])
-    if name == "world_model":
+    if PLANNERS[name].world_model:
         assert K == 36
         assert res.opponent_futures.shape == (1, 31, 2)
         assert not res.fallback
@@ -83,8 +83,8 @@ def test_variants_run_end_to_end_and_produce_a_feasible_trajectory(name: str) ->
 
 
 def test_unknown_planner_lists_the_known_ones() -> None:
-    with pytest.raises(ValueError, match="known: no_world_model, rule, world_model"):
-        make_planner("bc", TRACK, REF)
+    with pytest.raises(ValueError, match="known: bc, no_world_model, rule, sac, world_model"):
+        make_planner("mpc", TRACK, REF)
 
 
 def test_degradation_caps_speed_and_emergency_stop_brakes() -> None:

@@ -72,3 +72,15 @@ def test_bad_transitions_say_what_is_wrong() -> None:
         Transitions(s=ok.s, a=ok.a, r=ok.r * np.nan, s_next=ok.s_next, done=ok.done)
     with pytest.raises(ValueError, match="gamma"):
         SACSettings(gamma=1.0)
+
+
+def test_the_numpy_actor_samples_the_tanh_gaussian_of_its_head() -> None:
+    nets = PolicyNetworks(3, SACSettings(hidden=(8,)), seed=6)
+    s = np.array([[0.3, -0.2, 0.5]])
+    with torch.no_grad():
+        out = nets.actor(torch.as_tensor(s, dtype=torch.float32)).numpy()[0]
+    mu, std = out[:2], np.exp(np.clip(out[2:], -5.0, 1.0))
+    draws = nets.mean_actor().sample(np.repeat(s, 20_000, axis=0), np.random.default_rng(0))
+    u = np.arctanh(np.clip(draws, -1 + 1e-12, 1 - 1e-12))
+    np.testing.assert_allclose(u.mean(0), mu, atol=4 * std.max() / np.sqrt(20_000) + 1e-3)
+    np.testing.assert_allclose(u.std(0), std, rtol=0.05)

@@ -89,6 +89,12 @@ def test_intention_is_the_departure_from_constant_velocity() -> None:
     iota = intentions([5, 9], opp, fut, [9], 0.1)
     assert iota[0] == pytest.approx([0.0, 0.0])  # not predicted
     assert iota[1] == pytest.approx([-2.0, 0.0])  # 2 m behind the guess after 1 s
+    # a car that crossed the line since the futures were made: s wrapped, not −L
+    crossed = np.array([[2.0, 0.0, 30.0, 0.0]])
+    fut2 = np.zeros((1, 31, 2))
+    fut2[0, :, 0] = 2998.0 + 30.0 * np.arange(31) * 0.1
+    iota2 = intentions([4], crossed, fut2, [4], 0.1, track_length=3000.0)
+    assert iota2[0] == pytest.approx([-4.0, 0.0])
 
 
 @settings(max_examples=60, deadline=None)

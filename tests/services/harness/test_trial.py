@@ -6,10 +6,11 @@ from pathlib import Path
 
 import pytest
 
+from racing.planning.planner import PLANNERS
 from services.harness.trial import FIELDS, TrialSettings, run_trial
 
 
-@pytest.mark.parametrize("planner", ["world_model", "no_world_model", "rule"])
+@pytest.mark.parametrize("planner", sorted(PLANNERS))
 def test_a_short_trial_with_the_stack_in_the_loop(planner: str, tiny_bundle: Path) -> None:
     row = run_trial(3, TrialSettings(planner=planner, models=str(tiny_bundle), max_sim_s=4.0))
     assert set(row) == set(FIELDS)
