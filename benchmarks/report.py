@@ -15,12 +15,15 @@ import sys
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 __all__ = [
     "PlotReportSettings",
     "ReportSettings",
     "format_table",
     "progress_bar",
+    "publish",
+    "save_figure",
     "script",
     "update_doc_section",
     "write_json",
@@ -91,6 +94,39 @@ def update_doc_section(path: str | Path, name: str, markdown: str) -> None:
     )
     p.parent.mkdir(parents=True, exist_ok=True)
     p.write_text(text)
+
+
+def publish(
+    st: ReportSettings,
+    section: str,
+    text: str,
+    metrics: Mapping[str, float | int],
+    *,
+    figures: Mapping[str, Callable[[Path], None]] | None = None,
+) -> None:
+    """A benchmark's report: ``text`` on stdout, each figure ``name → draw(path)`` into
+    ``--plots`` (where the settings have it), ``text`` as the ``--doc`` file's ``section`` and
+    ``metrics`` as ``--json``."""
+    print(text)
+    plots = getattr(st, "plots", None)
+    for name, draw in (figures or {}).items() if plots else ():
+        p = Path(plots) / name
+        draw(p)
+        print(f"wrote {p}")
+    if st.doc:
+        update_doc_section(st.doc, section, text)
+    if st.json:
+        write_json(st.json, metrics)
+
+
+def save_figure(fig: Any, path: Path) -> None:
+    """Lay out a matplotlib figure, write it to ``path`` (110 dpi, folders made) and close it."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def progress_bar(done: float, total: float, label: str = "", *, width: int = 30) -> None:

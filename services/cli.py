@@ -90,6 +90,23 @@ TOOLS: tuple[Tool, ...] = (
         "bundle to --out.",
     ),
     Tool(
+        ("train", "policy"),
+        "services.train.policy",
+        "the learned decision policy (SAC + CQL + BC) and the BC baseline",
+        "Record D_real (the world-model planner deciding by the rule state machine with held "
+        "exploration noise, seeds apart from the benchmark's), turn each episode into 1-s "
+        "transitions with the documented reward, train the SAC + CQL + BC policy and the BC "
+        "baseline on them and write models/policy/ with metadata.",
+    ),
+    Tool(
+        ("bench", "learning"),
+        "benchmarks.learning",
+        "training record of the shipped decision policies (curves, held-out errors)",
+        "From models/policy/metadata.json: per policy the data (D_real, D_wm), held-out TD "
+        "and BC errors, the critic's value of the policy against the data, the training "
+        "time; --plots draws the training curves.",
+    ),
+    Tool(
         ("bench", "bus"),
         "benchmarks.bus",
         "Zenoh latency and throughput between two processes",

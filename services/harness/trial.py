@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -68,15 +69,24 @@ def _free_run(sim: Any, track: Any) -> Any:
 
 @dataclass(frozen=True)
 class TrialSettings:
-    planner: str = "world_model"
+    planner: str = "world_model_rule"
     track: str = DEFAULT_TRACK
     perception: str = "ground_truth"  # ground_truth | stack
     models: str = ""  # world-model bundle ("": the shipped one)
     max_sim_s: float = 25.0  # [s] a trial stops here even if the episode did not end
 
 
-def run_trial(seed: int, st: TrialSettings) -> dict[str, Any]:
-    """One scenario ``seed`` with the stack in the loop; returns its CSV row."""
+def run_trial(
+    seed: int,
+    st: TrialSettings,
+    *,
+    on_planner: Callable[[Any], None] | None = None,
+    on_cycle: Callable[..., None] | None = None,
+) -> dict[str, Any]:
+    """One scenario ``seed`` with the stack in the loop; returns its CSV row.
+
+    ``on_planner(planner)`` sees the planner once built, ``on_cycle(w, envelope, result)``
+    every planning cycle (the policy recorder's hooks)."""
     from racing.control import ControlLoopSettings
     from racing.sim import SimSettings, Simulator
     from racing.track import load_track
@@ -111,6 +121,7 @@ def run_trial(seed: int, st: TrialSettings) -> dict[str, Any]:
         sim.sim = Simulator(sim.track, SimSettings(sensors=_truth_sensors()))
         nodes.append(TruthRelay())
     planner = PlannerNode(PlannerServiceSettings(planner=st.planner), track=track)
+    planner.on_planner, planner.on_cycle = on_planner, on_cycle
     nodes += [
         WorldModelNode(WorldModelServiceSettings(models=st.models, http_port=0), track=track),
         planner,

@@ -2,18 +2,18 @@
 
 Reads ``state/ego``, ``state/objects``, ``wm/envelope`` and ``safety/mode``; every cycle
 (10 Hz) it builds the 36 candidates around the decision's reference, asks the world model for
-their parallel futures with one ``wm/rollout`` query (the ``world_model`` variant), scores
+their parallel futures with one ``wm/rollout`` query (the world-model variants), scores
 them (S5.5) and publishes ``plan/candidates`` (all of them, with score parts, rejection
 reasons and the selected index) and ``plan/trajectory`` (the selected one) for the
-controller. ``--planner`` picks the variant: ``world_model``, ``no_world_model`` (the S10.1
-ablation) or ``rule`` (the state machine's own trajectory).
+controller. ``--planner`` picks the variant (``racing.planning.PLANNERS``: ``world_model``,
+``world_model_rule``, ``no_world_model`` (the S10.1 ablation), ``rule``, ``bc``, ``sac``).
 """
 
 from __future__ import annotations
 
 import argparse
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -49,7 +49,7 @@ __all__ = ["PlannerNode", "PlannerServiceSettings", "main", "parser"]
 
 @dataclass(frozen=True)
 class PlannerServiceSettings:
-    planner: str = "world_model"  # variant: world_model | no_world_model | rule
+    planner: str = "world_model_rule"  # variant (racing.planning.PLANNERS), as compose
     rate_hz: float = 10.0  # [Hz] planning cycle
     rollout_timeout_s: float = 0.2  # [s] wait for the world model's futures
     stale_s: float = 0.3  # [s] an ego state older than this is not planned from
@@ -80,6 +80,9 @@ class PlannerNode(Node):
         self.fallbacks = 0  # cycles in which every candidate was rejected
         self.wm_errors = 0  # cycles whose wm/rollout query got no reply (an error or late)
         self.ready = False
+        # in-process hooks (the recording harness): the planner once built, every cycle
+        self.on_planner: Callable[[Any], None] | None = None
+        self.on_cycle: Callable[[WorldState, Envelope, PlanResult], None] | None = None
         self.traj_out = self.publisher("plan/trajectory")
         self.cand_out = self.publisher("plan/candidates")
         self.subscribe("state/ego", self.on_ego)
@@ -99,8 +102,10 @@ class PlannerNode(Node):
             return None
         self.track = track
         reference = ReferenceLine(racing_line(track, car_envelope()), track)
-        fn = self._futures if self.settings.planner == "world_model" else None
+        fn = self._futures if PLANNERS[self.settings.planner].world_model else None
         self.planner = make_planner(self.settings.planner, track, reference, futures_fn=fn)
+        if self.on_planner is not None:
+            self.on_planner(self.planner)
         self.log.info("planning on %s with the %s planner", track.name, self.settings.planner)
         return self.planner
 
@@ -161,6 +166,8 @@ class PlannerNode(Node):
             self.log.warning("%s: braking along the hold path this cycle", exc)
             result = planner.plan(w, self.envelope, mode=Mode.emergency_stop)
         ms = (time.perf_counter() - t0) * 1e3
+        if self.on_cycle is not None:
+            self.on_cycle(w, self.envelope, result)
         self.cycle_ms.append(ms)
         self.record_loop("cycle", ms)
         self.fallbacks += int(result.fallback)
