@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.report import PlotReportSettings, format_table, update_doc_section, write_json
+from benchmarks.report import PlotReportSettings, format_table, publish, save_figure
 from racing.control.registry import CONTROLLER_NAMES, check_controller
 from racing.planning import PLANNERS
 from racing.track.io import AUTHORED_TRACKS, DEFAULT_TRACK, TUM_TRACKS
@@ -65,7 +65,7 @@ class CircuitsBenchSettings(PlotReportSettings):
     parts: tuple[str, ...] = field(default=PARTS, metadata={"choices": PARTS})  # what to run
     trials: int = 30  # seeded scenarios per circuit
     seed: int = 0  # first scenario seed
-    planner: str = field(default="world_model", metadata={"choices": tuple(PLANNERS)})
+    planner: str = field(default="world_model_rule", metadata={"choices": tuple(PLANNERS)})
     controller: str = field(default="cilqr", metadata={"choices": CONTROLLER_NAMES})
     episodes: int = 30  # held-out episodes recorded per circuit for ADE / FDE
     models: str = ""  # world-model bundle (default: the shipped one)
@@ -295,10 +295,7 @@ def _plot(path: Path, results: dict[str, dict[str, float]]) -> None:
     axes[2].set_xticks(x, names, rotation=30, ha="right")
     for a in axes:
         a.grid(alpha=0.3, axis="y")
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 def main(args: argparse.Namespace) -> int:
@@ -320,17 +317,9 @@ def main(args: argparse.Namespace) -> int:
         f"`limitrace bench circuits --trials {st.trials} --episodes {st.episodes}`.\n\n"
         f"{table}\n\n{verdict}"
     )
-    print(text)
-    if st.plots:
-        p = st.plots / "circuits.png"
-        _plot(p, results)
-        print(f"wrote {p}")
-    if st.doc:
-        update_doc_section(st.doc, "circuits", text)
-    if st.json:
-        flat = {f"{c}_{k}": v for c, r in results.items() for k, v in r.items()}
-        flat["circuits_bars_missed"] = len(misses)
-        write_json(st.json, flat)
+    flat = {f"{c}_{k}": v for c, r in results.items() for k, v in r.items()}
+    flat["circuits_bars_missed"] = len(misses)
+    publish(st, "circuits", text, flat, figures={"circuits.png": lambda p: _plot(p, results)})
     print(f"settings: {json.dumps(asdict(st), default=str)}")
     return 0 if not misses else 1
 

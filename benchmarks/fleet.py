@@ -49,6 +49,7 @@ from benchmarks.report import (
     PlotReportSettings,
     format_table,
     progress_bar,
+    save_figure,
     update_doc_section,
     write_json,
 )
@@ -658,10 +659,7 @@ def _plot(path: Path, cpu: dict[str, float], browser: bool) -> None:
     ax.set_title(f"fleet CPU per process: {total:.0f} % in all{' (+ browser)' if browser else ''}")
     for i, (_k, v) in enumerate(items):
         ax.text(v + 0.5, i, f"{v:.1f}", va="center", fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    save_figure(fig, path)
 
 
 if __name__ == "__main__":

@@ -3,7 +3,7 @@
 The fleet of ``deploy/compose.yaml`` runs through ``limitrace up`` (real processes, real
 Zenoh, the simulator's scenario loop with opponents); this process is an observer on the
 router and the swap client. It swaps the controller (cilqr ↔ osqp_mpc) and the planner
-(world_model ↔ no_world_model) ``--swaps`` times each, alternately, ``--settle-s`` apart, and
+(world_model_rule ↔ no_world_model) ``--swaps`` times each, alternately, ``--settle-s`` apart, and
 records every ``control/command`` and ``plan/trajectory`` with the instance that sent it and
 every ``fleet/active`` announcement.
 
@@ -52,7 +52,7 @@ from services.runtime.settings import add_settings_args, settings_from_args
 
 __all__ = ["HotSwapBenchSettings", "Observer", "StreamStats", "add_arguments", "analyse", "main"]
 
-VARIANTS = {"controller": ("osqp_mpc", "cilqr"), "planner": ("no_world_model", "world_model")}
+VARIANTS = {"controller": ("osqp_mpc", "cilqr"), "planner": ("no_world_model", "world_model_rule")}
 FLEET = "sim_bridge,localizer,perception,world_model,planner,controller,safety_monitor"
 
 
@@ -219,7 +219,7 @@ def _report(bench: HotSwapBenchSettings, stats: dict[str, StreamStats], replies:
             "## Hot swap\n\n`limitrace bench hot-swap` (also `python -m benchmarks.hot_swap`): the "
             f"fleet `{bench.only}` through `limitrace up`, racing the scenario loop; "
             f"{bench.swaps} swaps of the controller (cilqr ↔ osqp_mpc) and of the planner "
-            f"(world_model ↔ no_world_model), alternately, {bench.settle_s:g} s apart, after "
+            f"(world_model_rule ↔ no_world_model), alternately, {bench.settle_s:g} s apart, after "
             f"{bench.warmup_s:g} s of racing, the last {bench.baseline_s:g} s of which are the "
             f"baseline; simulated time runs at {bench.sim_rate:g}× wall time. A cycle is "
             "missed when two messages the consumer takes are more than 1.5 periods apart "

@@ -42,8 +42,8 @@ from benchmarks.report import (
     PlotReportSettings,
     format_table,
     progress_bar,
-    update_doc_section,
-    write_json,
+    publish,
+    save_figure,
 )
 from racing.planning import PLANNERS
 from racing.track import DEFAULT_TRACK
@@ -128,6 +128,15 @@ def summarize(rows: list[dict[str, Any]]) -> dict[str, float]:
 
 def _rate(s: dict[str, float], key: str) -> str:
     return f"{s[key]:.2f} [{s[key + '_ci_lo']:.2f}, {s[key + '_ci_hi']:.2f}]"
+
+
+def _tag(name: str) -> str:
+    """The variant with its decision weights' hash where it has any (``world_model-1a2b3c4d``):
+    retrained weights start a CSV of their own instead of resuming another's."""
+    from racing.planning.learned import policy_version
+
+    v = policy_version(PLANNERS[name].decision)
+    return f"{name}-{v}" if v else name
 
 
 def _label(track: str) -> str:
@@ -227,33 +236,39 @@ HEADERS = (
 
 
 def _plot(path: Path, summaries: dict[str, dict[str, float]]) -> None:
+    """Three panels per variant: outcome rates with their 95 % intervals, v_avg, and
+    overtakes/km beside the overtake conversion."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     names = list(summaries)
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     x = np.arange(len(names))
-    for i, o in enumerate(OUTCOMES):
-        key = "success_rate" if o == "success" else f"{o}_rate"
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
+    rates = ("success_rate", "racing_success_rate", "collision_rate", "boundary_rate")
+    w = 0.8 / len(rates)
+    for i, key in enumerate(rates):
         v = np.array([summaries[n][key] for n in names])
         lo = v - np.array([summaries[n][f"{key}_ci_lo"] for n in names])
         hi = np.array([summaries[n][f"{key}_ci_hi"] for n in names]) - v
-        axes[0].bar(x + (i - 1.5) * 0.2, v, 0.2, yerr=[lo, hi], capsize=3, label=o)
-    axes[0].set_xticks(x, names)
+        label = key.removesuffix("_rate").replace("_", " ")
+        axes[0].bar(x + (i - 1.5) * w, v, w, yerr=[lo, hi], capsize=2, label=label)
     axes[0].set_ylabel("fraction of trials (95 % CI)")
-    axes[0].legend(fontsize=8)
-    axes[1].bar(x - 0.2, [summaries[n]["v_avg_mps"] for n in names], 0.4, label="v_avg [m/s]")
-    axes[1].bar(
-        x + 0.2, [summaries[n]["overtakes_per_km"] for n in names], 0.4, label="overtakes / km"
-    )
-    axes[1].set_xticks(x, names)
-    axes[1].legend(fontsize=8)
-    fig.tight_layout()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    axes[0].set_ylim(0.0, 1.05)
+    axes[1].bar(x, [summaries[n]["v_avg_mps"] for n in names], 0.6, color="tab:gray")
+    axes[1].set_ylabel("v_avg [m/s]")
+    axes[2].bar(x - 0.2, [summaries[n]["overtakes_per_km"] for n in names], 0.4,
+                label="overtakes / km")  # fmt: skip
+    conv = [summaries[n]["overtake_conversion"] for n in names]
+    axes[2].bar(x + 0.2, np.nan_to_num(conv), 0.4, label="overtake conversion")
+    axes[2].set_ylabel("per km | fraction of reachable")
+    for ax in axes:
+        ax.set_xticks(x, names, rotation=30, ha="right", fontsize=8)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0].legend(fontsize=7)
+    axes[2].legend(fontsize=7)
+    save_figure(fig, path)
 
 
 @dataclass(frozen=True)
@@ -290,7 +305,7 @@ def main(args: argparse.Namespace) -> int:
         trial = TrialSettings(
             planner=name, track=st.track, perception=st.perception, models=st.models
         )
-        path = out / f"{name}_{_label(st.track)}_{st.perception}.csv"
+        path = out / f"{_tag(name)}_{_label(st.track)}_{st.perception}.csv"
         summaries[name] = summarize(run_trials(trial, seeds, path, workers=st.workers))
     table = format_table(list(HEADERS), [table_row(n, s) for n, s in summaries.items()])
     text = (
@@ -298,19 +313,16 @@ def main(args: argparse.Namespace) -> int:
         f"perception `{st.perception}`; command: `limitrace bench scenarios --planner "
         f"{' '.join(st.planner)} --trials {st.trials} --seed {st.seed}`.\n\n{table}"
     )
-    print(text)
-    if st.plots:
-        p = st.plots / "scenarios.png"
-        _plot(p, summaries)
-        print(f"wrote {p}")
-    if st.doc:
-        update_doc_section(st.doc, f"scenarios_{_label(st.track)}_{st.perception}", text)
-    if st.json:
-        first = summaries[st.planner[0]]
-        metrics = dict(first)
-        for n, s in summaries.items():
-            metrics.update({f"{n}_{k}": v for k, v in s.items()})
-        write_json(st.json, metrics)
+    metrics = dict(summaries[st.planner[0]])
+    for n, s in summaries.items():
+        metrics.update({f"{n}_{k}": v for k, v in s.items()})
+    publish(
+        st,
+        f"scenarios_{_label(st.track)}_{st.perception}",
+        text,
+        metrics,
+        figures={"scenarios.png": lambda p: _plot(p, summaries)},
+    )
     return 0
 
 

@@ -161,8 +161,10 @@ services:
   planner:
     <<: *service
     # 36 candidates, world-model futures, S5.5 scoring (LIMITRACE_PLANNER=world_model|
-    # no_world_model|rule)
-    command: ["limitrace", "run", "planner", "--planner", "${LIMITRACE_PLANNER:-world_model}"]
+    # world_model_rule|no_world_model|rule|bc|sac). The fleet races world_model_rule until
+    # the learned decision (world_model) beats it in bench scenarios (docs/planner.md).
+    command: ["limitrace", "run", "planner", "--planner",
+              "${LIMITRACE_PLANNER:-world_model_rule}"]
     depends_on: &planner-deps
       router:
         condition: service_started

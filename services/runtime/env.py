@@ -48,7 +48,8 @@ COMPOSE: dict[str, str] = {
     "LIMITRACE_TRACK": "the circuit sim_bridge loads",
     "LIMITRACE_CONTROLLER": "the controller variant (cilqr, osqp_mpc)",
     "LIMITRACE_CONTROLLER_B": "the controller's swap slot's variant",
-    "LIMITRACE_PLANNER": "the planner variant (world_model, no_world_model, rule)",
+    "LIMITRACE_PLANNER": "the planner variant (world_model_rule by default; world_model, "
+    "no_world_model, rule, bc, sac)",
     "LIMITRACE_PLANNER_B": "the planner's swap slot's variant",
     "LIMITRACE_TAG": "the image tag",
 }

@@ -86,9 +86,9 @@ def test_a_trial_on_a_track_file_that_is_not_a_shipped_name(tmp_path: Path) -> N
     shutil.copy(TUM_DIR / "Monza.csv", track)
     p = argparse.ArgumentParser()
     add_arguments(p)
-    argv = ["--planner", "world_model", "--trials", "1", "--track", str(track),
+    argv = ["--planner", "world_model_rule", "--trials", "1", "--track", str(track),
             "--out", str(tmp_path / "out"), "--workers", "1"]  # fmt: skip
     assert main(p.parse_args(argv)) == 0
-    rows = _rows(tmp_path / "out" / "world_model_Circuit_ground_truth.csv")
+    rows = _rows(tmp_path / "out" / "world_model_rule_Circuit_ground_truth.csv")
     assert len(rows) == 1 and rows[0]["track"] == str(track) and float(rows[0]["t_s"]) > 1.0
     assert rows[0]["wm_errors"] == "0"
