@@ -32,7 +32,10 @@ PRM = (
     "inv_m", "I_z", "k_ax", "c_x", "hh", "e_ax", "lim", "g_lim", "dt", "vx_min",
 )  # fmt: skip
 #: layout of the tracking-law vector
-LAW = ("Lw2", "K_us", "ld2_min", "delta_max", "k_v", "a_x_min", "a_x_max")
+LAW = (
+    "Lw2", "K_us", "ld2_min", "delta_max", "k_v", "a_x_min", "a_x_max", "friction_dv",
+    "friction_floor",
+)  # fmt: skip
 
 
 @njit(cache=True, inline="always")
@@ -41,6 +44,26 @@ def _clip(v: float, lo: float, hi: float) -> float:
     if v != v:
         return v
     return min(max(v, lo), hi)
+
+
+@njit(cache=True, inline="always")
+def _friction_bounds(
+    vx: float, r: float, fric: np.ndarray, dv: float, floor: float
+) -> tuple[float, float]:
+    """``rollout._friction_bounds`` for one candidate: the a_x bounds inside E_t's ellipse."""
+    G = fric.shape[0]
+    q = min(max(vx / dv, 0.0), G - 1.0)
+    if q != q:
+        q = 0.0
+    i = min(int(q), G - 2)
+    f = q - i
+    acc = fric[i, 0] + f * (fric[i + 1, 0] - fric[i, 0])
+    dec = fric[i, 1] + f * (fric[i + 1, 1] - fric[i, 1])
+    ay = fric[i, 2] + f * (fric[i + 1, 2] - fric[i, 2])
+    c = fric[i, 3] + f * (fric[i + 1, 3] - fric[i, 3])
+    u = min(abs(vx * r) / ay, 1.0)
+    frac = max((1.0 - u**c) ** (1.0 / c), floor)
+    return -dec * frac, acc * frac
 
 
 @njit(cache=True, inline="always")
@@ -60,7 +83,8 @@ def closed_loop(
     tx: np.ndarray,  # (K, n) [m] preview point x per model step
     ty: np.ndarray,  # (K, n) [m] preview point y
     a_ff: np.ndarray,  # (K, n) [m/s²] speed law feed-forward (incl. k_v v_ref)
-    law: np.ndarray,  # (7,) LAW
+    law: np.ndarray,  # (9,) LAW
+    fric: np.ndarray,  # (G, 4) E_t's a_x,acc, a_x,dec, a_y,max, c at v = 0, dv, ...
     prm: np.ndarray,  # (20,) PRM
     w_delay: np.ndarray,  # (substeps,) delay blend per substep
     feat_scale: np.ndarray,  # (7,)
@@ -75,8 +99,8 @@ def closed_loop(
     """Closed-loop tracking of K candidates for n model steps: (xs (K, n+1, 6), us (K, n, 2))."""
     K, n = tx.shape
     n_sub = w_delay.shape[0]
-    Lw2, K_us, ld2_min, dmax, k_v, ax_lo, ax_hi = (
-        law[0], law[1], law[2], law[3], law[4], law[5], law[6],
+    Lw2, K_us, ld2_min, dmax, k_v, ax_lo, ax_hi, f_dv, f_floor = (
+        law[0], law[1], law[2], law[3], law[4], law[5], law[6], law[7], law[8],
     )  # fmt: skip
     l_f, l_r, k_f, k_r, C_f, C_r, Fyf_max, Fyr_max, ratio_f, ratio_r = (
         prm[0], prm[1], prm[2], prm[3], prm[4], prm[5], prm[6], prm[7], prm[8], prm[9],
@@ -110,7 +134,8 @@ def closed_loop(
             den = d2 if d2 != d2 else max(d2, ld2_min)  # NaN kept, as np.maximum
             tan_d = Lw2 * yb / den * (1.0 + K_us * vx * vx)
             u1 = _clip(math.atan(tan_d), -dmax, dmax)
-            u0 = _clip(a_ff[k, j] - k_v * vx, ax_lo, ax_hi)
+            lo, hi = _friction_bounds(vx, x[k, 5], fric, f_dv, f_floor)
+            u0 = _clip(a_ff[k, j] - k_v * vx, max(lo, ax_lo), min(hi, ax_hi))
             us[k, j, 0] = u0
             us[k, j, 1] = u1
             # f_dyn: substeps of explicit Euler with the actuator state

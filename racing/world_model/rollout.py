@@ -110,6 +110,12 @@ class RolloutSettings:
     a_x_max: float = 15.0  # [m/s²]
     delta_max: float = 0.35  # [rad] road-wheel angle bound (the plant's)
     wheelbase: float = 3.0  # [m] L of the pure-pursuit law
+    # the speed law's a_x stays inside E_t's friction ellipse at the car's a_y = v_x r, as
+    # the deployed controller's does (it tracks under E_t, S6): a car cornering at the
+    # limit gets little throttle, where an unlimited law spins the model (docs/world_model.md)
+    friction_limited: bool = True
+    friction_floor: float = 0.1  # [-] of a_x,acc / a_x,dec left at |a_y| ≥ a_y,max
+    friction_dv: float = 1.0  # [m/s] speed step of the E_t table the law reads
     limits: LimitSettings = field(default_factory=LimitSettings)  # S3.2 thresholds
 
     def __post_init__(self) -> None:
@@ -119,7 +125,10 @@ class RolloutSettings:
                 raise ValueError(f"RolloutSettings.{name} must be an int >= 1, got {v!r}")
         if not (0.0 < self.dt_min <= self.dt_max):
             raise ValueError("need 0 < dt_min <= dt_max")
-        for name in ("preview_s", "preview_min_m", "k_v", "delta_max", "wheelbase", "a_x_max"):
+        if not 0.0 <= self.friction_floor <= 1.0:
+            raise ValueError("RolloutSettings.friction_floor must be in [0, 1]")
+        names = ("preview_s", "preview_min_m", "k_v", "delta_max", "wheelbase", "a_x_max")
+        for name in (*names, "friction_dv"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"RolloutSettings.{name} must be > 0")
         if not self.a_x_min < 0.0:
@@ -262,10 +271,11 @@ class WorldModel:
         # closed-loop tracking through the learned dynamics
         # speed law: feed-forward along the reference plus feedback, precomputed where it can be
         a_ff = np.diff(v_ref, axis=1) / dt_m + st.k_v * v_ref[:, :-1]  # (K, n)
+        fric = self._friction_table(envelope)
         if self.compiled and hasattr(dyn, "fused"):  # a DynamicsKernel
-            xs, us = self._closed_loop_compiled(dyn, w, tx, ty, a_ff)
+            xs, us = self._closed_loop_compiled(dyn, w, tx, ty, a_ff, fric)
         else:
-            xs, us = self._closed_loop(w, tx, ty, a_ff)
+            xs, us = self._closed_loop(w, tx, ty, a_ff, fric)
 
         # down to the candidate steps
         ego = xs[:, ::n_sub]  # (K, H+1, 6)
@@ -335,7 +345,7 @@ class WorldModel:
             compute_ms=(time.perf_counter() - t0) * 1e3,
         )
 
-    def _law(self) -> tuple[float, float, float, float, float, float, float]:
+    def _law(self) -> tuple[float, ...]:
         """The tracking law's constants (``_jit.LAW``)."""
         st = self.settings
         return (
@@ -346,16 +356,28 @@ class WorldModel:
             st.k_v,
             st.a_x_min,
             st.a_x_max,
+            st.friction_dv,
+            st.friction_floor,
         )
 
+    def _friction_table(self, envelope: Envelope) -> FloatArray:
+        """E_t's a_x,acc, a_x,dec, a_y,max and c (G, 4) at v = 0, dv, …, 120 m/s, which the
+        speed law interpolates; with ``friction_limited`` off, limits that never bind."""
+        st = self.settings
+        v = np.arange(0.0, 120.0 + 0.5 * st.friction_dv, st.friction_dv)
+        if not st.friction_limited:
+            return np.column_stack([np.full((v.size, 3), 1e9), np.full(v.size, 2.0)])
+        lim = envelope.limits(v)
+        return np.ascontiguousarray(np.column_stack((lim.a_x_acc, lim.a_x_dec, lim.a_y, lim.c)))
+
     def _closed_loop(
-        self, w: WorldState, tx: FloatArray, ty: FloatArray, a_ff: FloatArray
+        self, w: WorldState, tx: FloatArray, ty: FloatArray, a_ff: FloatArray, fric: FloatArray
     ) -> tuple[FloatArray, FloatArray]:
         """Tracking law + ``dynamics.step`` per model step, batched over the K candidates:
-        states xs (K, n+1, 6) and inputs us (K, n, 2) for preview points tx, ty (K, n) and
-        speed feed-forward a_ff (K, n)."""
+        states xs (K, n+1, 6) and inputs us (K, n, 2) for preview points tx, ty (K, n),
+        speed feed-forward a_ff (K, n) and the friction table (``_friction_table``)."""
         K, n_steps = tx.shape
-        Lw2, K_us, ld2_min, delta_max, k_v, a_x_min, a_x_max = self._law()
+        Lw2, K_us, ld2_min, delta_max, k_v, a_x_min, a_x_max, dv, floor = self._law()
         xh = np.broadcast_to(w.x_hist, (K, *w.x_hist.shape)).copy()
         uh = np.broadcast_to(w.u_hist, (K, *w.u_hist.shape)).copy()
         carry = self.dynamics.start(xh, uh)
@@ -371,13 +393,21 @@ class WorldModel:
             tan_d = Lw2 * yb / np.maximum(dx * dx + dy * dy, ld2_min) * (1.0 + K_us * vx * vx)
             u = us[:, j]
             u[:, 1] = np.minimum(np.maximum(np.arctan(tan_d), -delta_max), delta_max)
-            u[:, 0] = np.minimum(np.maximum(a_ff[:, j] - k_v * vx, a_x_min), a_x_max)
+            lo, hi = _friction_bounds(vx, x[:, 5], fric, dv, floor)
+            lo, hi = np.maximum(lo, a_x_min), np.minimum(hi, a_x_max)
+            u[:, 0] = np.minimum(np.maximum(a_ff[:, j] - k_v * vx, lo), hi)
             carry, x = self.dynamics.step(carry, u)
             xs[:, j + 1] = x
         return xs, us
 
     def _closed_loop_compiled(
-        self, dyn: Any, w: WorldState, tx: FloatArray, ty: FloatArray, a_ff: FloatArray
+        self,
+        dyn: Any,
+        w: WorldState,
+        tx: FloatArray,
+        ty: FloatArray,
+        a_ff: FloatArray,
+        fric: FloatArray,
     ) -> tuple[FloatArray, FloatArray]:
         """:meth:`_closed_loop` for the numpy kernel, in one compiled loop (``_jit``). The
         history is the same for every candidate: its carry is computed once."""
@@ -396,6 +426,7 @@ class WorldModel:
             np.ascontiguousarray(ty),
             np.ascontiguousarray(a_ff),
             np.array(self._law()),
+            fric,
             fd.prm,
             fd.w_delay,
             fd.feat_scale,
@@ -446,6 +477,24 @@ class WorldModel:
         o[:, 0] = w.ego_frenet[0] + ds[keep]
         opp = np.broadcast_to(o, (K, *o.shape)).copy()
         return opp, ids[keep], np.ones((K, o.shape[0]), dtype=bool)
+
+
+def _friction_bounds(
+    vx: FloatArray, r: FloatArray, fric: FloatArray, dv: float, floor: float
+) -> tuple[FloatArray, FloatArray]:
+    """The speed law's a_x bounds (lo, hi) [m/s²] (K,) inside E_t's friction ellipse at the
+    lateral acceleration v_x r: ±a_x,dec/acc (1 − (|v_x r| / a_y,max)^c)^(1/c), never below
+    ``floor`` of the straight-line capacity; E_t from the table ``fric`` (G, 4) of step
+    ``dv`` [m/s] (``_jit._friction_bounds`` does the same per candidate)."""
+    G = fric.shape[0]
+    q = np.nan_to_num(np.minimum(np.maximum(vx / dv, 0.0), G - 1.0))
+    i = np.minimum(q.astype(np.int64), G - 2)
+    f = (q - i)[:, None]
+    lim = fric[i] + f * (fric[i + 1] - fric[i])  # (K, 4)
+    u = np.minimum(np.abs(vx * r) / lim[:, 2], 1.0)
+    c = lim[:, 3]
+    frac = np.maximum((1.0 - u**c) ** (1.0 / c), floor)
+    return -lim[:, 1] * frac, lim[:, 0] * frac
 
 
 def _interp_rows(

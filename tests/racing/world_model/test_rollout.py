@@ -57,13 +57,36 @@ def test_tracks_a_feasible_candidate_along_the_centreline() -> None:
     assert np.all(f.eta_env < 1.0) and np.all(f.eta_control < 1.0)
 
 
-def test_an_impossible_speed_demand_exceeds_the_envelope() -> None:
-    wm = WorldModel(PhysicsStepper(), TRACK)
+def test_an_impossible_speed_demand_is_flagged_and_the_law_stays_in_the_envelope() -> None:
+    """50 m/s more in a second is beyond a_x,max^acc: the speed cannot be tracked. The speed
+    law keeps a_x inside E_t (the friction ellipse, as the deployed controller does); an
+    unlimited law asks the car for more than E_t allows."""
     w = _state_on_line(S0, 30.0)
     v = np.concatenate((np.linspace(45.0, 80.0, 10), np.full(20, 80.0)))
-    f = wm.rollout(w, _candidate(S0, v, np.zeros(30))[None], ENV)
-    assert float(np.max(f.eta_env)) > 1.0  # 50 m/s in a second is beyond a_x,max^acc
-    assert float(np.max(f.eta_control)) >= 1.0  # and the speed cannot be tracked
+    cand = _candidate(S0, v, np.zeros(30))[None]
+    f = WorldModel(PhysicsStepper(), TRACK).rollout(w, cand, ENV)
+    assert float(np.max(f.eta_control)) >= 1.0
+    lim = ENV.limits(np.maximum(f.ego[0, :-1, 3], 1.0))
+    assert np.all(f.u[0, :, 0] <= lim.a_x_acc + 1e-9)
+    free = RolloutSettings(friction_limited=False)
+    g = WorldModel(PhysicsStepper(), TRACK, settings=free).rollout(w, cand, ENV)
+    assert float(np.max(g.u[0, :, 0])) > float(np.max(lim.a_x_acc)) + 1.0
+    assert float(np.max(g.eta_env)) > 1.0
+
+
+@pytest.mark.parametrize("v", [5.0, 20.0, 47.0, 80.0])
+@pytest.mark.parametrize("r", [0.0, 0.2, -0.4, 0.9])
+def test_the_speed_laws_bounds_are_the_envelopes_friction_ellipse(v: float, r: float) -> None:
+    """On the table's grid speeds the bounds are E_t's a_x available at a_y = v r, with the
+    floor where |a_y| reaches a_y,max."""
+    from racing.world_model.rollout import _friction_bounds
+
+    wm = WorldModel(PhysicsStepper(), TRACK)
+    lo, hi = _friction_bounds(np.array([v]), np.array([r]), wm._friction_table(ENV), 1.0, 0.1)
+    lim = ENV.limits(v)
+    acc = max(float(ENV.a_x_available(v * r, v, braking=False)), 0.1 * float(lim.a_x_acc))
+    dec = max(float(ENV.a_x_available(v * r, v, braking=True)), 0.1 * float(lim.a_x_dec))
+    assert hi[0] == pytest.approx(acc, rel=1e-9) and lo[0] == pytest.approx(-dec, rel=1e-9)
 
 
 def test_at_rest_slip_angles_and_yaw_mismatch_fade_out() -> None:
