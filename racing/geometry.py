@@ -1,4 +1,5 @@
-"""Plane geometry every layer shares: the angle wrap and a spline's arc-length table.
+"""Plane geometry every layer shares: the angle and progress wraps and a spline's
+arc-length table.
 
 Conventions (``docs/conventions.md``): angles in radians, wrapped to (−π, π].
 """
@@ -12,7 +13,7 @@ import numpy as np
 import numpy.typing as npt
 from scipy.interpolate import CubicSpline
 
-__all__ = ["arc_length_table", "spline_arc_lengths", "wrap_angle"]
+__all__ = ["arc_length_table", "spline_arc_lengths", "wrap_angle", "wrap_progress"]
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -39,6 +40,13 @@ def wrap_angle(a: float | npt.ArrayLike) -> float | FloatArray:
     x = np.asarray(a, dtype=np.float64)
     w_arr = np.mod(x + np.pi, _TWO_PI) - np.pi
     return np.asarray(np.where(w_arr == -np.pi, np.pi, w_arr), dtype=np.float64)
+
+
+def wrap_progress(d: npt.ArrayLike, length: float) -> FloatArray:
+    """A signed arc-length difference ``d`` [m] on a closed track of length ``length`` [m],
+    wrapped to (−L/2, L/2] (any shape): the gap to a car across the start line."""
+    m = np.mod(np.asarray(d, dtype=np.float64), length)
+    return np.where(m > 0.5 * length, m - length, m)
 
 
 def spline_arc_lengths(spline: CubicSpline, u: FloatArray) -> FloatArray:

@@ -98,7 +98,7 @@ def _incident(f: Futures, k: int, n: int, track: Track, st: ImaginationSettings)
     s, l = f.ego_frenet[k, 1 : n + 1, 0], f.ego_frenet[k, 1 : n + 1, 1]  # noqa: E741
     if f.opponents.shape[1]:
         o = f.opponents[k, :, 1 : n + 1]
-        ds = np.mod(o[..., 0] - s + 0.5 * track.L, track.L) - 0.5 * track.L
+        ds = track.delta_s(o[..., 0], s)
         if np.any((np.abs(ds) < st.l_car) & (np.abs(o[..., 1] - l) < st.w_car)):
             return "collision"
     q = track.interp(s)

@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from racing.geometry import wrap_progress
 from racing.planning.decision import (
     DECISION_POLICIES,
     Decision,
@@ -266,12 +267,8 @@ class Cycle:
     eta_max: float  # [-] η_lim,max of τ*'s predicted future (0 when not predicted)
 
 
-def _wrap(ds: FloatArray | float, L: float) -> Any:
-    return np.mod(np.asarray(ds) + 0.5 * L, L) - 0.5 * L
-
-
 def _rel(c: Cycle, L: float) -> dict[int, float]:
-    d = _wrap(c.opponent_s - c.s, L)
+    d = wrap_progress(c.opponent_s - c.s, L)
     return {int(i): float(v) for i, v in zip(c.opponent_ids, np.atleast_1d(d), strict=True)}
 
 
@@ -280,7 +277,7 @@ def macro_reward(
 ) -> tuple[float, dict[str, float]]:
     """R over cycles ``window`` (the first is t) up to ``end`` (t + n); the parts."""
     c0 = window[0]
-    ds_ego = float(_wrap(end.s - c0.s, L))
+    ds_ego = float(wrap_progress(end.s - c0.s, L))
     rel0, rel1 = _rel(c0, L), _rel(end, L)
     gain, passes = 0.0, 0.0
     for j, d0 in rel0.items():

@@ -30,7 +30,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from racing.geometry import wrap_angle
+from racing.geometry import wrap_angle, wrap_progress
 from racing.planning.decision import Decision, ReferenceLine
 from racing.track import Track
 from racing.vehicle.envelope import Envelope
@@ -123,7 +123,7 @@ def intentions(
             guess = np.array([o[0] + o[2] * h * dt, o[1] + o[3] * h * dt])
             out[i] = f[j, h] - guess
     if track_length:
-        out[:, 0] = np.mod(out[:, 0] + 0.5 * track_length, track_length) - 0.5 * track_length
+        out[:, 0] = wrap_progress(out[:, 0], track_length)
     return out
 
 
@@ -153,8 +153,7 @@ def policy_state(
     opp = np.asarray(w.opponents, dtype=np.float64).reshape(-1, 4)
     J = opp.shape[0]
     iota = np.zeros((J, 2)) if intention is None else np.asarray(intention).reshape(J, 2)
-    L = track.L
-    ds = np.mod(opp[:, 0] - s0 + 0.5 * L, L) - 0.5 * L if J else np.zeros(0)
+    ds = track.delta_s(opp[:, 0], s0)
     dl = opp[:, 1] - l0 if J else np.zeros(0)
     v_s0 = float(x[3]) * math.cos(dpsi) - float(x[4]) * math.sin(dpsi)
     slots = np.zeros((len(SLOTS), _SLOT))

@@ -25,7 +25,7 @@ import numpy.typing as npt
 from scipy.interpolate import CubicSpline
 from scipy.spatial import cKDTree
 
-from racing.geometry import arc_length_table
+from racing.geometry import arc_length_table, wrap_progress
 
 FloatArray = npt.NDArray[np.float64]
 BoolArray = npt.NDArray[np.bool_]
@@ -553,8 +553,7 @@ class Track:
     def delta_s(self, s_to: npt.ArrayLike, s_from: npt.ArrayLike) -> FloatArray:
         """Signed progress ``s_to - s_from`` [m] unwrapped across the start line, in
         ``(-L/2, L/2]`` (broadcast shape); e.g. the gap to a car ahead, or ds per step."""
-        d = np.mod(np.asarray(s_to, np.float64) - np.asarray(s_from, np.float64), self._L)
-        return np.where(d > 0.5 * self._L, d - self._L, d)
+        return wrap_progress(np.asarray(s_to, np.float64) - np.asarray(s_from, np.float64), self._L)
 
     def unwrap_s(self, s: npt.ArrayLike, s_total0: float | None = None) -> FloatArray:
         """Continuous progress ``s_total`` [m] along a sequence ``s`` (T,) sampled often

@@ -470,8 +470,7 @@ class WorldModel:
         ids = np.asarray(w.ids, dtype=np.int64).reshape(-1)
         if o.shape[0] != ids.shape[0]:
             raise ValueError(f"{o.shape[0]} opponents but {ids.shape[0]} ids")
-        L = self.track.L
-        ds = np.mod(o[:, 0] - w.ego_frenet[0] + 0.5 * L, L) - 0.5 * L
+        ds = self.track.delta_s(o[:, 0], w.ego_frenet[0])
         keep = np.argsort(np.abs(ds), kind="stable")[: self.settings.J_max]
         o = o[keep].copy()
         o[:, 0] = w.ego_frenet[0] + ds[keep]

@@ -9,7 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 from scipy.interpolate import CubicSpline
 
-from racing.geometry import arc_length_table, wrap_angle
+from racing.geometry import arc_length_table, wrap_angle, wrap_progress
 
 ANGLES = st.floats(min_value=-1e4, max_value=1e4, allow_nan=False)
 
@@ -45,3 +45,19 @@ def test_arc_length_table_of_a_circle() -> None:
     assert s.shape == u.shape == (8 * 64 + 1,)
     assert s[0] == 0.0 and np.all(np.diff(s) > 0)
     assert abs(s[-1] - 2.0 * math.pi) < 1e-6
+
+
+@given(
+    st.floats(-1e5, 1e5, allow_nan=False),
+    st.floats(10.0, 1e4, allow_nan=False),
+)
+def test_wrap_progress_range_and_identity_mod_L(d: float, L: float) -> None:
+    w = float(wrap_progress(d, L))
+    assert -0.5 * L < w <= 0.5 * L
+    k = (d - w) / L
+    assert abs(k - round(k)) < 1e-6
+
+
+def test_wrap_progress_across_the_line() -> None:
+    np.testing.assert_allclose(wrap_progress([2990.0 - 10.0, 10.0 - 2990.0, 1500.0], 3000.0),
+                               [2980.0 - 3000.0, 20.0, 1500.0])  # fmt: skip
