@@ -16,11 +16,15 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from racing.vehicle.envelope import EnvelopeGrid
+
+if TYPE_CHECKING:
+    from racing.track import Track
+    from racing.world_model.rollout import RolloutSettings, WorldModel
 
 __all__ = ["BUNDLE_FILES", "DEFAULT_BUNDLE", "WorldModelBundle", "load_bundle", "save_bundle"]
 
@@ -44,6 +48,22 @@ class WorldModelBundle:
     def version(self) -> str:
         """``world_model/<version>`` as the replies name the model."""
         return f"world_model/{self.metadata.get('version', 'untracked')}"
+
+    def world_model(self, track: Track, settings: RolloutSettings | None = None) -> WorldModel:
+        """The rollout W^H of the numpy kernels on ``track``: the bundle holds no circuit,
+        its interaction model runs on this one's context (S4.2)."""
+        from racing.world_model.interaction import track_context  # (torch, as the bundle)
+        from racing.world_model.rollout import RolloutSettings, WorldModel
+
+        p = self.dynamics.params()
+        context = track_context(track, self.interaction.settings)
+        return WorldModel(
+            self.dynamics.kernel(),
+            track,
+            self.interaction.kernel(context),
+            settings or RolloutSettings(),
+            lf_lr=(p.l_f, p.l_r),
+        )
 
 
 def save_bundle(bundle: WorldModelBundle, folder: str | Path) -> Path:

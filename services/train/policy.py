@@ -221,20 +221,14 @@ def _wm_init() -> None:
     from racing.track import DEFAULT_TRACK, load_track
     from racing.vehicle import Envelope, car_envelope
     from racing.world_model.bundle import load_bundle
-    from racing.world_model.interaction import track_context
-    from racing.world_model.rollout import RolloutSettings, WorldModel
 
     logging.disable(logging.WARNING)
     track = load_track(DEFAULT_TRACK)
     b = load_bundle()
-    p = b.dynamics.params()
-    inter = b.interaction.kernel(track_context(track, b.interaction.settings))
     _WM.update(
         track=track,
         ref=ReferenceLine(racing_line(track, car_envelope()), track),
-        model=WorldModel(
-            b.dynamics.kernel(), track, inter, RolloutSettings(), lf_lr=(p.l_f, p.l_r)
-        ),
+        model=b.world_model(track),
         E0=Envelope(b.E0),
         version=b.version,
     )

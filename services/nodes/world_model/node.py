@@ -31,7 +31,6 @@ from racing.world_model import (
     Futures,
     OnlineWorldState,
     RolloutSettings,
-    WorldModel,
     WorldModelBundle,
     WorldState,
     load_bundle,
@@ -86,19 +85,9 @@ class WorldModelCore:
     def __init__(self, bundle: WorldModelBundle, track: Track) -> None:
         self.bundle = bundle
         self.track = track
-        self.dynamics = bundle.dynamics.kernel()
-        from racing.world_model.interaction import track_context  # (torch, as the bundle)
-
-        # the bundle holds no circuit: its interaction model runs on the context of this one
-        context = track_context(track, bundle.interaction.settings)
-        self.interaction = bundle.interaction.kernel(context)
-        self.model = WorldModel(
-            self.dynamics,
-            track,
-            self.interaction,
-            RolloutSettings(),
-            lf_lr=(bundle.dynamics.params().l_f, bundle.dynamics.params().l_r),
-        )
+        self.model = bundle.world_model(track)
+        self.dynamics = self.model.dynamics
+        self.interaction = self.model.interaction
         self.online = OnlineWorldState(self.dynamics, track, bundle.E0)
         self.lock = threading.Lock()
         self.now = 0.0  # [s] bus time of the latest input
