@@ -105,11 +105,9 @@ def free_run(
             ds[k] = ops.s - s_k
             ops.step(dt, s_k, float(l_ref(s_k % track.L)), v_k)
         target = float(v_ref(s_k % track.L))
-        lim = envelope.limits(np.array([max(v_k, 1.0)]))
-        if v_k < target:
-            v_next = min(target, v_k + float(lim.a_x_acc[0]) * dt)
-        else:
-            v_next = max(target, v_k - float(lim.a_x_dec[0]) * dt)
+        a_acc, a_dec, _, _ = envelope.limits_at(max(v_k, 1.0))
+        up = v_k < target
+        v_next = min(target, v_k + a_acc * dt) if up else max(target, v_k - a_dec * dt)
         s_k += 0.5 * (v_k + v_next) * dt
         v_k = v_next
     return FreeRun(t=t, s=s, v=v, opponents_ds=ds, clear_m=clear_m)

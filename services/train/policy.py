@@ -419,7 +419,7 @@ def _online_job(args: tuple[int, Any]) -> dict[str, Any]:
 def train_sac_online(st: TrainPolicySettings, sac: Any, L: float) -> tuple[Any, Any, float, Any]:
     """Model-free SAC in the simulator (module docstring, item 4): the learner, its update
     curves, the seconds and per round the episodes' mean return and outcomes."""
-    from racing.planning.learned import episode_transitions
+    from racing.planning.learned import RewardSettings, episode_transitions
     from racing.planning.policy import OfflineSAC, PolicyNetworks, Transitions
     from racing.planning.policy_state import STATE_DIM
 
@@ -444,7 +444,8 @@ def train_sac_online(st: TrainPolicySettings, sac: Any, L: float) -> tuple[Any, 
                 if len(cyc) >= 2:
                     tr = episode_transitions(cyc, row["status"] in INCIDENTS, L)
                     parts.append(tr)
-                    returns.append(float(tr.r[::10].sum()))
+                    # the episode's return: one transition per n cycles, end to end
+                    returns.append(float(tr.r[:: RewardSettings().macro_cycles].sum()))
             data = Transitions.concat(parts)
             if learner is None:
                 learner = OfflineSAC(data, sac, seed=st.seed)
