@@ -36,7 +36,7 @@ import json
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -282,10 +282,7 @@ def ensure_imagined(st: TrainPolicySettings) -> tuple[Any, dict[str, int]]:
             )
     print()
     d = Transitions.concat(parts)
-    d = Transitions(
-        s=d.s, a=d.a, r=d.r, s_next=d.s_next, done=d.done,
-        source=np.ones(d.N, dtype=np.int8), a_expert=d.a_expert,
-    )  # fmt: skip
+    d = replace(d, source=np.ones(d.N, dtype=np.int8))
     cache.parent.mkdir(parents=True, exist_ok=True)
     np.savez_compressed(
         cache, key=key, outcomes=json.dumps(outcomes), s=d.s, a=d.a, r=d.r, s_next=d.s_next,
