@@ -151,6 +151,8 @@ def test_launcher_runs_the_fleet_status_sees_it_sigterm_stops_it(tmp_path: Path)
 
 @pytest.mark.fleet
 def test_restart_policy(tmp_path: Path) -> None:
+    runs = tmp_path / "runs"  # one byte per run of the flaky service
+    flaky = f"print('flaky run'); open('{runs}', 'a').write('x'); raise SystemExit(3)"
     compose = write(
         tmp_path,
         f"""
@@ -159,7 +161,7 @@ def test_restart_policy(tmp_path: Path) -> None:
             image: eclipse/zenoh
             x-limitrace: {{role: router, port: {free_port()}}}
           flaky:
-            command: ["{sys.executable}", "-c", "print('flaky run'); raise SystemExit(3)"]
+            command: ["{sys.executable}", "-c", "{flaky}"]
             restart: on-failure
           once:
             command: ["{sys.executable}", "-c", "print('ran once')"]
@@ -168,7 +170,13 @@ def test_restart_policy(tmp_path: Path) -> None:
     )
     proc = _launch(compose)
     try:
-        time.sleep(8.0)  # backoff 1 s, 2 s, 4 s: at least three runs, with a margin
+        # backoff 1 s, 2 s, 4 s: three runs take 7 s plus three start-ups, however slow
+        # the machine; wait for the third, then a second for its exit to be logged (the
+        # fourth is 8 s away)
+        deadline = time.monotonic() + 40.0
+        while (runs.stat().st_size if runs.exists() else 0) < 3 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(1.0)
     finally:
         proc.send_signal(signal.SIGTERM)
         out, _ = proc.communicate(timeout=15)
