@@ -130,13 +130,16 @@ def _rate(s: dict[str, float], key: str) -> str:
     return f"{s[key]:.2f} [{s[key + '_ci_lo']:.2f}, {s[key + '_ci_hi']:.2f}]"
 
 
-def _tag(name: str) -> str:
-    """The variant with its decision weights' hash where it has any (``world_model-1a2b3c4d``):
-    retrained weights start a CSV of their own instead of resuming another's."""
+def _tag(name: str, candidates: str = "geometric") -> str:
+    """The variant with its decision weights' hash where it has any (``world_model-1a2b3c4d``)
+    and, with learned candidates, φ's (``…-phi-5e6f7a8b``): retrained weights start a CSV of
+    their own instead of resuming another's."""
+    from racing.planning.delta_net import delta_version
     from racing.planning.learned import policy_version
 
     v = policy_version(PLANNERS[name].decision)
-    return f"{name}-{v}" if v else name
+    tag = f"{name}-{v}" if v else name
+    return f"{tag}-phi-{delta_version()}" if candidates == "learned" else tag
 
 
 def _label(track: str) -> str:
@@ -280,6 +283,7 @@ class ScenariosBenchSettings(PlotReportSettings):
     seed: int = 0  # first scenario seed
     track: str = DEFAULT_TRACK  # circuit name or track file
     perception: Literal["ground_truth", "stack"] = "ground_truth"  # opponents: truth or stack
+    candidates: Literal["geometric", "learned"] = "geometric"  # delta planner (S5.2)
     models: str = ""  # world-model bundle (default: the shipped one)
     workers: int = 2  # trials run in parallel
     out: str = "runs/scenarios"  # folder of the per-trial CSVs
@@ -303,15 +307,20 @@ def main(args: argparse.Namespace) -> int:
     summaries: dict[str, dict[str, float]] = {}
     for name in st.planner:
         trial = TrialSettings(
-            planner=name, track=st.track, perception=st.perception, models=st.models
+            planner=name,
+            candidates=st.candidates,
+            track=st.track,
+            perception=st.perception,
+            models=st.models,
         )
-        path = out / f"{_tag(name)}_{_label(st.track)}_{st.perception}.csv"
+        path = out / f"{_tag(name, st.candidates)}_{_label(st.track)}_{st.perception}.csv"
         summaries[name] = summarize(run_trials(trial, seeds, path, workers=st.workers))
     table = format_table(list(HEADERS), [table_row(n, s) for n, s in summaries.items()])
     text = (
         f"{st.trials} seeded scenarios (seeds {seeds[0]}–{seeds[-1]}) on {st.track}, "
-        f"perception `{st.perception}`; command: `limitrace bench scenarios --planner "
-        f"{' '.join(st.planner)} --trials {st.trials} --seed {st.seed}`.\n\n{table}"
+        f"perception `{st.perception}`, {st.candidates} candidates; command: `limitrace bench "
+        f"scenarios --planner {' '.join(st.planner)} --trials {st.trials} --seed {st.seed}"
+        f"{' --candidates learned' if st.candidates == 'learned' else ''}`.\n\n{table}"
     )
     metrics = dict(summaries[st.planner[0]])
     for n, s in summaries.items():

@@ -99,6 +99,15 @@ TOOLS: tuple[Tool, ...] = (
         "baseline on them and write models/policy/ with metadata.",
     ),
     Tool(
+        ("train", "planner"),
+        "services.train.planner",
+        "the multimodal delta planner φ (transformer, best-of-K)",
+        "Record planning cycles (the world-model planner on the geometric manifold with held "
+        "exploration, seeds apart from the benchmark's), pair each cycle's history tokens "
+        "with the path the car then drove, train φ by best-of-K supervision and write "
+        "models/planner/ with held-out errors against the geometric manifold.",
+    ),
+    Tool(
         ("bench", "learning"),
         "benchmarks.learning",
         "training record of the shipped decision policies (curves, held-out errors)",

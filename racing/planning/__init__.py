@@ -30,7 +30,7 @@ from racing.planning.min_curvature import (
     line_from_offsets,
     min_curvature_offsets,
 )
-from racing.planning.planner import PLANNERS, PlanResult, make_planner
+from racing.planning.planner import PLANNERS, PlannerSettings, PlanResult, make_planner
 from racing.planning.raceline import (
     RacingLine,
     RacingLineSample,
@@ -47,6 +47,7 @@ __all__ = [
     "LineGeometry",
     "MinCurvatureResult",
     "PlanResult",
+    "PlannerSettings",
     "PredictedFutures",
     "RacelineError",
     "RacelineSettings",

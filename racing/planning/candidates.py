@@ -2,8 +2,8 @@
 
 Δτ^k = φ^k(w) (eq. supp_delta_traj), τ^k = τ_ref + Δτ^k (eq. supp_candidate_traj), each
 scaled by a prescribed speed factor, then R(τ^k, E_t) (eq. supp_regularized_candidate_set).
-Delta planners are chosen by name from :data:`DELTA_PLANNERS`; ``"geometric"`` is a fixed
-manifold (the learned transformer planner plugs in by name later):
+Delta planners are chosen by name from :data:`DELTA_PLANNERS`: ``"learned"`` is the
+transformer φ of :mod:`racing.planning.delta_net`, ``"geometric"`` the fixed manifold:
 
 * K_l = 9 lateral modes: hold (Δl = 0) and smooth offsets to the left and to the right of
   1.5, 3, 5 and 8 m (the last one is "to the edge" once clipped into the track). An offset
@@ -26,7 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -36,6 +36,7 @@ from racing.planning.decision import Reference, quintic_step, soft_clip
 from racing.planning.speed import SpeedPlan, SpeedSettings, replan_speed, resample_in_time
 from racing.track import Track
 from racing.vehicle.envelope import Envelope
+from racing.world_model.rollout import WorldState
 
 __all__ = [
     "DELTA_PLANNERS",
@@ -45,8 +46,11 @@ __all__ = [
     "DeltaPlanner",
     "GeometricDeltaPlanner",
     "build_candidates",
+    "cross_speed_rows",
+    "lane_bounds",
     "make_delta_planner",
     "path_geometry",
+    "speed_rows",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -101,9 +105,24 @@ class DeltaModes:
 class DeltaPlanner(Protocol):
     """φ(w; θ_φ) of eq. supp_delta_traj: K modes around τ_ref."""
 
-    def modes(self, ref: Reference, s_nodes: FloatArray, track: Track) -> DeltaModes:
-        """The K deviations on the nodes s (N,) [m, unwrapped]."""
+    def modes(
+        self, ref: Reference, s_nodes: FloatArray, track: Track, w: WorldState | None = None
+    ) -> DeltaModes:
+        """The K deviations on the nodes s (N,) [m, unwrapped] for w_t (called once per
+        planning cycle: a planner with a history appends w_t to it)."""
         ...
+
+    def reset(self) -> None:
+        """Forget the history (a new episode)."""
+        ...
+
+
+def speed_rows(st: CandidateSettings) -> tuple[list[float], list[str]]:
+    """The longitudinal rows every lateral mode is crossed with: the speed factors, then the
+    strong-braking row (factor 0) if any, and their name suffixes."""
+    rows: list[float] = [*st.speed_factors, *([0.0] if st.brake_row else [])]
+    names = [f"x{f:.2f}" for f in st.speed_factors] + (["-brake"] if st.brake_row else [])
+    return rows, names
 
 
 class GeometricDeltaPlanner:
@@ -112,42 +131,60 @@ class GeometricDeltaPlanner:
     def __init__(self, settings: CandidateSettings | None = None) -> None:
         self.settings = settings or CandidateSettings()
 
-    def modes(self, ref: Reference, s_nodes: FloatArray, track: Track) -> DeltaModes:
+    def reset(self) -> None:
+        pass  # no history
+
+    def modes(
+        self, ref: Reference, s_nodes: FloatArray, track: Track, w: WorldState | None = None
+    ) -> DeltaModes:
         st = self.settings
         s0 = float(s_nodes[0])
         v0 = float(ref.v[0])
         D_m = max(v0 * st.T_mode, st.D_mode_min)
         ramp = quintic_step((s_nodes - s0) / D_m)  # (N,)
         l_ref = ref.l_at(s_nodes)
-        q = track.interp(s_nodes)
-        half = 0.5 * st.w_car + st.edge_margin
-        lo, hi = -q.w_right + half, q.w_left - half
-        lat = [0.0]
-        lat_names = ["hold"]
+        lo, hi = lane_bounds(track, s_nodes, st)
+        lat, names, amps = [np.zeros_like(l_ref)], ["hold"], [0.0]
         for a in st.amplitudes_m:
-            lat += [a, -a]
-            lat_names += [f"L{a:g}", f"R{a:g}"]
-        rows: list[float] = [*st.speed_factors, *([0.0] if st.brake_row else [])]
-        row_names = [f"x{f:.2f}" for f in st.speed_factors] + (["-brake"] if st.brake_row else [])
-        dl, fac, lm, names = [], [], [], []
-        for a, an in zip(lat, lat_names, strict=True):
-            target = soft_clip(l_ref + a, lo, hi, st.soft_clip_m) if a != 0.0 else l_ref
-            d = ramp * (target - l_ref)
-            for f, fn in zip(rows, row_names, strict=True):
-                dl.append(d)
-                fac.append(f)
-                lm.append(a)
-                names.append(an + fn)
-        n_rows = len(rows)
-        i_one = int(np.argmin(np.abs(np.asarray(st.speed_factors) - 1.0)))
-        return DeltaModes(
-            dl=np.stack(dl),
-            speed_factor=np.asarray(fac, dtype=np.float64),
-            lateral_mode=np.asarray(lm, dtype=np.float64),
-            names=tuple(names),
-            hold_index=i_one,
-            brake_index=n_rows - 1 if st.brake_row else -1,
-        )
+            for sa, side in ((a, "L"), (-a, "R")):
+                target = soft_clip(l_ref + sa, lo, hi, st.soft_clip_m)
+                lat.append(ramp * (target - l_ref))
+                names.append(f"{side}{a:g}")
+                amps.append(sa)
+        return cross_speed_rows(lat, names, amps, st)
+
+
+def lane_bounds(track: Track, s_nodes: FloatArray, st: CandidateSettings) -> tuple[Any, Any]:
+    """(lo, hi) [m]: the lateral positions a path may use at s, inside the edges less half
+    the car and the margin."""
+    q = track.interp(s_nodes)
+    half = 0.5 * st.w_car + st.edge_margin
+    return -q.w_right + half, q.w_left - half
+
+
+def cross_speed_rows(
+    lateral: list[FloatArray], names: list[str], modes: list[float], st: CandidateSettings
+) -> DeltaModes:
+    """Every lateral deviation (N,) [m] (the hold path, Δl = 0, first) crossed with the speed
+    rows: (len(lateral) × rows) modes, named ``name + row`` and tagged with ``modes`` (the
+    signed nominal offset [m] the selection's tie-break measures)."""
+    rows, row_names = speed_rows(st)
+    dl, fac, lm, out = [], [], [], []
+    for d, n, a in zip(lateral, names, modes, strict=True):
+        for f, fn in zip(rows, row_names, strict=True):
+            dl.append(d)
+            fac.append(f)
+            lm.append(a)
+            out.append(n + fn)
+    i_one = int(np.argmin(np.abs(np.asarray(st.speed_factors) - 1.0)))
+    return DeltaModes(
+        dl=np.stack(dl),
+        speed_factor=np.asarray(fac, dtype=np.float64),
+        lateral_mode=np.asarray(lm, dtype=np.float64),
+        names=tuple(out),
+        hold_index=i_one,
+        brake_index=len(rows) - 1 if st.brake_row else -1,
+    )
 
 
 #: delta planners by name: ``factory(settings) -> DeltaPlanner``
@@ -158,6 +195,8 @@ DELTA_PLANNERS: dict[str, Callable[[CandidateSettings], DeltaPlanner]] = {
 
 def make_delta_planner(name: str, settings: CandidateSettings | None = None) -> DeltaPlanner:
     """The delta planner called ``name``; ValueError listing the known names otherwise."""
+    import racing.planning.delta_net  # noqa: F401  (registers "learned"; imports us first)
+
     try:
         factory = DELTA_PLANNERS[name]
     except KeyError:
@@ -254,6 +293,7 @@ def build_candidates(
     settings: CandidateSettings | None = None,
     speed: SpeedSettings | None = None,
     only: npt.ArrayLike | None = None,
+    w: WorldState | None = None,
 ) -> CandidateSet:
     """τ^k = τ_ref + Δτ^k (eq. supp_candidate_traj), replanned under E_t (S5.3).
 
@@ -263,6 +303,7 @@ def build_candidates(
         envelope: E_t (already contracted for the safety mode, if any).
         v0: the current speed v_x^0 [m/s].
         only: indices of the modes to keep (e.g. the hold path for the rule planner).
+        w: w_t, for a delta planner that reads the world state (``"learned"``).
     """
     st = settings or CandidateSettings()
     dt = float(ref.t[1] - ref.t[0])
@@ -272,7 +313,7 @@ def build_candidates(
     span = max(float(ref.s[-1] - s0), max(v0, 1.0) * H * dt)
     reach = max(st.reach_factor * f_max * span + st.reach_margin_m, st.reach_min_m)
     s_nodes = s0 + np.linspace(0.0, reach, st.n_nodes)
-    m = delta.modes(ref, s_nodes, track)
+    m = delta.modes(ref, s_nodes, track, w)
     if only is not None:
         keep = np.asarray(only, dtype=np.intp).reshape(-1)
         hold = int(np.nonzero(keep == m.hold_index)[0][0]) if m.hold_index in keep else -1

@@ -79,7 +79,7 @@ class PlannerSettings:
     """One planner's settings (S5); sub-settings per component."""
 
     decision: str = "rule"  # decision policy by name (DECISION_POLICIES)
-    delta: str = "geometric"  # delta planner by name (DELTA_PLANNERS)
+    delta: str = "geometric"  # delta planner by name (DELTA_PLANNERS): geometric | learned
     transition: TransitionSettings = field(default_factory=TransitionSettings)  # H, Δt
     candidates: CandidateSettings = field(default_factory=CandidateSettings)
     speed: SpeedSettings = field(default_factory=SpeedSettings)
@@ -168,6 +168,7 @@ class Planner:
 
     def reset(self) -> None:
         self.policy.reset()
+        self.delta.reset()
         self._predicted = None
 
     def context(self, w: WorldState, envelope: Envelope) -> DecisionContext:
@@ -207,7 +208,15 @@ class Planner:
         v0 = float(w.x[3])
         only = self._only(m)
         cands = build_candidates(
-            ref, self.delta, self.track, env, v0, settings=st.candidates, speed=speed, only=only
+            ref,
+            self.delta,
+            self.track,
+            env,
+            v0,
+            settings=st.candidates,
+            speed=speed,
+            only=only,
+            w=w,
         )
         fut_ms = 0.0
         if m is Mode.emergency_stop:

@@ -70,6 +70,7 @@ def _free_run(sim: Any, track: Any) -> Any:
 @dataclass(frozen=True)
 class TrialSettings:
     planner: str = "world_model_rule"
+    candidates: str = "geometric"  # delta planner: geometric | learned
     track: str = DEFAULT_TRACK
     perception: str = "ground_truth"  # ground_truth | stack
     models: str = ""  # world-model bundle ("": the shipped one)
@@ -120,7 +121,9 @@ def run_trial(
         # LiDAR-pose, wheel and optical samples nobody subscribes to are not simulated
         sim.sim = Simulator(sim.track, SimSettings(sensors=_truth_sensors()))
         nodes.append(TruthRelay())
-    planner = PlannerNode(PlannerServiceSettings(planner=st.planner), track=track)
+    planner = PlannerNode(
+        PlannerServiceSettings(planner=st.planner, candidates=st.candidates), track=track
+    )
     planner.on_planner, planner.on_cycle = on_planner, on_cycle
     nodes += [
         WorldModelNode(WorldModelServiceSettings(models=st.models, http_port=0), track=track),

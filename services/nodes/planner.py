@@ -21,6 +21,7 @@ import numpy as np
 
 from racing.planning import (
     PLANNERS,
+    PlannerSettings,
     PlanResult,
     PredictedFutures,
     ReferenceLine,
@@ -50,6 +51,7 @@ __all__ = ["PlannerNode", "PlannerServiceSettings", "main", "parser"]
 @dataclass(frozen=True)
 class PlannerServiceSettings:
     planner: str = "world_model_rule"  # variant (racing.planning.PLANNERS), as compose
+    candidates: str = "geometric"  # delta planner (S5.2): geometric manifold | learned φ
     rate_hz: float = 10.0  # [Hz] planning cycle
     rollout_timeout_s: float = 0.2  # [s] wait for the world model's futures
     stale_s: float = 0.3  # [s] an ego state older than this is not planned from
@@ -58,6 +60,8 @@ class PlannerServiceSettings:
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
             raise ValueError(f"unknown planner {self.planner!r}; known: {', '.join(PLANNERS)}")
+        if self.candidates not in ("geometric", "learned"):
+            raise ValueError(f"candidates must be geometric or learned, not {self.candidates!r}")
         if not 1.0 <= self.rate_hz <= 50.0:
             raise ValueError(f"rate_hz must be in [1, 50], got {self.rate_hz}")
 
@@ -103,10 +107,21 @@ class PlannerNode(Node):
         self.track = track
         reference = ReferenceLine(racing_line(track, car_envelope()), track)
         fn = self._futures if PLANNERS[self.settings.planner].world_model else None
-        self.planner = make_planner(self.settings.planner, track, reference, futures_fn=fn)
+        self.planner = make_planner(
+            self.settings.planner,
+            track,
+            reference,
+            futures_fn=fn,
+            settings=PlannerSettings(delta=self.settings.candidates),
+        )
         if self.on_planner is not None:
             self.on_planner(self.planner)
-        self.log.info("planning on %s with the %s planner", track.name, self.settings.planner)
+        self.log.info(
+            "planning on %s with the %s planner, %s candidates",
+            track.name,
+            self.settings.planner,
+            self.settings.candidates,
+        )
         return self.planner
 
     # ---- inputs -----------------------------------------------------------------------------

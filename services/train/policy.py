@@ -46,7 +46,16 @@ import numpy as np
 from benchmarks.report import progress_bar
 from services.runtime.settings import add_settings_args, settings_from_args
 
-__all__ = ["TrainPolicySettings", "add_arguments", "main", "record_episode", "train"]
+__all__ = [
+    "TrainPolicySettings",
+    "add_arguments",
+    "changed_options",
+    "check_recorded_training",
+    "main",
+    "record_episode",
+    "record_missing",
+    "train",
+]
 
 INCIDENTS = ("collision", "boundary", "instability")
 
@@ -70,17 +79,25 @@ class TrainPolicySettings:
     threads: int = 1  # torch threads (1: bitwise reproducible)
 
     def __post_init__(self) -> None:
-        if self.episodes < 2:
-            raise ValueError(f"--episodes must be >= 2, not {self.episodes}")
-        if not self.sigmas or any(s < 0 for s in self.sigmas):
-            raise ValueError("--sigmas must be non-negative scales")
-        if self.steps < 1 or self.holdout < 0:
-            raise ValueError("--steps must be >= 1 and --holdout >= 0")
+        check_recorded_training(self)
         unknown = set(self.learners) - {"world_model", "bc", "sac"}
         if unknown or not self.learners:
             raise ValueError(f"--learners: choose from world_model, bc, sac (got {unknown})")
         if not 1 <= self.sac_rounds <= self.episodes:
             raise ValueError("--sac-rounds must be in [1, episodes]")
+
+
+def check_recorded_training(st: Any) -> None:
+    """The checks every recorded-then-trained settings class shares: ``episodes``,
+    ``sigmas``, ``steps`` and ``holdout``."""
+    if st.episodes < 2:
+        raise ValueError(f"--episodes must be >= 2, not {st.episodes}")
+    if not st.sigmas or any(s < 0 for s in st.sigmas):
+        raise ValueError("--sigmas must be non-negative scales")
+    if st.steps < 1 or st.holdout < 0:
+        raise ValueError("--steps must be >= 1 and --holdout >= 0")
+    if st.holdout == 1:
+        raise ValueError("--holdout 1 would hold out every episode")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -171,21 +188,34 @@ def _record_job(args: tuple[int, float, str]) -> tuple[int, str]:
 
 def ensure_episodes(st: TrainPolicySettings) -> list[Path]:
     """Record the D_real episodes the cache lacks; the episode files, in seed order."""
-    folder = Path(st.data)
-    folder.mkdir(parents=True, exist_ok=True)
     seeds = [st.seed_base + i for i in range(st.episodes)]
-    sig = {s: st.sigmas[i % len(st.sigmas)] for i, s in enumerate(seeds)}
+    sigmas = [st.sigmas[i % len(st.sigmas)] for i in range(st.episodes)]
+    return record_missing(Path(st.data), seeds, sigmas, _record_job, "D_real", st.workers)
+
+
+def record_missing(
+    folder: Path,
+    seeds: list[int],
+    sigmas: list[float],
+    job: Any,
+    label: str,
+    workers: int,
+) -> list[Path]:
+    """Run ``job((seed, sigma, folder))`` in a process pool for every seed whose
+    ``folder/episode_{seed:06d}.npz`` is missing (an interrupted run resumes), with a
+    progress bar; the episode files, in seed order. ``job`` returns (seed, outcome)."""
+    folder.mkdir(parents=True, exist_ok=True)
     path = {s: folder / f"episode_{s:06d}.npz" for s in seeds}
-    todo = [s for s in seeds if not path[s].exists()]
-    print(f"D_real: {len(seeds) - len(todo)} episodes on record in {folder}, {len(todo)} to run")
+    todo = [(s, sg) for s, sg in zip(seeds, sigmas, strict=True) if not path[s].exists()]
+    print(f"{label}: {len(seeds) - len(todo)} episodes on record in {folder}, {len(todo)} to run")
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=max(1, st.workers)) as pool:
-        jobs = [(s, sig[s], str(folder)) for s in todo]
-        for i, (_, status) in enumerate(pool.map(_record_job, jobs), start=1):
+    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+        jobs = [(s, sg, str(folder)) for s, sg in todo]
+        for i, (_, status) in enumerate(pool.map(job, jobs), start=1):
             progress_bar(
                 i,
                 len(todo),
-                f"D_real: {i}/{len(todo)} episodes, last {status} "
+                f"{label}: {i}/{len(todo)} episodes, last {status} "
                 f"({time.perf_counter() - t0:.0f} s)",
             )
     if todo:
@@ -470,9 +500,10 @@ def train_sac_online(st: TrainPolicySettings, sac: Any, L: float) -> tuple[Any, 
     return learner, curves, time.perf_counter() - t0, online
 
 
-def _command(st: TrainPolicySettings) -> list[str]:
-    """The options that differ from the defaults, as they are spelled on the command line."""
-    base, out = TrainPolicySettings(), []
+def changed_options(st: Any) -> list[str]:
+    """The options of a settings dataclass that differ from its defaults, as they are
+    spelled on the command line (the command a model's metadata cites)."""
+    base, out = type(st)(), []
     for k, v in asdict(st).items():
         if v != getattr(base, k):
             vals = v if isinstance(v, tuple | list) else (v,)
@@ -483,7 +514,7 @@ def _command(st: TrainPolicySettings) -> list[str]:
 def main(args: argparse.Namespace) -> int:
     st = settings_from_args(TrainPolicySettings, args)
     try:
-        train(st, _command(st))
+        train(st, changed_options(st))
     except (FileNotFoundError, ValueError) as exc:
         print(f"train policy: {exc}", file=sys.stderr)
         return 2

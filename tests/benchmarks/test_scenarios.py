@@ -92,3 +92,18 @@ def test_a_trial_on_a_track_file_that_is_not_a_shipped_name(tmp_path: Path) -> N
     rows = _rows(tmp_path / "out" / "world_model_rule_Circuit_ground_truth.csv")
     assert len(rows) == 1 and rows[0]["track"] == str(track) and float(rows[0]["t_s"]) > 1.0
     assert rows[0]["wm_errors"] == "0"
+
+
+def test_learned_candidates_run_and_get_a_csv_of_their_own(tmp_path: Path) -> None:
+    """`--candidates learned`: the shipped φ proposes the world-model planner's candidates;
+    the CSV carries φ's weights' hash, apart from the geometric manifold's."""
+    from racing.planning.delta_net import delta_version
+
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    argv = ["--planner", "world_model_rule", "--candidates", "learned", "--trials", "1",
+            "--out", str(tmp_path), "--workers", "1"]  # fmt: skip
+    assert main(p.parse_args(argv)) == 0
+    path = tmp_path / f"world_model_rule-phi-{delta_version()}_yas_north_ground_truth.csv"
+    rows = _rows(path)
+    assert len(rows) == 1 and float(rows[0]["t_s"]) > 1.0 and rows[0]["wm_errors"] == "0"

@@ -20,3 +20,7 @@ def test_cli_options() -> None:
     assert args.planner == "rule" and args.rate_hz == 5
     with pytest.raises(ValueError, match="unknown planner"):
         PlannerServiceSettings(planner="fastest")
+    args = parser().parse_args(["--candidates", "learned"])
+    assert args.candidates == "learned"
+    with pytest.raises(ValueError, match="geometric or learned"):
+        PlannerServiceSettings(candidates="transformer")
