@@ -65,6 +65,7 @@ class TrainPlannerSettings:
     seed: int = 0  # initialisation and batches
     workers: int = 2  # episodes recorded in parallel
     threads: int = 1  # torch threads (1: bitwise reproducible)
+    plots: str = ""  # folder for the figure of held-out modes (e.g. docs/img; "": none)
 
     def __post_init__(self) -> None:
         check_recorded_training(self)
@@ -271,7 +272,42 @@ def train(st: TrainPlannerSettings, argv: list[str] | None = None) -> dict[str, 
     }
     path = save_delta_net(Path(st.out), net, meta)
     print(f"φ: {path}  held out {meta['held_out']}")
+    if st.plots and held is not None:
+        fig_path = Path(st.plots) / "delta_modes.png"
+        plot_modes(fig_path, net, held)
+        print(f"figure: {fig_path}")
     return meta
+
+
+def plot_modes(path: Path, net: Any, d: dict[str, np.ndarray], n: int = 6) -> None:
+    """Six held-out cycles (the ones whose driven path strays furthest from τ_ref): φ's modes,
+    the geometric manifold's and the path the car drove, as Δl from τ_ref along the reach."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from benchmarks.report import save_figure
+    from racing.planning.delta_net import knots
+
+    covered = d["mask"].all(1)
+    spread = np.where(covered, np.abs(d["target"]).max(1), -1.0)
+    picks = np.argsort(spread)[::-1][: n * 20 : 20]  # varied, among the ones that stray
+    u = np.concatenate(([0.0], knots(d["target"].shape[1])))
+    fig, axes = plt.subplots(1, len(picks), figsize=(3.0 * len(picks), 3.2), sharey=True)
+    for ax, i in zip(np.atleast_1d(axes), picks, strict=True):
+        one = {k: d[k][i : i + 1] for k in ("ego", "opp", "opp_mask", "track")}
+        pred = net(one)[0]
+        for j, g in enumerate(d["geometric"][i]):
+            ax.plot(u, np.r_[0.0, g], color="0.7", lw=1, label="geometric" if j == 0 else None)
+        for j, p in enumerate(pred):
+            ax.plot(u, np.r_[0.0, p], color="C0", lw=1.2, label="φ" if j == 0 else None)
+        ax.plot(u, np.r_[0.0, d["target"][i]], "k--", lw=2, label="driven")
+        ax.set_xlabel("fraction of the reach")
+    np.atleast_1d(axes)[0].set_ylabel("Δl from τ_ref [m]")
+    np.atleast_1d(axes)[0].legend(fontsize=7)
+    fig.suptitle("held-out planning cycles: φ's modes, the geometric manifold, the driven path")
+    save_figure(fig, path)
 
 
 def main(args: argparse.Namespace) -> int:

@@ -52,7 +52,7 @@ def _args(tmp_path: Path) -> argparse.Namespace:
     return p.parse_args(
         ["--episodes", "2", "--steps", "30", "--holdout", "2", "--workers", "1",
          "--seed-base", "30000", "--data", str(tmp_path / "real"),
-         "--out", str(tmp_path / "planner")]
+         "--out", str(tmp_path / "planner"), "--plots", str(tmp_path / "img")]
     )  # fmt: skip
 
 
@@ -67,6 +67,7 @@ def test_a_tiny_training_run_writes_a_loadable_delta_planner(
     # τ_ref alone is one of the geometric modes: the manifold can only do better
     assert held["geometric_rmse_m"] <= held["hold_rmse_m"] + 1e-9
     assert held["phi_with_hold_rmse_m"] <= held["hold_rmse_m"] + 1e-9
+    assert (tmp_path / "img" / "delta_modes.png").stat().st_size > 10_000
     net = load_delta_net(tmp_path / "planner")
     LearnedDeltaPlanner(net=net)
     # cached: a second run records nothing
