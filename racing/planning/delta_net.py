@@ -66,6 +66,7 @@ __all__ = [
     "delta_version",
     "knots",
     "load_delta_net",
+    "mirrored",
     "save_delta_net",
     "spline_on_nodes",
     "train_delta_net",
@@ -100,6 +101,8 @@ class DeltaNetSettings:
     batch: int = 256
     lr: float = 2e-3
     all_modes_weight: float = 0.02  # [-] relaxed winner-takes-all
+    weight_decay: float = 0.0  # [-] AdamW's decoupled weight decay
+    mirror: bool = True  # [-] also train on every sample mirrored left ↔ right
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -353,6 +356,24 @@ def best_of_k_error(pred: FloatArray, target: FloatArray, mask: FloatArray) -> F
     return np.asarray(se.min(1) / np.maximum(m.sum(-1), 1.0), dtype=np.float64)
 
 
+def mirrored(
+    batch: dict[str, FloatArray], target: FloatArray, st: DeltaNetSettings
+) -> tuple[dict[str, FloatArray], FloatArray]:
+    """The samples on the mirror image of their circuit (left ↔ right): every l, κ and τ_ref's
+    l change sign, the widths swap, the target offsets change sign. A racing situation and its
+    mirror image call for mirrored paths, so this doubles the data without inventing any."""
+    ego = np.array(batch["ego"], dtype=np.float64, copy=True)
+    ego[:, 1::3] *= -1.0
+    opp = np.array(batch["opp"], dtype=np.float64, copy=True)
+    opp[..., 1::4] *= -1.0
+    trk = np.array(batch["track"], dtype=np.float64, copy=True)
+    trk[..., 2] *= -1.0
+    trk[..., [3, 4]] = trk[..., [4, 3]]
+    trk[..., 5] *= -1.0
+    out = {"ego": ego, "opp": opp, "opp_mask": np.asarray(batch["opp_mask"]), "track": trk}
+    return out, -np.asarray(target, dtype=np.float64)
+
+
 def train_delta_net(
     batch: dict[str, FloatArray],
     target: FloatArray,
@@ -369,8 +390,12 @@ def train_delta_net(
     st = settings or DeltaNetSettings()
     torch.manual_seed(st.seed)
     rng = np.random.default_rng(st.seed)
+    if st.mirror:
+        m_batch, m_target = mirrored(batch, target, st)
+        batch = {k: np.concatenate((batch[k], m_batch[k])) for k in batch}
+        target, mask = np.concatenate((target, m_target)), np.concatenate((mask, mask))
     net = _torch_net(st)  # float32 to train; deployed in float64
-    opt = torch.optim.Adam(net.parameters(), lr=st.lr)
+    opt = torch.optim.AdamW(net.parameters(), lr=st.lr, weight_decay=st.weight_decay)
     sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, T_max=st.steps)
     data = {
         k: torch.as_tensor(v if k == "opp_mask" else np.asarray(v, dtype=np.float32))

@@ -196,3 +196,22 @@ def test_files_round_trip_and_refuse_a_missing_or_foreign_file(tmp_path: Path) -
 def test_the_learned_delta_planner_is_known_by_name() -> None:
     with pytest.raises(ValueError, match="known: geometric, learned"):
         make_delta_planner("transformer")
+
+
+def test_mirroring_flips_the_sides_and_is_its_own_inverse() -> None:
+    from racing.planning.delta_net import mirrored
+
+    st = SMALL
+    b = _random_batch(st, 5, np.random.default_rng(4))
+    y = np.random.default_rng(5).standard_normal((5, st.M))
+    m, my = mirrored(b, y, st)
+    np.testing.assert_allclose(my, -y)
+    ego, e = b["ego"].reshape(5, st.h, 3), m["ego"].reshape(5, st.h, 3)
+    np.testing.assert_allclose(e[..., 0], ego[..., 0])  # progress and speed unchanged
+    np.testing.assert_allclose(e[..., 1], -ego[..., 1])  # l changes sign
+    np.testing.assert_allclose(m["track"][..., 3], b["track"][..., 4])  # w_left ← w_right
+    np.testing.assert_allclose(m["track"][..., 2], -b["track"][..., 2])  # κ changes sign
+    back, by = mirrored(m, my, st)
+    for k in b:
+        np.testing.assert_allclose(back[k], b[k])
+    np.testing.assert_allclose(by, y)
