@@ -47,6 +47,7 @@ __all__ = [
     "GeometricDeltaPlanner",
     "build_candidates",
     "cross_speed_rows",
+    "geometric_lateral",
     "lane_bounds",
     "make_delta_planner",
     "path_geometry",
@@ -72,6 +73,7 @@ class CandidateSettings:
     w_car: float = 1.9  # [m] car width
     edge_margin: float = 0.5  # [m] room to each edge beyond half the car width
     soft_clip_m: float = 0.6  # [m] corner width of the smooth clip of the offset targets
+    anchors_m: tuple[float, ...] = (3.0, 8.0)  # [m] fixed offsets beside φ's modes (learned)
 
     def __post_init__(self) -> None:
         if not self.amplitudes_m or any(a <= 0.0 for a in self.amplitudes_m):
@@ -137,21 +139,33 @@ class GeometricDeltaPlanner:
     def modes(
         self, ref: Reference, s_nodes: FloatArray, track: Track, w: WorldState | None = None
     ) -> DeltaModes:
-        st = self.settings
-        s0 = float(s_nodes[0])
-        v0 = float(ref.v[0])
-        D_m = max(v0 * st.T_mode, st.D_mode_min)
-        ramp = quintic_step((s_nodes - s0) / D_m)  # (N,)
-        l_ref = ref.l_at(s_nodes)
-        lo, hi = lane_bounds(track, s_nodes, st)
-        lat, names, amps = [np.zeros_like(l_ref)], ["hold"], [0.0]
-        for a in st.amplitudes_m:
-            for sa, side in ((a, "L"), (-a, "R")):
-                target = soft_clip(l_ref + sa, lo, hi, st.soft_clip_m)
-                lat.append(ramp * (target - l_ref))
-                names.append(f"{side}{a:g}")
-                amps.append(sa)
-        return cross_speed_rows(lat, names, amps, st)
+        lat, names, amps = geometric_lateral(ref, s_nodes, track, self.settings)
+        return cross_speed_rows(lat, names, amps, self.settings)
+
+
+def geometric_lateral(
+    ref: Reference,
+    s_nodes: FloatArray,
+    track: Track,
+    st: CandidateSettings,
+    amplitudes_m: tuple[float, ...] | None = None,
+) -> tuple[list[FloatArray], list[str], list[float]]:
+    """The hold path and the smooth offsets ±a (``amplitudes_m``, default the settings') of
+    the module docstring: the deviations (N,) [m], their names and signed amplitudes."""
+    s0 = float(s_nodes[0])
+    v0 = float(ref.v[0])
+    D_m = max(v0 * st.T_mode, st.D_mode_min)
+    ramp = quintic_step((s_nodes - s0) / D_m)  # (N,)
+    l_ref = ref.l_at(s_nodes)
+    lo, hi = lane_bounds(track, s_nodes, st)
+    lat, names, amps = [np.zeros_like(l_ref)], ["hold"], [0.0]
+    for a in st.amplitudes_m if amplitudes_m is None else amplitudes_m:
+        for sa, side in ((a, "L"), (-a, "R")):
+            target = soft_clip(l_ref + sa, lo, hi, st.soft_clip_m)
+            lat.append(ramp * (target - l_ref))
+            names.append(f"{side}{a:g}")
+            amps.append(sa)
+    return lat, names, amps
 
 
 def lane_bounds(track: Track, s_nodes: FloatArray, st: CandidateSettings) -> tuple[Any, Any]:

@@ -48,6 +48,7 @@ from racing.planning.candidates import (
     CandidateSettings,
     DeltaModes,
     cross_speed_rows,
+    geometric_lateral,
     lane_bounds,
 )
 from racing.planning.decision import Reference, soft_clip
@@ -88,7 +89,7 @@ class DeltaNetSettings:
     h: int = 10  # [-] history length, in planner cycles (1 s at 10 Hz)
     J: int = 4  # [-] opponent slots
     M: int = 8  # [-] knots (and track tokens) along the path
-    K: int = 8  # [-] learned modes (the hold mode comes on top)
+    K: int = 4  # [-] learned modes (the hold mode and the fixed anchors come on top)
     d_model: int = 32  # [-] token width
     heads: int = 4
     layers: int = 2
@@ -474,7 +475,9 @@ def delta_version(folder: Path | str | None = None) -> str:
 
 # --------------------------------------------------------------------------- the planner
 class LearnedDeltaPlanner:
-    """The hold mode plus φ's K_φ modes, clipped into the track, × the speed rows."""
+    """The hold mode, the fixed anchors (``CandidateSettings.anchors_m``: ±3 and ±8 m, as the
+    geometric manifold builds them) and φ's K_φ = 4 modes, clipped into the track, × the
+    speed rows: (1 + 4 + 4) × 4 = 36."""
 
     def __init__(self, settings: CandidateSettings | None = None, net: DeltaNet | None = None):
         self.settings = settings or CandidateSettings()
@@ -500,10 +503,12 @@ class LearnedDeltaPlanner:
         l_ref = ref.l_at(s_nodes)
         lo, hi = lane_bounds(track, s_nodes, st)
         raw = spline_on_nodes(dl_k, (s_nodes - s0) / max(reach, 1e-9))  # (K_φ, N)
-        lat = [np.zeros_like(l_ref)]
-        lat += [soft_clip(l_ref + d, lo, hi, st.soft_clip_m) - l_ref for d in raw]
-        names = ["hold"] + [f"M{i}" for i in range(1, len(lat))]
-        return cross_speed_rows(lat, names, [float(np.mean(d)) for d in lat], st)
+        lat, names, amps = geometric_lateral(ref, s_nodes, track, st, st.anchors_m)
+        for i, d in enumerate(raw, start=1):
+            lat.append(soft_clip(l_ref + d, lo, hi, st.soft_clip_m) - l_ref)
+            names.append(f"M{i}")
+            amps.append(float(np.mean(lat[-1])))
+        return cross_speed_rows(lat, names, amps, st)
 
 
 DELTA_PLANNERS["learned"] = LearnedDeltaPlanner

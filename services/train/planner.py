@@ -203,27 +203,31 @@ def load_samples(paths: list[Path], track_length: float) -> dict[str, np.ndarray
 
 
 def _errors(net: Any, d: dict[str, np.ndarray]) -> dict[str, float]:
-    """Held-out best-of-K RMSE [m] over the covered knots: φ's modes, the geometric ones,
-    τ_ref alone."""
+    """Held-out best-of-K RMSE [m] over the covered knots: φ's modes, the deployed set (φ's
+    with the hold mode and the fixed anchors), the geometric manifold, τ_ref alone."""
+    from racing.planning.candidates import CandidateSettings
     from racing.planning.delta_net import best_of_k_error
 
+    cs = CandidateSettings()
+    anchors = [0]  # hold, then ±a in the geometric rows' order (hold, L a1, R a1, …)
+    for a in cs.anchors_m:
+        i = cs.amplitudes_m.index(a)
+        anchors += [1 + 2 * i, 2 + 2 * i]
     batch = {k: d[k] for k in ("ego", "opp", "opp_mask", "track")}
     pred = np.concatenate([net({k: v[i : i + 512] for k, v in batch.items()}) for i in
                            range(0, d["target"].shape[0], 512)])  # fmt: skip
+    deployed = np.concatenate((d["geometric"][:, anchors], pred), axis=1)
     zero = np.zeros_like(d["target"])[:, None, :]
-    n = float(d["target"].shape[0])
+
+    def rmse(modes: np.ndarray) -> float:
+        return float(np.sqrt(best_of_k_error(modes, d["target"], d["mask"]).mean()))
+
     return {
-        "samples": n,
-        "phi_rmse_m": float(np.sqrt(best_of_k_error(pred, d["target"], d["mask"]).mean())),
-        "phi_with_hold_rmse_m": float(
-            np.sqrt(
-                best_of_k_error(np.concatenate((zero, pred), axis=1), d["target"], d["mask"]).mean()
-            )
-        ),
-        "geometric_rmse_m": float(
-            np.sqrt(best_of_k_error(d["geometric"], d["target"], d["mask"]).mean())
-        ),
-        "hold_rmse_m": float(np.sqrt(best_of_k_error(zero, d["target"], d["mask"]).mean())),
+        "samples": float(d["target"].shape[0]),
+        "phi_rmse_m": rmse(pred),
+        "deployed_rmse_m": rmse(deployed),
+        "geometric_rmse_m": rmse(d["geometric"]),
+        "hold_rmse_m": rmse(zero),
     }
 
 

@@ -155,7 +155,7 @@ def _tiny_planner(seed: int = 0) -> LearnedDeltaPlanner:
     import torch
 
     torch.manual_seed(seed)
-    st = replace(DeltaNetSettings(), K=8, dl_max=8.0)
+    st = DeltaNetSettings()
     return LearnedDeltaPlanner(net=_numpy_of(_torch_net(st).double(), st))
 
 
@@ -168,6 +168,7 @@ def test_learned_candidates_are_36_inside_the_track_with_hold_and_braking() -> N
         m = c.modes
         assert c.points.shape == (36, 30, 9) and len(set(m.names)) == 36
         assert m.names[m.hold_index] == "holdx1.00" and m.names[m.brake_index] == "hold-brake"
+        assert {"L3x1.00", "R8x1.00", "M1x1.00", "M4-brake"} <= set(m.names)
         np.testing.assert_allclose(m.dl[m.hold_index], 0.0)
         q = TRACK.interp(c.s_nodes)
         half = 0.95 + 0.5

@@ -66,7 +66,7 @@ def test_a_tiny_training_run_writes_a_loadable_delta_planner(
     held = meta["held_out"]
     # τ_ref alone is one of the geometric modes: the manifold can only do better
     assert held["geometric_rmse_m"] <= held["hold_rmse_m"] + 1e-9
-    assert held["phi_with_hold_rmse_m"] <= held["hold_rmse_m"] + 1e-9
+    assert held["deployed_rmse_m"] <= held["hold_rmse_m"] + 1e-9
     assert (tmp_path / "img" / "delta_modes.png").stat().st_size > 10_000
     net = load_delta_net(tmp_path / "planner")
     LearnedDeltaPlanner(net=net)
