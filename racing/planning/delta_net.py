@@ -483,7 +483,14 @@ class LearnedDeltaPlanner:
         self.settings = settings or CandidateSettings()
         self.net = net or load_delta_net()
         self.history = DeltaHistory(self.net.settings)
-        self.last_tokens: DeltaTokens | None = None
+        n_lat = 1 + 2 * len(self.settings.anchors_m) + self.net.settings.K
+        n_geo = 1 + 2 * len(self.settings.amplitudes_m)
+        if n_lat != n_geo:
+            raise ValueError(
+                f"φ's {self.net.settings.K} modes with the hold mode and "
+                f"{len(self.settings.anchors_m)} anchors per side make {n_lat} lateral modes, "
+                f"not the {n_geo} of the candidate set ({self.settings.K} candidates)"
+            )
 
     def reset(self) -> None:
         self.history.reset()
@@ -498,7 +505,6 @@ class LearnedDeltaPlanner:
         s0 = float(s_nodes[0])
         reach = float(s_nodes[-1] - s0)
         tok = self.history.tokens(ref, reach, track)
-        self.last_tokens = tok
         dl_k = self.net(stack_tokens([tok]))[0]  # (K_φ, M)
         l_ref = ref.l_at(s_nodes)
         lo, hi = lane_bounds(track, s_nodes, st)

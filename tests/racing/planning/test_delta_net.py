@@ -176,6 +176,10 @@ def test_learned_candidates_are_36_inside_the_track_with_hold_and_braking() -> N
         assert np.all(c.l_nodes[:, 1:] >= -q.w_right[1:] + half - 1e-9)
     with pytest.raises(ValueError, match="world state"):
         build_candidates(ref, delta, TRACK, ENV, float(w.x[3]))
+    # a φ with another number of modes would change K: refused
+    wide = replace(DeltaNetSettings(), K=8)
+    with pytest.raises(ValueError, match="make 13 lateral modes, not the 9"):
+        LearnedDeltaPlanner(net=DeltaNet(delta.net.a, wide))
 
 
 def test_files_round_trip_and_refuse_a_missing_or_foreign_file(tmp_path: Path) -> None:
