@@ -177,6 +177,12 @@ class DeltaHistory:
             )
         )
 
+    def step(self, w: WorldState, ref: Reference, s_nodes: FloatArray, track: Track) -> DeltaTokens:
+        """One planning cycle: push w_t, then the tokens for τ_ref on the path nodes s_nodes
+        (N,) [m, unwrapped] (their span is the reach)."""
+        self.push(w)
+        return self.tokens(ref, float(s_nodes[-1] - s_nodes[0]), track)
+
     def tokens(self, ref: Reference, reach: float, track: Track) -> DeltaTokens:
         """The tokens of the latest frame (push first), for τ_ref and a path of ``reach`` [m]."""
         if not self.frames:
@@ -501,10 +507,8 @@ class LearnedDeltaPlanner:
         if w is None:
             raise ValueError("the learned delta planner needs the world state w_t")
         st = self.settings
-        self.history.push(w)
-        s0 = float(s_nodes[0])
-        reach = float(s_nodes[-1] - s0)
-        tok = self.history.tokens(ref, reach, track)
+        s0, reach = float(s_nodes[0]), float(s_nodes[-1] - s_nodes[0])
+        tok = self.history.step(w, ref, s_nodes, track)
         dl_k = self.net(stack_tokens([tok]))[0]  # (K_φ, M)
         l_ref = ref.l_at(s_nodes)
         lo, hi = lane_bounds(track, s_nodes, st)

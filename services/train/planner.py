@@ -35,9 +35,9 @@ import numpy as np
 from benchmarks.report import progress_bar
 from services.runtime.settings import add_settings_args, settings_from_args
 from services.train.policy import (
-    _hash,
     changed_options,
     check_recorded_training,
+    files_hash,
     record_missing,
 )
 
@@ -49,6 +49,9 @@ __all__ = [
     "record_planner_episode",
     "train",
 ]
+
+#: the token arrays of a sample (racing.planning.delta_net.stack_tokens's keys)
+TOKEN_KEYS = ("ego", "opp", "opp_mask", "track")
 
 
 @dataclass(frozen=True)
@@ -94,11 +97,9 @@ class _RecordingDelta:
         from racing.planning.delta_net import knots
 
         m = self.inner.modes(ref, s_nodes, track, w)
-        self.history.push(w)
-        s0 = float(s_nodes[0])
-        reach = float(s_nodes[-1] - s0)
-        tok = self.history.tokens(ref, reach, track)
-        s_k = s0 + knots(self.history.settings.M) * reach
+        tok = self.history.step(w, ref, s_nodes, track)
+        reach = float(s_nodes[-1] - s_nodes[0])
+        s_k = float(s_nodes[0]) + knots(self.history.settings.M) * reach
         lateral = np.nonzero(m.speed_factor == m.speed_factor[m.hold_index])[0]
         geo = np.stack([np.interp(s_k, s_nodes, m.dl[i]) for i in lateral])
         self.rows.append(
@@ -213,7 +214,7 @@ def _errors(net: Any, d: dict[str, np.ndarray]) -> dict[str, float]:
     for a in cs.anchors_m:
         i = cs.amplitudes_m.index(a)
         anchors += [1 + 2 * i, 2 + 2 * i]
-    batch = {k: d[k] for k in ("ego", "opp", "opp_mask", "track")}
+    batch = {k: d[k] for k in TOKEN_KEYS}
     pred = np.concatenate([net({k: v[i : i + 512] for k, v in batch.items()}) for i in
                            range(0, d["target"].shape[0], 512)])  # fmt: skip
     deployed = np.concatenate((d["geometric"][:, anchors], pred), axis=1)
@@ -239,9 +240,7 @@ def train(st: TrainPlannerSettings, argv: list[str] | None = None) -> dict[str, 
     from racing.track import DEFAULT_TRACK, load_track
 
     torch.set_num_threads(st.threads)
-    seeds = [st.seed_base + i for i in range(st.episodes)]
-    sigmas = [st.sigmas[i % len(st.sigmas)] for i in range(st.episodes)]
-    paths = record_missing(Path(st.data), seeds, sigmas, _record_job, "planner data", st.workers)
+    paths = record_missing(st, _record_job, "planner data")
     L = float(load_track(DEFAULT_TRACK).L)
     held_paths = [p for i, p in enumerate(paths) if st.holdout and i % st.holdout == 0]
     train_paths = [p for p in paths if p not in held_paths]
@@ -255,14 +254,14 @@ def train(st: TrainPlannerSettings, argv: list[str] | None = None) -> dict[str, 
         if i % 20 == 0 or i == total:
             progress_bar(i, total, f"φ: step {i}/{total} ({time.perf_counter() - t0:.0f} s)")
 
-    batch = {k: data[k] for k in ("ego", "opp", "opp_mask", "track")}
+    batch = {k: data[k] for k in TOKEN_KEYS}
     net, curve = train_delta_net(batch, data["target"], data["mask"], ns, progress=progress)
     print()
     secs = time.perf_counter() - t0
     meta = {
         "command": "limitrace train planner " + " ".join(argv or []),
         "data": st.data,
-        "data_sha256": _hash(paths),
+        "data_sha256": files_hash(paths),
         "episodes": len(train_paths),
         "held_out_episodes": len(held_paths),
         "samples": int(data["target"].shape[0]),
@@ -300,7 +299,7 @@ def plot_modes(path: Path, net: Any, d: dict[str, np.ndarray], n: int = 6) -> No
     u = np.concatenate(([0.0], knots(d["target"].shape[1])))
     fig, axes = plt.subplots(1, len(picks), figsize=(3.0 * len(picks), 3.2), sharey=True)
     for ax, i in zip(np.atleast_1d(axes), picks, strict=True):
-        one = {k: d[k][i : i + 1] for k in ("ego", "opp", "opp_mask", "track")}
+        one = {k: d[k][i : i + 1] for k in TOKEN_KEYS}
         pred = net(one)[0]
         for j, g in enumerate(d["geometric"][i]):
             ax.plot(u, np.r_[0.0, g], color="0.7", lw=1, label="geometric" if j == 0 else None)

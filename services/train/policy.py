@@ -51,6 +51,7 @@ __all__ = [
     "add_arguments",
     "changed_options",
     "check_recorded_training",
+    "files_hash",
     "main",
     "record_episode",
     "record_missing",
@@ -188,28 +189,24 @@ def _record_job(args: tuple[int, float, str]) -> tuple[int, str]:
 
 def ensure_episodes(st: TrainPolicySettings) -> list[Path]:
     """Record the D_real episodes the cache lacks; the episode files, in seed order."""
+    return record_missing(st, _record_job, "D_real")
+
+
+def record_missing(st: Any, job: Any, label: str) -> list[Path]:
+    """Run ``job((seed, sigma, folder))`` in a process pool for every seed (``st.seed_base`` +
+    i, i < ``st.episodes``, σ cycling over ``st.sigmas``) whose ``st.data``/
+    ``episode_{seed:06d}.npz`` is missing (an interrupted run resumes), on ``st.workers``
+    processes with a progress bar; the episode files, in seed order. ``job`` returns
+    (seed, outcome)."""
+    folder = Path(st.data)
     seeds = [st.seed_base + i for i in range(st.episodes)]
     sigmas = [st.sigmas[i % len(st.sigmas)] for i in range(st.episodes)]
-    return record_missing(Path(st.data), seeds, sigmas, _record_job, "D_real", st.workers)
-
-
-def record_missing(
-    folder: Path,
-    seeds: list[int],
-    sigmas: list[float],
-    job: Any,
-    label: str,
-    workers: int,
-) -> list[Path]:
-    """Run ``job((seed, sigma, folder))`` in a process pool for every seed whose
-    ``folder/episode_{seed:06d}.npz`` is missing (an interrupted run resumes), with a
-    progress bar; the episode files, in seed order. ``job`` returns (seed, outcome)."""
     folder.mkdir(parents=True, exist_ok=True)
     path = {s: folder / f"episode_{s:06d}.npz" for s in seeds}
     todo = [(s, sg) for s, sg in zip(seeds, sigmas, strict=True) if not path[s].exists()]
     print(f"{label}: {len(seeds) - len(todo)} episodes on record in {folder}, {len(todo)} to run")
     t0 = time.perf_counter()
-    with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
+    with ProcessPoolExecutor(max_workers=max(1, st.workers)) as pool:
         jobs = [(s, sg, str(folder)) for s, sg in todo]
         for i, (_, status) in enumerate(pool.map(job, jobs), start=1):
             progress_bar(
@@ -321,7 +318,8 @@ def ensure_imagined(st: TrainPolicySettings) -> tuple[Any, dict[str, int]]:
     return d, outcomes
 
 
-def _hash(paths: list[Path]) -> str:
+def files_hash(paths: list[Path]) -> str:
+    """A 16-hex sha256 over the files' bytes, in order (the data hash a model cites)."""
     h = hashlib.sha256()
     for p in paths:
         h.update(p.read_bytes())
@@ -393,7 +391,7 @@ def train(st: TrainPolicySettings, argv: list[str] | None = None) -> dict[str, A
     common = {
         "command": "limitrace train policy " + " ".join(argv or []),
         "data": st.data,
-        "data_sha256": _hash(paths),
+        "data_sha256": files_hash(paths),
         "episodes": len(train_paths),
         "held_out_episodes": len(held_paths),
         "transitions": data.N,
