@@ -67,6 +67,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def bench_states(episodes: list[Any], h: int, dt: float, n: int, seed: int) -> list[Any]:
     """Held-out world states with four opponents: WorldState, the episode's track name."""
     from racing.world_model import WORLD_HZ, WorldState, ego_sequence
+    from racing.world_model.dataset import world_accelerations
 
     rng = np.random.default_rng(seed)
     pool = []
@@ -75,19 +76,22 @@ def bench_states(episodes: list[Any], h: int, dt: float, n: int, seed: int) -> l
         if present.sum(axis=1).max() < 4:
             continue
         states, controls = ego_sequence(ep, dt)
+        accel = world_accelerations(ep.world)[:, 1:]
         step = round(1.0 / (WORLD_HZ * dt))
         for k in range(h, min(states.shape[0], ep.world.shape[0] * step) - 1, step):
             row = ep.world[k // step]
             if int(present[k // step].sum()) == 4:
-                pool.append((ep, states[k - h + 1 : k + 1], controls[k - h : k], row))
+                pool.append(
+                    (ep, states[k - h + 1 : k + 1], controls[k - h : k], row, accel[k // step])
+                )
     if not pool:
         raise ValueError("no held-out world state with four opponents")
     picks = rng.choice(len(pool), size=min(n, len(pool)), replace=len(pool) < n)
     out = []
     for i in picks:
-        ep, xh, uh, row = pool[int(i)]
+        ep, xh, uh, row, a = pool[int(i)]
         opp = row[1:, :4]
-        w = WorldState(xh, uh, (float(row[0, 0]), float(row[0, 1])), opp, np.arange(1, 5))
+        w = WorldState(xh, uh, (float(row[0, 0]), float(row[0, 1])), opp, np.arange(1, 5), a)
         out.append((w, ep.meta.get("track", DEFAULT_TRACK)))
     return out
 

@@ -31,6 +31,7 @@ from racing.sim.scenario import ScenarioSettings, generate_scenario
 from racing.track import Track
 from racing.vehicle.adaptive import TireTemperatureWindow
 from racing.vehicle.envelope import Envelope
+from racing.world_model.dataset import HISTORY_S, observed_acceleration
 from racing.world_model.rollout import Futures, WorldModel, WorldState
 
 __all__ = ["ImaginationSettings", "ImaginedEpisode", "imagine_episode"]
@@ -166,7 +167,15 @@ def imagine_episode(
         if J:
             o1[:, 0] %= track.L
         u1 = f.u[k, n - 1]
-        w = WorldState(np.repeat(x1[None], h, 0), np.repeat(u1[None], h, 0), (s1, l1), o1, w.ids)
+        # the opponents' observed acceleration, from their predicted last HISTORY_S
+        back = min(n, round(HISTORY_S / f.dt))
+        v_hist = f.opponents[k, :, n - back : n + 1, 2]  # (J, back + 1)
+        a1 = observed_acceleration(
+            np.arange(-back, 1) * f.dt, v_hist, np.ones(v_hist.shape, dtype=bool)
+        )
+        w = WorldState(
+            np.repeat(x1[None], h, 0), np.repeat(u1[None], h, 0), (s1, l1), o1, w.ids, a1
+        )
         if progress is not None:
             progress(i)
         if why or i == st.steps - 1:

@@ -26,6 +26,7 @@ import numpy.typing as npt
 
 __all__ = [
     "EGO_COLUMNS",
+    "HISTORY_S",
     "MAX_OPPONENTS",
     "WORLD_COLUMNS",
     "WORLD_HZ",
@@ -33,6 +34,8 @@ __all__ = [
     "ego_sequence",
     "load_episodes",
     "load_manifest",
+    "observed_acceleration",
+    "world_accelerations",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -56,6 +59,8 @@ EGO_COLUMNS: tuple[str, ...] = (
 WORLD_COLUMNS: tuple[str, ...] = ("s", "l", "v_s", "v_l", "present")
 MAX_OPPONENTS = 4  # [-] opponent slots of a world row
 WORLD_HZ = 10.0  # [Hz] world-state rate (S8.2)
+HISTORY_S = 0.2  # [s] an opponent's observed acceleration is its v_s slope over this window
+A_OBS_MAX = 30.0  # [m/s²] |a_obs| is clipped to this (differenced tracker noise)
 
 _EGO = {name: i for i, name in enumerate(EGO_COLUMNS)}
 
@@ -75,6 +80,49 @@ class RecordedEpisode:
         """[Hz] sample rate of ``ego`` (from its time column)."""
         t = self.ego[:, 0]
         return float(1.0 / np.median(np.diff(t))) if t.size > 1 else float("nan")
+
+
+def observed_acceleration(t: npt.ArrayLike, v_s: npt.ArrayLike, valid: npt.ArrayLike) -> FloatArray:
+    """An agent's observed along-track acceleration a_obs [m/s²] (…,) from its history
+    (S4.2's w_{t−h:t}): the least-squares slope of ``v_s`` (…, n) [m/s] over the samples at
+    times ``t`` (…, n) [s] where ``valid`` (…, n); 0 where the valid samples span less than
+    a quarter of :data:`HISTORY_S`. Clipped to ±A_OBS_MAX. The caller picks the samples of
+    the last ``HISTORY_S``: the world rows (:func:`world_accelerations`) and the fleet's
+    tracked opponents (``racing.world_model.online``) alike."""
+    t_, v, m = np.broadcast_arrays(
+        np.asarray(t, dtype=np.float64),
+        np.asarray(v_s, dtype=np.float64),
+        np.asarray(valid, dtype=bool),
+    )
+    w = m.astype(np.float64)
+    n = np.maximum(w.sum(-1, keepdims=True), 1.0)
+    t_mean = (w * t_).sum(-1, keepdims=True) / n
+    v_mean = (w * v).sum(-1, keepdims=True) / n
+    dt = np.where(m, t_ - t_mean, 0.0)
+    sxx = (dt * dt).sum(-1)
+    slope = (dt * (v - v_mean)).sum(-1) / np.maximum(sxx, 1e-12)
+    span = np.where(m, t_, -np.inf).max(-1) - np.where(m, t_, np.inf).min(-1)
+    ok = np.isfinite(span) & (span >= 0.25 * HISTORY_S) & np.isfinite(slope)
+    return np.where(ok, np.clip(slope, -A_OBS_MAX, A_OBS_MAX), 0.0)
+
+
+def world_accelerations(world: npt.ArrayLike) -> FloatArray:
+    """(T10, 1 + MAX_OPPONENTS) a_obs [m/s²] of every agent at every world row of an
+    episode (``world`` (T10, 1 + MAX_OPPONENTS, 5), WORLD_COLUMNS): the
+    :func:`observed_acceleration` over the rows of the last HISTORY_S in which it was
+    present; 0 where it is absent now or was not seen before."""
+    w = np.asarray(world, dtype=np.float64)
+    k = round(HISTORY_S * WORLD_HZ)  # rows behind
+    n_t = w.shape[0]
+    v = np.zeros((n_t, w.shape[1], k + 1))
+    seen = np.zeros((n_t, w.shape[1], k + 1), dtype=bool)
+    for i in range(k + 1):  # column i: the row i steps before, oldest first
+        lag = k - i
+        v[lag:, :, i] = w[: n_t - lag, :, 2]
+        seen[lag:, :, i] = w[: n_t - lag, :, 4] > 0.5
+    t = (np.arange(k + 1) - k) / WORLD_HZ
+    a = observed_acceleration(t, v, seen)
+    return np.where(seen[..., -1], a, 0.0)
 
 
 def _paths(source: str | Path | Iterable[str | Path]) -> list[Path]:

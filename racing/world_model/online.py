@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import numpy.typing as npt
@@ -30,12 +30,14 @@ from racing.geometry import wrap_angle
 from racing.track import Track
 from racing.vehicle import adaptive_factor, online_envelope
 from racing.vehicle.envelope import Envelope, EnvelopeGrid
+from racing.world_model.dataset import HISTORY_S, observed_acceleration
 from racing.world_model.rollout import DynamicsStepper, WorldState, frenet_velocity
 from schemas import EgoState, TrackedObject, TrackedObjects
 
 __all__ = [
     "OnlineSettings",
     "OnlineWorldState",
+    "OpponentHistory",
     "objects_from_opponents",
     "opponents_from_objects",
     "steady_history",
@@ -154,7 +156,46 @@ def with_present(w: WorldState, ego: EgoState) -> WorldState:
     if xh.shape[0] > 1:  # ψ continuous along the history
         x[2] = xh[-2, 2] + wrap_angle(x[2] - xh[-2, 2])
     xh[-1] = x
-    return WorldState(xh, w.u_hist, (ego.s, ego.l), w.opponents, w.ids)
+    return replace(w, x_hist=xh, ego_frenet=(ego.s, ego.l))
+
+
+class OpponentHistory:
+    """The tracked opponents' recent speeds along the track, by track id, and from them each
+    one's observed acceleration a_obs (S4.2's opponent history w_{t−h:t}): the slope of
+    ``v_s`` over the last :data:`~racing.world_model.dataset.HISTORY_S`, computed as the
+    recorded world rows compute it (``dataset.observed_acceleration``)."""
+
+    def __init__(self, forget_s: float = 1.0) -> None:
+        self.forget_s = forget_s  # [s] an id unseen this long is dropped
+        self._hist: dict[int, deque[tuple[float, float]]] = {}
+
+    def clear(self) -> None:
+        self._hist.clear()
+
+    def update(self, t: float, ids: npt.ArrayLike, v_s: npt.ArrayLike) -> None:
+        """The opponents ``ids`` (J,) seen at time t [s] with speeds ``v_s`` (J,) [m/s]."""
+        for i, v in zip(np.asarray(ids).reshape(-1), np.asarray(v_s).reshape(-1), strict=True):
+            if not math.isfinite(float(v)):
+                continue
+            h = self._hist.setdefault(int(i), deque())
+            if h and t <= h[-1][0]:  # a repeated or older message: no new sample
+                continue
+            h.append((float(t), float(v)))
+            while h[0][0] < t - HISTORY_S - 1e-6:
+                h.popleft()
+        stale = [i for i, h in self._hist.items() if h[-1][0] < t - self.forget_s]
+        for i in stale:
+            del self._hist[i]
+
+    def accel(self, ids: npt.ArrayLike) -> FloatArray:
+        """(J,) a_obs [m/s²] of ``ids``, 0 for an id with too short a history."""
+        out = np.zeros(np.asarray(ids).reshape(-1).shape[0])
+        for j, i in enumerate(np.asarray(ids).reshape(-1)):
+            h = self._hist.get(int(i))
+            if h and len(h) >= 2:
+                t, v = np.array(h).T
+                out[j] = float(observed_acceleration(t, v, np.ones(t.shape, dtype=bool)))
+        return out
 
 
 class OnlineWorldState:
@@ -181,6 +222,7 @@ class OnlineWorldState:
         self.mu = self.settings.mu_ref
         self.tire_temps_c = np.full(4, 80.0)
         self.objects: TrackedObjects | None = None
+        self.history = OpponentHistory()
         self._u = (0.0, 0.0)  # latest command a_x, δ
         self._x: deque[FloatArray] = deque(maxlen=dynamics.h)
         self._uh: deque[tuple[float, float]] = deque(maxlen=dynamics.h)
@@ -202,6 +244,7 @@ class OnlineWorldState:
         self._ego = None
         self._pred = None
         self.objects = None
+        self.history.clear()
 
     def on_command(self, a_x: float, delta: float) -> None:
         """The latest control command u = [a_x, δ] [m/s², rad]."""
@@ -225,7 +268,12 @@ class OnlineWorldState:
             self.mu = float(mu)
 
     def on_objects(self, objects: TrackedObjects) -> None:
+        """The tracked opponents; their speeds along the track go into :attr:`history` (once
+        an ego heading is known to turn the tracked velocities into track coordinates)."""
         self.objects = objects
+        if self._ego is not None:
+            opp, ids = opponents_from_objects(objects, self._ego.psi, self.track)
+            self.history.update(objects.header.stamp, ids, opp[:, 2])
 
     def on_ego(self, ego: EgoState, t: float) -> None:
         """An ego state estimate at time t [s]; sampled into the history every model step."""
@@ -278,7 +326,14 @@ class OnlineWorldState:
             opp, ids = opponents_from_objects(self.objects, ego.psi, self.track)
         else:
             opp, ids = np.zeros((0, 4)), np.zeros(0, dtype=np.int64)
-        return WorldState(x_hist=xh, u_hist=uh, ego_frenet=(ego.s, ego.l), opponents=opp, ids=ids)
+        return WorldState(
+            x_hist=xh,
+            u_hist=uh,
+            ego_frenet=(ego.s, ego.l),
+            opponents=opp,
+            ids=ids,
+            accel=self.history.accel(ids),
+        )
 
     def eps_wm(self) -> float:
         """ε_ego^wm over the last window (0 before the first comparison)."""

@@ -79,8 +79,10 @@ class InteractionPredictor(Protocol):
         opponents: FloatArray,
         present: npt.NDArray[np.bool_],
         track_length: float,
+        accel: FloatArray | None = None,
     ) -> FloatArray:
-        """(B, J, H+1, 4) from ego_future (B, H+1, 4), opponents (B, J, 4), present (B, J)."""
+        """(B, J, H+1, 4) from ego_future (B, H+1, 4), opponents (B, J, 4), present (B, J)
+        and the opponents' observed accelerations accel (B, J) [m/s²]."""
         ...
 
 
@@ -142,7 +144,9 @@ class WorldState:
     ``x_hist`` / ``u_hist`` are the ego's last h states and inputs at the dynamics model's
     step (oldest first; ``u_hist[j]`` led to ``x_hist[j]``), in the model's convention
     ``[x, y, ψ, vx, vy, r]`` and ``[a_x, δ]``. ``ego_frenet`` is (s, l) now; ``opponents``
-    (J, 4) are s, l, v_s, v_l of the tracked opponents with their ``ids`` (J,).
+    (J, 4) are s, l, v_s, v_l of the tracked opponents with their ``ids`` (J,), and
+    ``accel`` (J,) their observed along-track accelerations a_obs [m/s²] (their history,
+    ``dataset.observed_acceleration``; ``None``: no history, zeros).
     """
 
     x_hist: FloatArray  # (h, 6)
@@ -150,6 +154,17 @@ class WorldState:
     ego_frenet: tuple[float, float]  # [m] s, l
     opponents: FloatArray  # (J, 4)
     ids: npt.NDArray[np.int64]  # (J,)
+    accel: FloatArray | None = None  # (J,) [m/s²]
+
+    def opponent_accel(self) -> FloatArray:
+        """(J,) a_obs [m/s²], zeros where no history was given."""
+        n = np.asarray(self.ids).reshape(-1).shape[0]
+        if self.accel is None:
+            return np.zeros(n)
+        a = np.asarray(self.accel, dtype=np.float64).reshape(-1)
+        if a.shape[0] != n:
+            raise ValueError(f"{a.shape[0]} opponent accelerations but {n} ids")
+        return a
 
     @property
     def x(self) -> FloatArray:
@@ -296,7 +311,7 @@ class WorldModel:
         v_s, v_l = frenet_velocity(ego[..., 3], ego[..., 4], ego[..., 2] - psi_track)
 
         # opponents, conditioned on the ego's future
-        opp, ids, present = self._opponents(w, K)
+        opp, ids, present, accel = self._opponents(w, K)
         if opp.shape[1] == 0:
             opp_future = np.zeros((K, 0, H + 1, 4))
         elif self.interaction is None or abs(self.interaction.dt - dt) > 1e-9:
@@ -305,7 +320,7 @@ class WorldModel:
             opp_future = constant_velocity(opp, H, dt)
         else:
             ego_future = np.stack((ego_s, ego_l, v_s, v_l), axis=-1)
-            opp_future = self.interaction.rollout(ego_future, opp, present, L)
+            opp_future = self.interaction.rollout(ego_future, opp, present, L, accel)
 
         # feasibility per step (state at the end of each step, inputs over it)
         end = ego[:, 1:]
@@ -464,8 +479,9 @@ class WorldModel:
 
     def _opponents(
         self, w: WorldState, K: int
-    ) -> tuple[FloatArray, npt.NDArray[np.int64], npt.NDArray[np.bool_]]:
-        """The J ≤ J_max nearest opponents (by |Δs|), s unwrapped to the ego's lap."""
+    ) -> tuple[FloatArray, npt.NDArray[np.int64], npt.NDArray[np.bool_], FloatArray]:
+        """The J ≤ J_max nearest opponents (by |Δs|), s unwrapped to the ego's lap, for K
+        candidates: states (K, J, 4), ids (J,), present (K, J), a_obs (K, J)."""
         o = np.asarray(w.opponents, dtype=np.float64).reshape(-1, 4)
         ids = np.asarray(w.ids, dtype=np.int64).reshape(-1)
         if o.shape[0] != ids.shape[0]:
@@ -475,7 +491,8 @@ class WorldModel:
         o = o[keep].copy()
         o[:, 0] = w.ego_frenet[0] + ds[keep]
         opp = np.broadcast_to(o, (K, *o.shape)).copy()
-        return opp, ids[keep], np.ones((K, o.shape[0]), dtype=bool)
+        accel = np.broadcast_to(w.opponent_accel()[keep], (K, o.shape[0])).copy()
+        return opp, ids[keep], np.ones((K, o.shape[0]), dtype=bool), accel
 
 
 def _friction_bounds(

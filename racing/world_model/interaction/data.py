@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
-from racing.world_model.dataset import RecordedEpisode
+from racing.world_model.dataset import RecordedEpisode, world_accelerations
 
 __all__ = ["InteractionWindows", "windows"]
 
@@ -28,6 +28,7 @@ class InteractionWindows:
     ego_future: FloatArray  # (N, H+1, 4) ego [s, l, v_s, v_l] at t … t+H
     opponents: FloatArray  # (N, 4, 4) opponent states at t
     present: BoolArray  # (N, 4) present at t (the model's input mask)
+    accel: FloatArray  # (N, 4) observed along-track accelerations a_obs at t [m/s²]
     target: FloatArray  # (N, 4, H+1, 4) recorded opponent states at t … t+H
     relevant: BoolArray  # (N, 4) present over the whole window and |Δs| ≤ relevance_m at t
     track_length: FloatArray  # (N,) L [m]
@@ -48,7 +49,7 @@ def windows(
     """
     from racing.track import load_track
 
-    parts: dict[str, list[Any]] = {k: [] for k in ("e", "o", "p", "y", "r", "L", "n")}
+    parts: dict[str, list[Any]] = {k: [] for k in ("e", "o", "p", "a", "y", "r", "L", "n")}
     for ep in episodes:
         world = ep.world
         t_n = world.shape[0]
@@ -58,6 +59,7 @@ def windows(
         length = float(load_track(name).L)
         idx = np.arange(t_n - H)[:, None] + np.arange(H + 1)[None, :]  # (n, H+1)
         win = world[idx]  # (n, H+1, 5, 5)
+        accel = world_accelerations(world)[: t_n - H, 1:]  # (n, 4) at each window's t
         ego = win[:, :, 0, :4]
         opp = win[:, :, 1:, :].transpose(0, 2, 1, 3)  # (n, 4, H+1, 5)
         pres = opp[..., 4] > 0.5
@@ -66,6 +68,7 @@ def windows(
         parts["e"].append(ego)
         parts["o"].append(opp[:, :, 0, :4])
         parts["p"].append(pres[:, :, 0])
+        parts["a"].append(accel)
         parts["y"].append(opp[..., :4])
         parts["r"].append(pres.all(-1) & (np.abs(ds0) <= relevance_m))
         parts["L"].append(np.full(len(idx), length))
@@ -76,6 +79,7 @@ def windows(
         ego_future=np.concatenate(parts["e"]),
         opponents=np.concatenate(parts["o"]),
         present=np.concatenate(parts["p"]),
+        accel=np.concatenate(parts["a"]),
         target=np.concatenate(parts["y"]),
         relevant=np.concatenate(parts["r"]),
         track_length=np.concatenate(parts["L"]),

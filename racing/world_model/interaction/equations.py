@@ -13,8 +13,12 @@ The model, per opponent j (S4.2):
    agent's ``s``. The weights hold no circuit.
 1. **Encoding at t.** The opponent relative to the ego: ``Δs`` (wrapped to ``(−L/2, L/2]``),
    ``Δl``, ``Δv_s``, ``Δv_l``, plus its own ``l``, ``v_s``, ``v_p`` around it (−25 … +50 m),
-   ``κ`` at it and ahead (+25, +50 m), the widths at it and ``v_s / v_p``, through the
-   opponent encoder MLP, plus a learned slot embedding
+   ``κ`` at it and ahead (+25, +50 m), the widths at it, its observed along-track
+   acceleration ``a_obs`` (the history w_{t−h:t}: the slope of ``v_s`` over the last
+   ``HISTORY_S``, :func:`racing.world_model.dataset.observed_acceleration`) and its pace estimate
+   ``(v_s + τ a_obs) / v_p`` (τ [s] learned: a car still accelerating towards its pace is
+   faster than its present speed says), through the opponent encoder MLP, plus a learned
+   slot embedding
    indexed by the relative bearing ``atan2(Δl, Δs)`` bucketed into ``sectors`` (ahead /
    behind × left / right …). The ego ``[l, v_s, v_l]`` and its acceleration go through the
    ego encoder MLP.
@@ -76,7 +80,7 @@ _S_A = 10.0  # [m/s²] ego accelerations
 _CTX_OFFSETS = (-25.0, 0.0, 25.0, 50.0)  # [m] where the encoder samples v_p around an agent
 _KAPPA_AHEAD = (25.0, 50.0)  # [m] where it samples κ ahead of the agent (and at it)
 _S_W = 10.0  # [m] track widths
-_N_ENC_O = 6 + len(_CTX_OFFSETS) + 1 + len(_KAPPA_AHEAD) + 2 + 1  # opponent encoder inputs
+_N_ENC_O = 6 + len(_CTX_OFFSETS) + 1 + len(_KAPPA_AHEAD) + 2 + 2  # opponent encoder inputs
 _LANE_M = 2.3  # [m] a car within this lateral distance is in the same lane
 _FOLLOW_M = 60.0  # [m] cars ahead in lane within this distance are followed
 _T_H = 1.0  # [s] headway of the car-following feature v_k + gap / T_h
@@ -201,6 +205,7 @@ def _rollout(
     ego_future: A,
     opponents: A,
     present: A,
+    accel: A,
     track_length: float,
     dt: float,
     sectors: int,
@@ -214,6 +219,8 @@ def _rollout(
         ego_future: (B, H+1, 4) ego ``[s, l, v_s, v_l]`` at t … t+H.
         opponents: (B, J, 4) opponent states at t.
         present: (B, J) bool.
+        accel: (B, J) each opponent's observed along-track acceleration a_obs [m/s²] at t
+            (``dataset.observed_acceleration``; 0 where its history is unknown).
         track_length: L [m].
         compiled: (numpy) run the recursive transition compiled (``_jit.interaction_steps``).
     Returns (B, J, H+1, 4): the predicted opponent states, index 0 the input state, ``s``
@@ -246,7 +253,9 @@ def _rollout(
     v_p0 = c0[:, 0]
     v_near = [near[off][:, 0] for off in _CTX_OFFSETS]
     k_ahead = [near[off][:, 1] for off in _KAPPA_AHEAD]
-    pace0 = o_vs / (xp.relu(v_p0 - 1.0) + 1.0)  # [-] its speed / the context speed
+    a_o = accel.reshape(n)
+    # [-] its pace: its speed, ahead by what its acceleration adds in τ, / the context speed
+    pace0 = (o_vs + p["pace_tau"][0] * a_o) / (xp.relu(v_p0 - 1.0) + 1.0)
     x_o = xp.stack(
         [
             ds0 * (1.0 / _S_DS),
@@ -260,6 +269,7 @@ def _rollout(
             *(k * _S_K for k in k_ahead),
             c0[:, 2] * (1.0 / _S_W),
             c0[:, 3] * (1.0 / _S_W),
+            a_o * (1.0 / _S_A),
             pace0,
         ],
         -1,
@@ -468,7 +478,9 @@ def _check_length(track_length: float, expected: float, track: str) -> None:
         )
 
 
-def _check_inputs(ego_future: Any, opponents: Any, present: Any, track_length: float) -> None:
+def _check_inputs(
+    ego_future: Any, opponents: Any, present: Any, accel: Any, track_length: float
+) -> None:
     if ego_future.ndim != 3 or ego_future.shape[-1] != 4 or ego_future.shape[1] < 2:
         raise ValueError(
             f"ego_future must be (B, H+1, 4) with H ≥ 1, got {tuple(ego_future.shape)}"
@@ -481,6 +493,10 @@ def _check_inputs(ego_future: Any, opponents: Any, present: Any, track_length: f
     if tuple(present.shape) != tuple(opponents.shape[:2]):
         raise ValueError(
             f"present must be (B, J) = {tuple(opponents.shape[:2])}, got {tuple(present.shape)}"
+        )
+    if tuple(accel.shape) != tuple(opponents.shape[:2]):
+        raise ValueError(
+            f"accel must be (B, J) = {tuple(opponents.shape[:2])}, got {tuple(accel.shape)}"
         )
     if not track_length > 0.0:
         raise ValueError(f"track_length must be > 0 m, got {track_length}")

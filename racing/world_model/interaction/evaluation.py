@@ -83,7 +83,9 @@ def displacement_errors(
         idx = np.flatnonzero((wins.track == name) & wins.relevant.any(-1))
         for i in range(0, idx.size, batch):
             b = idx[i : i + batch]
-            pred = kernel.rollout(wins.ego_future[b], wins.opponents[b], wins.present[b], float(L))
+            pred = kernel.rollout(
+                wins.ego_future[b], wins.opponents[b], wins.present[b], float(L), wins.accel[b]
+            )
             cv = constant_velocity(wins.opponents[b], H, kernel.dt, float(L))
             m = wins.relevant[b]
             d = _displacements(pred, wins.target[b], L)[m]  # (n, H)

@@ -119,7 +119,7 @@ class InteractionModel(nn.Module):
         torch.manual_seed(st.seed)
         self.p = nn.ParameterDict()
         for name, shape in self._shapes().items():
-            if name in ("tr.W3", "gains"):
+            if name in ("tr.W3", "gains", "pace_tau"):
                 t = torch.zeros(shape)  # the untrained model is constant velocity
             elif ".b" in name:
                 t = torch.zeros(shape)
@@ -162,6 +162,7 @@ class InteractionModel(nn.Module):
             "tr.W3": (d, 4),
             "tr.b3": (4,),
             "gains": (4,),  # k_v [1/s], k_l [1/s²], c_l [1/s], g_κ [-], each / _GAIN_SCALE
+            "pace_tau": (1,),  # τ [s]: the pace estimate (v_s + τ a_obs) / v_p
         }
 
     def params(self) -> dict[str, Tensor]:
@@ -169,7 +170,12 @@ class InteractionModel(nn.Module):
         return {k.replace("__", "."): v for k, v in self.p.items()}
 
     def rollout(
-        self, ego_future: Tensor, opponents: Tensor, present: Tensor, context: TrackContext
+        self,
+        ego_future: Tensor,
+        opponents: Tensor,
+        present: Tensor,
+        context: TrackContext,
+        accel: Tensor | None = None,
     ) -> Tensor:
         """Predicted opponent states (B, J, H+1, 4) [m, m, m/s, m/s] (eq. supp_wm_rollout).
 
@@ -178,12 +184,16 @@ class InteractionModel(nn.Module):
             opponents: (B, J, 4) opponent states at t, J ∈ 0…4.
             present: (B, J) bool, absent opponents do not influence the others.
             context: the circuit's :class:`TrackContext` (its L wraps ``s``).
+            accel: (B, J) the opponents' observed along-track accelerations a_obs [m/s²]
+                (``dataset.observed_acceleration``); ``None``: no history, zeros.
         Index 0 of the result is the input state; ``s`` is wrapped to [0, L); absent
         opponents' rows are their constant-velocity extrapolation. Computed in the
         parameters' dtype.
         """
-        _check_inputs(ego_future, opponents, present, context.length)
         dtype = self.p["gains"].dtype
+        if accel is None:
+            accel = torch.zeros(opponents.shape[:2], dtype=dtype)
+        _check_inputs(ego_future, opponents, present, accel, context.length)
         params = self.params()
         return _rollout(
             _TORCH,
@@ -192,6 +202,7 @@ class InteractionModel(nn.Module):
             ego_future.to(dtype),
             opponents.to(dtype),
             present.to(torch.bool),
+            accel.to(dtype),
             context.length,
             self.settings.dt,
             self.settings.sectors,
@@ -242,12 +253,15 @@ class InteractionKernel:
         opponents: npt.ArrayLike,
         present: npt.ArrayLike,
         track_length: float,
+        accel: npt.ArrayLike | None = None,
     ) -> FloatArray:
-        """(B, J, H+1, 4) predicted opponent states; see :meth:`InteractionModel.rollout`."""
+        """(B, J, H+1, 4) predicted opponent states; see :meth:`InteractionModel.rollout`
+        (``accel`` (B, J) a_obs [m/s²], ``None`` zeros)."""
         e = np.asarray(ego_future, dtype=np.float64)
         o = np.asarray(opponents, dtype=np.float64)
         pr = np.asarray(present, dtype=bool)
-        _check_inputs(e, o, pr, track_length)
+        a = np.zeros(o.shape[:2]) if accel is None else np.asarray(accel, dtype=np.float64)
+        _check_inputs(e, o, pr, a, track_length)
         _check_length(track_length, self.track_length, self.context.name)
         return _rollout(
             _NP,
@@ -256,6 +270,7 @@ class InteractionKernel:
             e,
             o,
             pr,
+            a,
             float(track_length),
             self.dt,
             self.sectors,

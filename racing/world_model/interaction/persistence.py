@@ -15,8 +15,9 @@ from racing.world_model.interaction.settings import InteractionSettings
 __all__ = ["FORMAT", "load", "save"]
 
 # /2: the track context is an input (κ ahead and the widths added), the weights hold no
-# circuit; a /1 file cannot be read into the /2 network
-FORMAT = "limitrace.interaction/2"
+# circuit; /3: the opponents' observed acceleration is an input (its encoder is wider, τ
+# added). An older file cannot be read into the /3 network
+FORMAT = "limitrace.interaction/3"
 
 
 def save(

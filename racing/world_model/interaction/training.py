@@ -83,6 +83,7 @@ def train_interaction(
     ego = torch.as_tensor(wins.ego_future[keep], dtype=torch.float32)
     opp = torch.as_tensor(wins.opponents[keep], dtype=torch.float32)
     pres = torch.as_tensor(wins.present[keep])
+    acc = torch.as_tensor(wins.accel[keep], dtype=torch.float32)
     tgt = torch.as_tensor(wins.target[keep], dtype=torch.float32)
     rel = torch.as_tensor(wins.relevant[keep])
     length = torch.as_tensor(wins.track_length[keep], dtype=torch.float32)
@@ -113,7 +114,7 @@ def train_interaction(
         order = torch.randperm(len(batches), generator=gen).tolist()
         total, count = 0.0, 0
         for c, b in (batches[k] for k in order):
-            pred = model.rollout(ego[b], opp[b], pres[b], contexts[c])
+            pred = model.rollout(ego[b], opp[b], pres[b], contexts[c], acc[b])
             loss = _loss(pred, tgt[b], rel[b], length[b], st.velocity_weight, st.horizon_weight)
             opt.zero_grad()
             loss.backward()

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import replace
 from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
@@ -63,6 +64,13 @@ class OpponentIn(_Strict):
     l: Finite = Field(ge=-50.0, le=50.0, description="[m]")  # noqa: E741
     v_s: Finite = Field(ge=-20.0, le=120.0, description="[m/s] speed along the track")
     v_l: Finite = Field(0.0, ge=-30.0, le=30.0, description="[m/s] speed across the track")
+    a_s: Finite = Field(
+        0.0,
+        ge=-60.0,
+        le=60.0,
+        description="[m/s²] its observed acceleration along the track (the slope of v_s over "
+        "the last 0.2 s; 0: unknown)",
+    )
 
 
 class RolloutIn(_Strict):
@@ -154,7 +162,8 @@ def _world(
     if opponents is not None:
         opp = np.array([[o.s, o.l, o.v_s, o.v_l] for o in opponents]).reshape(-1, 4)
         ids = np.array([o.id for o in opponents], dtype=np.int64)
-        w = WorldState(w.x_hist, w.u_hist, w.ego_frenet, opp, ids)
+        accel = np.array([o.a_s for o in opponents], dtype=np.float64)
+        w = replace(w, opponents=opp, ids=ids, accel=accel)
     return w
 
 

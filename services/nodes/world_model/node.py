@@ -20,7 +20,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -125,10 +125,13 @@ class WorldModelCore:
                 (ego.s, ego.l),
                 own.opponents if own else np.zeros((0, 4)),
                 own.ids if own else np.zeros(0, dtype=np.int64),
+                own.accel if own else None,
             )
         if objects is not None:
             opp, ids = opponents_from_objects(objects, float(w.x[2]), self.track)
-            w = WorldState(w.x_hist, w.u_hist, w.ego_frenet, opp, ids)
+            with self.lock:
+                accel = self.online.history.accel(ids)
+            w = replace(w, opponents=opp, ids=ids, accel=accel)
         return w
 
     def envelope(self, **changes: Any) -> Envelope:

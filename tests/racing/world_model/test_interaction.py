@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from racing.track import load_track
-from racing.world_model.dataset import RecordedEpisode
+from racing.world_model.dataset import RecordedEpisode, world_accelerations
 from racing.world_model.interaction import (
     InteractionKernel,
     InteractionModel,
@@ -199,6 +199,40 @@ def test_kernel_equals_torch_rollout() -> None:
         np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-9)
 
 
+def test_kernel_equals_torch_rollout_with_observed_accelerations() -> None:
+    model = _perturbed()
+    ego, opp, present = _scene(b=6, j=3, seed=5)
+    accel = np.random.default_rng(5).uniform(-20.0, 8.0, (6, 3))
+    a = model.kernel(CTX).rollout(ego, opp, present, L, accel)
+    with torch.no_grad():
+        b = model.rollout(
+            *(torch.as_tensor(x) for x in (ego, opp, present)), CTX, torch.as_tensor(accel)
+        ).numpy()
+    np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-9)
+    zero = model.kernel(CTX).rollout(ego, opp, present, L, np.zeros((6, 3)))
+    np.testing.assert_array_equal(zero, model.kernel(CTX).rollout(ego, opp, present, L))
+    assert not np.allclose(a, zero)  # the history is an input
+
+
+def test_a_car_still_speeding_up_is_predicted_further_ahead() -> None:
+    """With only the pace term on (a_s = k_v (ρ v_p(s) − v_s), ρ = (v_s + τ a_obs) / v_p at
+    t), an opponent observed accelerating is predicted faster and further than the same
+    opponent at a steady speed; braking, slower."""
+    model = InteractionModel(SETTINGS).double()
+    with torch.no_grad():
+        model.p["int__W3"].zero_()
+        model.p["int__b3"].zero_()
+        model.p["gains"][0] = 2.0 / 5.0  # k_v = 2 /s
+        model.p["pace_tau"][0] = 0.5  # τ = 0.5 s
+    k = model.kernel(CTX)
+    ego, opp, present = _scene(b=1, j=1, seed=2)
+    present[:] = True
+    out = {a: k.rollout(ego, opp, present, L, np.array([[a]]))[0, 0, -1] for a in (-8.0, 0.0, 6.0)}
+    assert out[6.0][2] > out[0.0][2] > out[-8.0][2]  # v_s at t + H
+    ahead = np.mod(out[6.0][0] - out[0.0][0], L)
+    assert 0.0 < ahead < 0.5 * L
+
+
 def test_no_opponents_and_a_short_horizon() -> None:
     k = InteractionModel(SETTINGS).kernel(CTX)
     ego, opp, present = _scene(b=3, j=0)
@@ -216,6 +250,7 @@ def test_no_opponents_and_a_short_horizon() -> None:
         ((2, 31, 4), (2, 4, 3), (2, 4), L, "opponents must be"),
         ((2, 31, 4), (2, 5, 4), (2, 5), L, "at most 4 opponents"),
         ((2, 31, 4), (2, 4, 4), (2, 3), L, "present must be"),
+        ((2, 31, 4), (2, 4, 4), (2, 4), L, "accel must be"),
         ((2, 31, 4), (2, 4, 4), (2, 4), 0.0, "track_length must be"),
         ((2, 31, 4), (2, 4, 4), (2, 4), 1000.0, "does not match the kernel's circuit"),
     ],
@@ -223,11 +258,16 @@ def test_no_opponents_and_a_short_horizon() -> None:
 def test_bad_inputs_raise(ego_shape, opp_shape, present_shape, length, match) -> None:  # type: ignore[no-untyped-def]
     model = InteractionModel(SETTINGS)
     args = (np.zeros(ego_shape), np.zeros(opp_shape), np.ones(present_shape, bool), length)
+    accel = np.zeros((2, 3)) if match == "accel must be" else None
     with pytest.raises(ValueError, match=match):
-        model.kernel(CTX).rollout(*args)
+        model.kernel(CTX).rollout(*args, accel)
     if length == L:  # (the torch model takes the context itself, and with it L)
         with pytest.raises(ValueError, match=match):
-            model.rollout(*(torch.as_tensor(a) for a in args[:3]), CTX)
+            model.rollout(
+                *(torch.as_tensor(a) for a in args[:3]),
+                CTX,
+                None if accel is None else torch.as_tensor(accel),
+            )
 
 
 def test_settings_are_validated() -> None:
@@ -288,6 +328,10 @@ def test_windows_stay_inside_episodes() -> None:
     assert w.target.shape == (len(w), 4, H + 1, 4)
     np.testing.assert_array_equal(w.target[:, :, 0], w.opponents)
     np.testing.assert_array_equal(w.ego_future[0], eps[0].world[: H + 1, 0, :4])
+    # each window's a_obs is its opponents' history at its first row
+    np.testing.assert_array_equal(
+        w.accel[: 35 - H], world_accelerations(eps[0].world)[: 35 - H, 1:]
+    )
     assert windows(_synthetic_episodes(2, rows=40), H).relevant.any()
     with pytest.raises(ValueError, match="31 rows"):
         windows(_synthetic_episodes(1, rows=20), H)
@@ -298,11 +342,13 @@ def test_gradients_reach_every_parameter() -> None:
     model = InteractionModel(SETTINGS)
     train_interaction(model, eps, dataclasses.replace(SETTINGS, epochs=1, batch=8))
     w = windows(eps, H)
+    model.zero_grad()  # (not the training's last gradients)
     pred = model.rollout(
         torch.as_tensor(w.ego_future, dtype=torch.float32),
         torch.as_tensor(w.opponents, dtype=torch.float32),
         torch.as_tensor(w.present),
         CTX,
+        torch.as_tensor(w.accel, dtype=torch.float32),
     )
     loss = pred[..., 1:, :2] - torch.as_tensor(w.target[..., 1:, :2], dtype=torch.float32)
     loss = (loss.square() * torch.as_tensor(w.relevant)[..., None, None]).mean()

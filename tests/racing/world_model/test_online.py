@@ -184,3 +184,40 @@ def test_envelope_shrinks_by_exp_of_lambda_eps() -> None:
     assert a1.a_x_acc[0] / a0.a_x_acc[0] == pytest.approx(math.exp(-0.05), rel=1e-12)
     half = ows.envelope(eps_wm=0.0, mu=0.5).limits(v)
     assert half.a_y[0] / a0.a_y[0] == pytest.approx(0.5, rel=1e-12)
+
+
+# ---- the opponents' history: observed acceleration ---------------------------------------------
+def test_opponent_history_gives_the_slope_of_a_speeding_up_car() -> None:
+    """Objects at 20 Hz of a car whose v_s grows 4 m/s² and one that holds 50 m/s: a_obs is
+    4 and 0; an id never seen is 0, a repeated stamp adds nothing and an id unseen for over
+    a second is forgotten."""
+    ows = OnlineWorldState(HoldStepper(), TRACK, _grid())
+    ego = _ego(x=0.0, vx=40.0, s=0.0, l=0.0)
+    ows.on_ego(ego, 0.0)
+    for k in range(10):
+        t = 0.05 * k
+        opp = np.array([[100.0 + 40.0 * t, 0.0, 40.0 + 4.0 * t, 0.0], [150.0, 1.0, 50.0, 0.0]])
+        objects = objects_from_opponents(opp, [3, 8], ego, TRACK)
+        objects.header.stamp = t
+        ows.on_objects(objects)
+        ows.on_objects(objects)  # the same message twice
+    np.testing.assert_allclose(ows.history.accel([3, 8, 99]), [4.0, 0.0, 0.0], atol=1e-6)
+    ows.on_ego(ego, 0.1)
+    ows.on_ego(ego, 0.2)
+    ows.on_ego(ego, 0.3)
+    w = ows.world_state(0.45)
+    np.testing.assert_allclose(w.opponent_accel(), [4.0, 0.0], atol=1e-6)
+    later = objects_from_opponents(np.array([[200.0, 0.0, 40.0, 0.0]]), [8], ego, TRACK)
+    later.header.stamp = 2.0
+    ows.on_objects(later)
+    assert ows.history.accel([3]) == pytest.approx([0.0])  # 3 unseen since 0.45 s: forgotten
+    ows.reset()
+    assert ows.history.accel([8]) == pytest.approx([0.0])
+
+
+def test_world_state_accelerations_must_match_the_ids() -> None:
+    w = WorldState(np.zeros((H, 6)), np.zeros((H, 2)), (0.0, 0.0), np.zeros((2, 4)), np.arange(2))
+    np.testing.assert_array_equal(w.opponent_accel(), [0.0, 0.0])
+    bad = WorldState(w.x_hist, w.u_hist, w.ego_frenet, w.opponents, w.ids, np.zeros(3))
+    with pytest.raises(ValueError, match="3 opponent accelerations but 2 ids"):
+        bad.opponent_accel()
