@@ -198,8 +198,17 @@ def run_circuit(name: str, track: Any, st: CircuitsBenchSettings) -> dict[str, f
     if "scenarios" in st.parts:
         result.update(_scenarios(name, label, st))
     if "interaction" in st.parts:
-        version = _bundle(st.models).version
-        key = {"models": st.models, "episodes": st.episodes, "length": track.L, "version": version}
+        from services.train.policy import files_hash
+
+        bundle = _bundle(st.models)
+        # the weights' own hash: a retrain on the same day and data keeps the version name
+        key = {
+            "models": st.models,
+            "episodes": st.episodes,
+            "length": track.L,
+            "version": bundle.version,
+            "weights": files_hash([Path(bundle.path) / "interaction.pt"]),
+        }
         result.update(
             _cached(out / f"{label}_interaction.json", key, lambda: _interaction(name, label, st))
         )
