@@ -105,8 +105,13 @@ def test_localizer_and_perception_over_zenoh(router_endpoint: str, client_sessio
         assert inside.sum() > 100
         x = np.interp(t_est, t_true, [m.ego.x for m in tru])
         y = np.interp(t_est, t_true, [m.ego.y for m in tru])
-        err = np.hypot(x - [e.x for e in est], y - [e.y for e in est])[inside].max()
-        assert err < 0.3, f"position error {err:.2f} m"
+        err = np.hypot(x - [e.x for e in est], y - [e.y for e in est])[inside]
+        # the bulk, not the worst sample: on a quiet machine the error stays under 4 cm
+        # (max); a starved one (the suite beside a benchmark) delays sensor samples: the
+        # worst of 200 estimates reached 0.35 m once, and beside three CPU hogs the median
+        # stayed at 1 cm and p90 under 0.1 m
+        p50, p90 = np.percentile(err, [50, 90])
+        assert p50 < 0.05 and p90 < 0.3, f"position error p50 {p50:.3f} m, p90 {p90:.3f} m"
         assert last_res.availability.imu and last_res.availability.gnss
         assert any(e.s > 0 for e in est)  # Frenet from the sim/track queryable
         wait_for(lambda: len(objects) > 5, 20, "state/objects from the perception service")
