@@ -170,9 +170,7 @@ def imagine_episode(
         # the opponents' observed acceleration, from their predicted last HISTORY_S
         back = min(n, round(HISTORY_S / f.dt))
         v_hist = f.opponents[k, :, n - back : n + 1, 2]  # (J, back + 1)
-        a1 = observed_acceleration(
-            np.arange(-back, 1) * f.dt, v_hist, np.ones(v_hist.shape, dtype=bool)
-        )
+        a1 = observed_acceleration(np.arange(-back, 1) * f.dt, v_hist, True)
         w = WorldState(
             np.repeat(x1[None], h, 0), np.repeat(u1[None], h, 0), (s1, l1), o1, w.ids, a1
         )

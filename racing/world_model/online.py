@@ -194,7 +194,7 @@ class OpponentHistory:
             h = self._hist.get(int(i))
             if h and len(h) >= 2:
                 t, v = np.array(h).T
-                out[j] = float(observed_acceleration(t, v, np.ones(t.shape, dtype=bool)))
+                out[j] = float(observed_acceleration(t, v, True))
         return out
 
 
