@@ -279,6 +279,7 @@ class Planner:
             hold_brake=m.brake_index,
             deviation=deviation,
             tie_tol=self.settings.scores.tie_tol,
+            impact_tie=self.settings.scores.impact_tie,
         )
 
 

@@ -132,6 +132,7 @@ class ScoreSettings:
     control_v_min: float = 8.0  # [m/s] below this speed no loss-of-control rejection, and
     # S_violation fades in linearly up to it
     tie_tol: float = 0.02  # [-] scores this close to the best tie; the one nearest τ_ref wins
+    impact_tie: float = 0.5  # [m/s] fallback impact speeds this close tie (the later wins)
 
     def __post_init__(self) -> None:
         for name in ("w_car", "l_car", "d_s_th", "d_l_th", "v_ref_min", "eta_lim_reject"):
@@ -158,6 +159,8 @@ class Scores:
     selected: int
     fallback: bool
     fallback_reason: str = ""
+    t_collision: FloatArray | None = None  # (K,) [s] first predicted contact (inf: none)
+    impact_speed: FloatArray | None = None  # (K,) [m/s] closing speed at that contact (0: none)
 
 
 def _safe_bounds(track: Track, s: FloatArray, w_car: float) -> tuple[FloatArray, FloatArray]:
@@ -249,6 +252,18 @@ def score_futures(
     if kappa_path is not None:
         kp = np.asarray(kappa_path, dtype=np.float64).reshape(K, H)
         yaw_err = _held(np.abs(ego[..., 5] - ego[..., 3] * kp), n_hold)
+    t_collision, impact = np.full(K, np.inf), np.zeros(K)
+    if hit.shape[1] and np.any(hit):
+        # the first predicted contact, and how fast the two cars close there (their
+        # relative Frenet velocity, the ego's from its path, the opponent's as predicted)
+        any_hit = np.any(hit, axis=1)  # (K, H)
+        k_hit = np.nonzero(np.any(any_hit, axis=1))[0]
+        h_hit = np.argmax(any_hit[k_hit], axis=1)
+        j_hit = np.argmax(hit[k_hit, :, h_hit], axis=1)
+        t_collision[k_hit] = (h_hit + 1) * dt
+        ego_v = np.diff(futures.ego_frenet[k_hit], axis=1)[np.arange(k_hit.size), h_hit] / dt
+        opp_v = opp[k_hit, j_hit, h_hit, 2:4]
+        impact[k_hit] = np.hypot(*(ego_v - opp_v).T)
     for k in range(K):
         if hit.shape[1] and np.any(hit[k]):
             j, h = np.argwhere(hit[k])[0]
@@ -279,6 +294,8 @@ def score_futures(
         reasons=tuple(reasons),
         selected=-1,
         fallback=False,
+        t_collision=t_collision,
+        impact_speed=impact,
     )
 
 
@@ -289,10 +306,15 @@ def select(
     hold_brake: int = -1,
     deviation: npt.ArrayLike | None = None,
     tie_tol: float = 0.0,
+    impact_tie: float = 0.5,
 ) -> Scores:
     """τ* = argmax S over the candidates not rejected (eq. supp_selected_candidate); if all
     are rejected, the braking candidate (indices ``braking``) with the largest
-    S_safety − S_violation (ties: ``hold_brake``), flagged ``fallback``.
+    S_safety − S_violation (ties: ``hold_brake``), flagged ``fallback``. When every braking
+    candidate runs into a predicted contact (``t_collision``), braking is no escape (a car
+    closing from behind, one moving across): the fallback is then the candidate, of any
+    speed row, whose first contact is the softest (``impact_speed``, the two cars' closing
+    speed there; within ``impact_tie`` [m/s] the later contact, then a braking one).
 
     Scores within ``tie_tol`` of the best are a tie, broken by the smallest ``deviation``
     (K,) from the decision's τ_ref: the argmax alone would pick among near-equal futures by
@@ -310,12 +332,30 @@ def select(
     idx = np.asarray(braking, dtype=np.intp).reshape(-1)
     if idx.size == 0:
         idx = np.arange(scores.score.size)
+    why = "; ".join(sorted({r.split(":")[0] for r in scores.reasons if r}))
+    t_hit, impact = scores.t_collision, scores.impact_speed
+    if t_hit is not None and impact is not None and np.all(np.isfinite(t_hit[idx])):
+        # ranked by the impact speed (none: 0), within impact_tie by the later contact
+        # (none: latest), then braking
+        later = np.where(np.isfinite(t_hit), t_hit, 1e3)
+        is_brake = np.isin(np.arange(impact.size), idx)
+        key = np.round(impact / impact_tie) - 1e-4 * np.minimum(later, 1e3) - 1e-8 * is_brake
+        best = int(np.argmin(key))
+        return replace(
+            scores,
+            selected=best,
+            fallback=True,
+            fallback_reason=(
+                f"all {scores.score.size} candidates rejected ({why}), braking collides too: "
+                f"the softest predicted contact ({float(impact[best]):.1f} m/s at "
+                f"{float(t_hit[best]):.1f} s)"
+            ),
+        )
     merit = scores.s_safety[idx] - scores.s_violation[idx]
     best = int(idx[int(np.argmax(merit))])
     at_hold = np.nonzero(idx == hold_brake)[0]
     if at_hold.size and merit.max() - merit[int(at_hold[0])] < 1e-9:
         best = hold_brake
-    why = "; ".join(sorted({r.split(":")[0] for r in scores.reasons if r}))
     return replace(
         scores,
         selected=best,

@@ -137,6 +137,30 @@ def test_all_rejected_falls_back_to_the_braking_candidate() -> None:
     assert "all 3 candidates rejected" in sc.fallback_reason
 
 
+def test_when_braking_collides_too_the_softest_contact_is_the_fallback() -> None:
+    # a car closing at 40 m/s from 8 m behind: every candidate is hit, braking (index 2)
+    # first and hardest; the fastest one is hit latest and softest, so it is the least bad
+    f = _futures([30.0, 25.0, 10.0], [0.0, 0.0, 0.0], opp=[[S0 - 8.0, 0.0, 40.0, 0.0]])
+    raw = score_futures(f, TRACK, np.full(3, 60.0))
+    assert raw.rejected.all()
+    assert raw.t_collision is not None and raw.impact_speed is not None
+    np.testing.assert_allclose(raw.t_collision, [0.3, 0.2, 0.1])
+    np.testing.assert_allclose(raw.impact_speed, [10.0, 15.0, 30.0], atol=1e-9)
+    sc = select(raw, braking=[2], hold_brake=2)
+    assert sc.fallback and sc.selected == 0
+    assert (
+        "braking collides too" in sc.fallback_reason and "10.0 m/s at 0.3 s" in sc.fallback_reason
+    )
+    # a car stopped ahead: braking is the softest contact, so it stays the fallback
+    ahead = _futures([40.0, 35.0, 20.0], [0.0, 0.5, 0.0], opp=[[S0 + 6.0, 0.0, 0.0, 0.0]])
+    sc = select(score_futures(ahead, TRACK, np.full(3, 60.0)), braking=[2], hold_brake=2)
+    assert sc.fallback and sc.selected == 2
+    # a candidate without a predicted contact reports inf and no impact
+    free = score_futures(_futures([30.0], [5.0], opp=[[S0 - 8.0, 0.0, 40.0, 0.0]]), TRACK, [60.0])
+    assert free.t_collision is not None and np.isinf(free.t_collision[0])
+    assert free.impact_speed is not None and free.impact_speed[0] == 0.0
+
+
 def test_from_futures_matches_the_arrays_and_the_field_prefers_the_free_lane() -> None:
     f = _futures([40.0], [0.0])
     assert f.K == 1 and f.H == H
