@@ -58,6 +58,9 @@ class OpponentSettings:
     length: float = 5.0  # [m] box
     width: float = 1.9  # [m]
     react_behind_m: float = 40.0  # [m] ego this close behind triggers defend / yield
+    alongside_m: float = 1.0  # [m] defend moves across only while the ego's nose is this far
+    # behind its tail; once alongside, it holds its lateral place (the FIA rule: no move on
+    # a car alongside)
     follow_gap_s: float = 0.6  # [s] time gap they keep to a car ahead in their lane
     pass_range_m: float = 35.0  # [m] compete: pass a slower car ahead within this range
 
@@ -124,7 +127,9 @@ class RuleOpponentPolicy:
 
     - ``hold_line``: keep its line and pace; brake for a car ahead in its lane.
     - ``defend``: with the ego within ``react_behind_m`` behind, move towards the ego's
-      lateral position (0.6 car widths short of it) to cover that side.
+      lateral position (0.6 car widths short of it) to cover that side; once the ego is
+      alongside (its nose less than ``alongside_m`` behind the defender's tail), hold the
+      lateral place and leave it a car's width.
     - ``yield``: with the ego close behind, move to the side away from the ego and lift
       by 6 %.
     - ``compete``: a car (ego or opponent) slower and within ``pass_range_m`` ahead is
@@ -146,8 +151,11 @@ class RuleOpponentPolicy:
             s_j, l_j, v_j = cars_s[j], cars_l[j], cars_v[j]
             ego_behind = 0.0 < s_j - obs.ego_s < st.react_behind_m
             if beh == "defend" and ego_behind:
-                side = 1.0 if obs.ego_l > l_j else -1.0
-                l_ref[j] = obs.ego_l - side * 0.6 * st.width
+                if s_j - obs.ego_s > st.length + st.alongside_m:
+                    side = 1.0 if obs.ego_l > l_j else -1.0
+                    l_ref[j] = obs.ego_l - side * 0.6 * st.width
+                else:  # the ego is alongside: leave it its car's width, hold the lateral place
+                    l_ref[j] = l_j
             elif beh == "yield" and ego_behind:
                 side = -1.0 if obs.ego_l > l_j else 1.0
                 l_ref[j] = side * 0.7 * min(obs.w_left[j], obs.w_right[j])
