@@ -26,6 +26,14 @@ log = logging.getLogger("limitrace.localbus")
 
 
 def _chunks_match(pattern: list[str], chunks: list[str]) -> bool:
+    """Zenoh's key-expression match: ``*`` is one chunk, ``**`` any number (zero included)."""
+    if "**" in pattern:
+        i = pattern.index("**")
+        head, tail = pattern[:i], pattern[i + 1 :]
+        return any(
+            _chunks_match(head, chunks[:i]) and _chunks_match(tail, chunks[j:])
+            for j in range(i, len(chunks) + 1)
+        )
     return len(pattern) == len(chunks) and all(
         p in ("*", c) for p, c in zip(pattern, chunks, strict=True)
     )
@@ -93,7 +101,7 @@ class LocalBus:
     def publish(self, key: str, payload: bytes) -> None:
         for node, sub in self._subscribers(key):
             delay = self._delay(key)
-            self._schedule(self._t + delay, self._delivery(node, sub, payload))
+            self._schedule(self._t + delay, self._delivery(node, sub, payload, key))
 
     def observed(self, key: str) -> bool:
         return bool(self._subscribers(key))
@@ -177,13 +185,15 @@ class LocalBus:
             base += float(self._rng.uniform(0.0, self._jitter))
         return base
 
-    def _delivery(self, node: Node, sub: Subscription, payload: bytes) -> Callable[[], None]:
+    def _delivery(
+        self, node: Node, sub: Subscription, payload: bytes, key: str
+    ) -> Callable[[], None]:
         def run() -> None:
             if node not in self.nodes:
                 return
             if self.trace is not None:
                 self.trace.append(TraceEntry(self._t, sub.key, node.name, payload))
-            node.deliver(sub, payload)
+            node.deliver(sub, payload, key, round(self._t * 1e9))
 
         return run
 

@@ -86,6 +86,9 @@ class Subscription:
     message: type[Message]
     handler: Callable[[Any], None]
     max_hz: float | None = None  # [Hz, wall] ZenohBus drops faster samples before Python
+    #: a tap (:meth:`Node.tap`): ``key`` is a pattern (``*`` one chunk, ``**`` any number)
+    #: and the handler takes ``(key, payload, t_ns)`` undecoded
+    raw: bool = False
 
 
 @dataclass
@@ -220,6 +223,16 @@ class Node:
         self.subscriptions.append(sub)
         return sub
 
+    def tap(self, pattern: str, handler: Callable[[str, bytes, int], None]) -> Subscription:
+        """Call ``handler(key, payload, t_ns)`` for every sample whose key matches the key
+        expression ``pattern`` (absolute, e.g. ``limitrace/ego/**``), undecoded: the
+        recorder's input. ``t_ns`` is the arrival time [ns]: Unix wall time on Zenoh, taken
+        on Zenoh's thread before the sample waits for the executor; bus time on LocalBus.
+        Taps are not counted per topic and not filtered by the active instance."""
+        sub = Subscription(pattern, pattern, Message, handler, raw=True)
+        self.subscriptions.append(sub)
+        return sub
+
     def publisher(self, name: str) -> Publisher[Any]:
         """The output handle for topic ``name`` (one per topic)."""
         if name not in self.publishers:
@@ -297,8 +310,12 @@ class Node:
             raise RuntimeError(f"{self.name} is not attached to a bus")
         return self._bus
 
-    def deliver(self, sub: Subscription, payload: bytes) -> None:
-        """Decode a payload for ``sub`` and run its handler, counting drops and errors."""
+    def deliver(self, sub: Subscription, payload: bytes, key: str = "", t_ns: int = 0) -> None:
+        """Decode a payload for ``sub`` and run its handler, counting drops and errors (a
+        tap's handler gets the sample's ``key``, the payload and its arrival ``t_ns``)."""
+        if sub.raw:
+            self._run(sub.topic, sub.handler, key, payload, t_ns)
+            return
         st = self.counters.get(sub.topic)
         st.received += 1
         try:

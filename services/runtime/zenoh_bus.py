@@ -187,7 +187,7 @@ def ingress_limits(node: Node) -> dict[str, float]:
     return out
 
 
-_DELIVER, _SERVE, _CLOCK, _WAKE = 0, 1, 2, 3
+_DELIVER, _SERVE, _CLOCK, _WAKE, _TAP = 0, 1, 2, 3, 4
 MAX_WAIT_S = 0.05  # [s] wall: the executor looks at its timers at least this often
 
 
@@ -327,6 +327,14 @@ class ZenohBus:
 
     def _sample_cb(self, sub: Subscription) -> Any:
         put = self._queue.put
+        if sub.raw:  # a tap: the sample's own key, and its arrival time before the queue
+            wall_ns = time.time_ns
+
+            def tap(sample: zenoh.Sample) -> None:
+                data = (str(sample.key_expr), bytes(sample.payload.to_bytes()), wall_ns())
+                put((_TAP, sub, data))
+
+            return tap
 
         def cb(sample: zenoh.Sample) -> None:
             put((_DELIVER, sub, bytes(sample.payload.to_bytes())))
@@ -365,6 +373,8 @@ class ZenohBus:
                 continue
             if kind == _DELIVER:
                 node.deliver(what, data)
+            elif kind == _TAP:
+                node.deliver(what, data[1], data[0], data[2])
             elif kind == _CLOCK:
                 self._update_clock(data)
             elif kind == _SERVE:

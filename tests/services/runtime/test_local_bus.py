@@ -198,3 +198,35 @@ def test_publisher_refuses_the_wrong_type() -> None:
     f = bus.add(Filter())
     with pytest.raises(TypeError, match="control/command carries ControlCommand"):
         f.out.put(Imu(t_meas=0.0, acc=np.zeros(3), gyro=np.zeros(3)))
+
+
+def test_a_tap_gets_every_matching_key_undecoded_with_its_time() -> None:
+    """``**`` matches any number of chunks, zero included, as in Zenoh; a tap's handler gets
+    the key, the bytes as published and the bus time in ns."""
+    from services.runtime.local import _chunks_match
+
+    for pattern, k, hit in (
+        ("a/**", "a/b/c", True),
+        ("a/**", "a", True),
+        ("a/**/c", "a/c", True),
+        ("a/**/c", "a/x/y/c", True),
+        ("a/**/c", "a/x/y/d", False),
+        ("a/*/c", "a/x/y/c", False),
+        ("**", "x/y", True),
+    ):
+        assert _chunks_match(pattern.split("/"), k.split("/")) is hit, (pattern, k)
+
+    class Tapper(Node):
+        name = "tapper"
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.got: list[tuple[str, bytes, int]] = []
+            self.tap("limitrace/ego/sensors/**", lambda k, p, t: self.got.append((k, p, t)))
+
+    bus = LocalBus()
+    tapper = bus.add(Tapper())
+    bus.call_at(0.25, lambda: bus.publish("limitrace/ego/sensors/imu", b"\x01"))
+    bus.call_at(0.5, lambda: bus.publish("limitrace/ego/state/ego", b"\x02"))
+    bus.run_for(1.0)
+    assert tapper.got == [("limitrace/ego/sensors/imu", b"\x01", 250_000_000)]
