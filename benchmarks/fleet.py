@@ -113,6 +113,7 @@ class FleetBenchSettings(PlotReportSettings):
     browser: bool = False  # a headless chromium on the page
     only: str = ""  # services of the fleet to run (default: all)
     log: str | None = None  # write the fleet's output here
+    record: bool = False  # run the recorder too (LIMITRACE_RECORD=1) and check its files
 
     def __post_init__(self) -> None:
         if not self.seconds > 0 or self.warmup_s < 0:
@@ -503,6 +504,8 @@ def main(args: argparse.Namespace) -> int:
     st = settings_from_args(FleetBenchSettings, args)
     what = "with a headless chromium on the page" if st.browser else "no browser"
     log_path = Path(st.log) if st.log else Path(tempfile.mkdtemp()) / "fleet.log"
+    rec_dir = Path(tempfile.mkdtemp(prefix="limitrace-rec-")) if st.record else None
+    env = {"LIMITRACE_RECORD": "1", "LIMITRACE_RECORD_DIR": str(rec_dir)} if rec_dir else {}
     print(f"fleet through limitrace up, {what} (log {log_path})")
     try:
         run = measure_fleet(
@@ -510,6 +513,7 @@ def main(args: argparse.Namespace) -> int:
             warmup_s=st.warmup_s,
             browser=st.browser,
             only=st.only,
+            env=env,
             log_path=log_path,
         )
     except RuntimeError as exc:
@@ -517,7 +521,33 @@ def main(args: argparse.Namespace) -> int:
         return 1
     res = dict(run.result)
     res["cpu"] = run.cpu
+    if rec_dir is not None:
+        res["recording"] = _recording_check(rec_dir)
     return _report(st, res)
+
+
+def _recording_check(folder: Path) -> dict[str, Any]:
+    """What the recorder wrote during the whole run, checked against the publishers' own
+    counters (:func:`services.recording.check.completeness`)."""
+    from services.recording.check import completeness
+    from services.recording.files import recording_files
+
+    files = recording_files([folder])
+    c = completeness(files)
+    size = sum(f.stat().st_size for f in files)
+    minutes = max(c.span_s / 60.0, 1e-9)
+    return {
+        "files": len(files),
+        "folder": str(folder),
+        "span_s": c.span_s,
+        "messages": c.messages,
+        "published": c.published,
+        "lost": c.lost,
+        "lost_by_topic": {k: v.lost for k, v in sorted(c.topics.items()) if v.lost},
+        "mb_per_min": size / 1e6 / minutes,
+        "payload_mb_per_min": c.bytes / 1e6 / minutes,
+        "truncated": c.truncated,
+    }
 
 
 def _wait_http(port: int, timeout_s: float) -> None:
@@ -615,22 +645,43 @@ def _report(st: FleetBenchSettings, res: dict[str, Any]) -> int:
     reasons = format_table(
         ["mode: reason", "wall s"], [[k, v] for k, v in res["reasons_s"].items()] or [["—", 0.0]]
     )
-    text = "\n\n".join([summary, cpu_table, loops, reasons])
+    parts = [summary, cpu_table, loops, reasons]
+    rec = res.get("recording")
+    if rec is not None:
+        metrics.update(
+            recording_lost=rec["lost"],
+            recording_published=rec["published"],
+            recording_mb_per_min=rec["mb_per_min"],
+        )
+        rows = [
+            ["files, span [s]", f"{rec['files']}, {rec['span_s']:.0f}"],
+            ["bus messages in the files", rec["messages"]],
+            ["published between the first and last health reports", rec["published"]],
+            ["of those missing from the files", rec["lost"]],
+            ["missing per topic", rec["lost_by_topic"] or "none"],
+            ["file size [MB per minute] (payload)",
+             f"{rec['mb_per_min']:.1f} ({rec['payload_mb_per_min']:.1f})"],
+            ["recorder CPU [% of one core]", f"{cpu.get('recorder', 0.0):.1f}"],
+        ]  # fmt: skip
+        parts.append(format_table(["recording", "value"], rows))
+    text = "\n\n".join(parts)
     print(text)
-    suffix = "_browser" if st.browser else ""
+    suffix = ("_browser" if st.browser else "") + ("_record" if st.record else "")
     if st.plots:
         _plot(st.plots / f"fleet_cpu{suffix}.png", cpu, st.browser)
     if st.json:
         write_json(st.json, metrics)
     if st.doc:
         what = "with a headless chromium on the dashboard" if st.browser else "no browser"
+        what += ", recorder on" if st.record else ""
         img = f"\n\n![CPU per service](img/fleet_cpu{suffix}.png)" if st.plots else ""
         update_doc_section(
             st.doc,
             f"fleet{suffix}",
             f"## The whole fleet on this machine ({what})\n\n"
             f"`limitrace bench fleet --seconds {st.seconds:g}"
-            f"{' --browser' if st.browser else ''}` (also `python -m benchmarks.fleet`): "
+            f"{' --browser' if st.browser else ''}{' --record' if st.record else ''}` "
+            "(also `python -m benchmarks.fleet`): "
             "the compose "
             f"fleet through `limitrace up` at the rate compose sets, measured for "
             f"{st.seconds:g} s after {st.warmup_s:g} s of racing. Mode shares are of wall "

@@ -211,6 +211,40 @@ services:
       nice: -5
       rt_priority: 10
 
+  # every sample of the car's keys, as it arrived, into MCAP files (docs/recording.md): on with
+  # LIMITRACE_RECORD=1 (`make up`, `limitrace up`) or `docker compose --profile record up`
+  recorder:
+    <<: *service
+    profiles: ["record"]
+    command: ["limitrace", "run", "recorder", "--out", "${LIMITRACE_RECORD_DIR:-runs/recordings}",
+              "--budget-mb", "${LIMITRACE_RECORD_BUDGET_MB:-4096}"]
+    volumes: ["../runs/recordings:/opt/limitrace/runs/recordings"]
+    healthcheck:
+      test: ["CMD", "limitrace", "health", "recorder"]
+      interval: 5s
+      timeout: 4s
+      retries: 3
+      start_period: 10s
+    x-limitrace:
+      enable_env: LIMITRACE_RECORD   # `limitrace up` starts it when this is 1
+
+  # the live fleet over the Foxglove WebSocket protocol on port 8765 (docs/recording.md): on
+  # with LIMITRACE_FOXGLOVE=1 (`make up`, `limitrace up`) or `docker compose --profile foxglove`
+  foxglove:
+    <<: *service
+    profiles: ["foxglove"]
+    command: ["limitrace", "run", "foxglove", "--host", "0.0.0.0", "--port", "8765"]
+    ports: ["127.0.0.1:8765:8765"]
+    healthcheck:
+      test: ["CMD", "limitrace", "health", "foxglove"]
+      interval: 5s
+      timeout: 4s
+      retries: 3
+      start_period: 10s
+    x-limitrace:
+      enable_env: LIMITRACE_FOXGLOVE
+      nice: 5    # a person's view may lag a frame; the car may not
+
   dashboard:
     <<: *service
     # the page and REST API (OpenAPI at /docs) and the viser scene; the mode changes only

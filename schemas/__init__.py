@@ -4,6 +4,8 @@ Everything another process or language needs to talk to the fleet is here
 (DESIGN §4). ``limitrace schemas export DIR`` writes JSON Schema for each message.
 """
 
+from typing import Any
+
 from .base import Header, Message, NDArray, Struct
 from .codec import DecodeError, DropReason, decode, encode, peek_schema
 from .control import ControlCommand, ControlDiagnostics, ControlStatus
@@ -56,6 +58,14 @@ def all_messages() -> list[type[Message]]:
         seen[cls.SCHEMA_NAME] = cls
         stack.extend(cls.__subclasses__())
     return [seen[n] for n in sorted(seen)]
+
+
+def json_schema(cls: type[Message]) -> dict[str, Any]:
+    """The JSON Schema of a message type, as ``limitrace schemas export`` writes it (field
+    aliases as keys, ``$id`` the schema id such as ``"EgoState/1.0"``)."""
+    doc = cls.model_json_schema(by_alias=True)
+    doc["$id"] = cls.schema_id()
+    return doc
 
 
 __all__ = [
@@ -118,6 +128,7 @@ __all__ = [
     "all_messages",
     "decode",
     "encode",
+    "json_schema",
     "key",
     "peek_schema",
     "topic",

@@ -34,6 +34,8 @@ SERVICES: dict[str, str] = {
     "planner": "services.nodes.planner",
     "safety_monitor": "services.nodes.safety_monitor",
     "dashboard": "services.nodes.dashboard",
+    "recorder": "services.nodes.recorder",
+    "foxglove": "services.nodes.foxglove_bridge",
 }
 
 
@@ -73,6 +75,15 @@ TOOLS: tuple[Tool, ...] = (
         "producing, switch fleet/active/SERVICE, stop the old one. With `limitrace up` the "
         "launcher does it; under docker compose the new version is the running standby *_b "
         "entry. If the new one is not healthy in time, the old one stays.",
+    ),
+    Tool(
+        ("replay",),
+        "services.recording.replay",
+        "publish an MCAP recording onto the bus with its original timing",
+        "Re-publish the bus channels of a recording (runs/recordings/*.mcap) on their keys at "
+        "their recorded times × 1/--rate; the recording's sim/clock drives the fleet's clock. "
+        "Run it into a fleet without sim_bridge. A file cut short is replayed up to its last "
+        "valid record.",
     ),
     Tool(
         ("record",),
@@ -413,6 +424,20 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return service_main(args.service_args)
 
 
+def _cmd_foxglove(args: argparse.Namespace) -> int:
+    from services.nodes.foxglove_bridge import main as serve
+
+    return serve(args.service_args)
+
+
+def _args_foxglove(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "service_args",
+        nargs=argparse.REMAINDER,
+        help="the server's options (`limitrace run foxglove --help`): --host, --port, fleet",
+    )
+
+
 def _cmd_echo(args: argparse.Namespace) -> int:
     from schemas import topic
     from services.nodes.echo import Echo
@@ -477,8 +502,7 @@ def _cmd_schemas_export(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     index = {}
     for cls in schemas.all_messages():
-        doc = cls.model_json_schema(by_alias=True)
-        doc["$id"] = cls.schema_id()
+        doc = schemas.json_schema(cls)
         path = out / f"{cls.SCHEMA_NAME}.json"
         path.write_text(json.dumps(doc, indent=2, sort_keys=True) + "\n")
         index[cls.SCHEMA_NAME] = {"version": cls.schema_id(), "file": path.name}
@@ -619,6 +643,15 @@ BUILTINS: tuple[Builtin, ...] = (
         "print messages of topics as they arrive",
         "Subscribe to topics (relative keys such as state/ego) and "
         "print one line per valid message.",
+    ),
+    Builtin(
+        ("foxglove",),
+        _cmd_foxglove,
+        _args_foxglove,
+        "the live fleet over the Foxglove WebSocket protocol (port 8765)",
+        "Serve the fleet's views (track, cars, candidates by score, trajectory, LiDAR, safety "
+        "mode, envelope) in Foxglove's schemas on ws://127.0.0.1:8765 for the Foxglove app; "
+        "the same as `limitrace run foxglove`.",
     ),
     Builtin(
         ("topics",),

@@ -56,6 +56,14 @@ class ServiceSpec:
     variant_env: str = ""  # the variable in the command that picks the variant
     nice: int = 0  # CPU priority (x-limitrace: {nice: N}): the control path before the rest
     rt_priority: int = 0  # x-limitrace: {rt_priority: N}: SCHED_RR at N (1–99); 0: none
+    #: x-limitrace: {enable_env: VAR}: a profile service that ``limitrace up`` starts when
+    #: VAR=1 (the recorder), where compose starts it with its ``--profile``
+    enable_env: str = ""
+
+    def enabled(self, env: Mapping[str, str]) -> bool:
+        """Whether ``limitrace up`` starts this service: one in no profile always, one in a
+        profile only when its ``enable_env`` is 1 (swap slots: never at start)."""
+        return not self.profiles or bool(self.enable_env and env.get(self.enable_env) == "1")
 
     @property
     def swaps(self) -> str:
@@ -207,9 +215,15 @@ def load_compose(path: str | Path, env: Mapping[str, str] | None = None) -> Flee
             variant_env=str(ext.get("variant_env", "")),
             nice=_as_nice(ext.get("nice", 0), where),
             rt_priority=_as_rt(ext.get("rt_priority", 0), where),
+            enable_env=str(ext.get("enable_env", "")),
         )
     known = set(specs) | ({router_service} if router_service else set())
     for s in specs.values():
+        if s.enable_env and not s.profiles:
+            raise ComposeError(
+                f"service {s.name!r}: enable_env {s.enable_env!r} needs a profile (a service "
+                "in no profile always runs)"
+            )
         if s.slot_of and (
             s.slot_of not in specs or not specs[s.slot_of].variant_env or not s.variant_env
         ):

@@ -8,11 +8,13 @@ endpoints are rewritten to ``tcp/127.0.0.1:port``; every child's output lines
 are prefixed with its service name; children restart per their ``restart``
 policy; Ctrl-C or SIGTERM stops everything.
 
-Services in a compose profile (the ``*_b`` twins of swappable services) are not started:
-they are the second slot a hot swap starts the new version in. A swappable service names the
-variable that picks its variant in ``x-limitrace: {variant_env: …}``, a twin its primary in
-``x-limitrace: {slot_of: …}``. The launcher answers ``fleet/swap`` (signed requests, see
-:mod:`services.fleet.swap`): it starts the new version in the free slot in standby, waits until it
+Services in a compose profile are not started: the ``*_b`` twins of swappable services are
+the second slot a hot swap starts the new version in, and an opt-in service (the recorder,
+``x-limitrace: {enable_env: LIMITRACE_RECORD}``) starts only when its variable is 1. A
+swappable service names the variable that picks its variant in
+``x-limitrace: {variant_env: …}``, a twin its primary in ``x-limitrace: {slot_of: …}``.
+The launcher answers ``fleet/swap`` (signed requests, see :mod:`services.fleet.swap`): it
+starts the new version in the free slot in standby, waits until it
 is healthy and producing, switches ``fleet/active/{service}`` and lets the old one retire.
 """
 
@@ -114,8 +116,8 @@ class Launcher:
         self.out = out or sys.stdout
         self.on_ready = on_ready
         self.children = {
-            s.name: _Child(s, stopped=bool(s.profiles)) for s in fleet.services
-        }  # profile entries are swap slots: not started
+            s.name: _Child(s, stopped=not s.enabled(self.base_env)) for s in fleet.services
+        }  # profile entries are swap slots or opt-in services (the recorder): not started
         self._swap_lock = threading.Lock()  # one swap at a time
         self._lock = threading.RLock()  # the children, between the supervisor and a swap
         self._control: Any = None

@@ -30,6 +30,7 @@ import hashlib
 import json
 import math
 import time
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -48,6 +49,7 @@ __all__ = [
     "RecordRunSettings",
     "RecordSettings",
     "add_arguments",
+    "episode_arrays",
     "main",
     "record_episode",
 ]
@@ -96,6 +98,42 @@ def _row(path: Path, meta: dict[str, Any], ego_samples: int, world_samples: int)
     }
 
 
+def episode_arrays(
+    truth: Sequence[GroundTruth],
+    cmds: Sequence[tuple[float, float, float]],
+    track: Any,
+    ego_hz: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """One episode's arrays (module docstring) from its ``sim/ground_truth`` messages at
+    ``ego_hz`` and its commands ``(stamp [s], a_x [m/s²], δ [rad])`` in time order: the ego
+    rows (T, 14) with the latest command at each sample, the world rows (T10, 5, 5) at
+    WORLD_HZ (every ``ego_hz / WORLD_HZ``-th sample) and the actions (T10, 2). The same for
+    ``limitrace record`` (LocalBus) and for MCAP recordings of the fleet."""
+    cmd_t = np.array([c[0] for c in cmds]) if cmds else np.zeros(0)
+    ego_rows, world_rows, actions = [], [], []
+    step = max(1, round(ego_hz / WORLD_HZ))
+    for k, g in enumerate(truth):
+        e, t = g.ego, g.header.stamp
+        i = int(np.searchsorted(cmd_t, t, side="right")) - 1
+        a_cmd, d_cmd = (cmds[i][1], cmds[i][2]) if i >= 0 else (0.0, 0.0)
+        ego_rows.append(
+            (t, e.x, e.y, e.psi, e.vx, e.vy, e.r, e.a_x, e.a_y, e.delta, e.s, e.l, a_cmd, d_cmd)
+        )
+        if k % step:
+            continue
+        agents = np.zeros((1 + MAX_OPPONENTS, len(WORLD_COLUMNS)))
+        for j, v in enumerate([e, *sorted(g.opponents, key=lambda o: o.id)[:MAX_OPPONENTS]]):
+            v_s, v_l = _frenet_velocity(track, v.s, v.vx, v.vy, v.psi)
+            agents[j] = (v.s, v.l, v_s, v_l, 1.0)
+        world_rows.append(agents)
+        actions.append((a_cmd, d_cmd))
+    return (
+        np.asarray(ego_rows, dtype=np.float64).reshape(-1, len(EGO_COLUMNS)),
+        np.asarray(world_rows, dtype=np.float64).reshape(-1, 1 + MAX_OPPONENTS, len(WORLD_COLUMNS)),
+        np.asarray(actions, dtype=np.float64).reshape(-1, 2),
+    )
+
+
 def recorded_row(seed: int, settings: RecordSettings, out: Path) -> dict[str, Any] | None:
     """The manifest row of ``episode_{seed:05d}.npz`` in ``out`` if that file holds scenario
     ``seed`` recorded under ``settings`` (its stored settings, or for a file without them
@@ -122,8 +160,11 @@ def recorded_row(seed: int, settings: RecordSettings, out: Path) -> dict[str, An
     return _row(path, meta, n_ego, n_world) if same else None
 
 
-def record_episode(seed: int, settings: RecordSettings, out: Path) -> dict[str, Any]:
-    """Run scenario ``seed`` and write ``episode_{seed:05d}.npz``; returns its manifest row."""
+def record_episode(
+    seed: int, settings: RecordSettings, out: Path, *, extra: Sequence[Any] = ()
+) -> dict[str, Any]:
+    """Run scenario ``seed`` and write ``episode_{seed:05d}.npz``; returns its manifest row.
+    ``extra``: further nodes on the episode's bus (a recorder, in the tests)."""
     from racing.control import ControlLoopSettings
     from racing.track import load_track
     from services.harness.stack import Stack, Tape
@@ -151,6 +192,7 @@ def record_episode(seed: int, settings: RecordSettings, out: Path) -> dict[str, 
             ),
             ControlLoopSettings(),
         ),
+        *extra,
         tape=Tape(("sim/ground_truth", "sim/episode"), on={"control/command": on_cmd}),
         seed=seed,
     )
@@ -159,25 +201,7 @@ def record_episode(seed: int, settings: RecordSettings, out: Path) -> dict[str, 
     stack.run(until=lambda: sim.sim.done, max_s=sim.sim.t0 + settings.duration_s, step_s=0.5)
     truth: list[GroundTruth] = stack.tape.of("sim/ground_truth")
     episodes: list[Episode] = stack.tape.of("sim/episode")
-    track = load_track(settings.track)
-    cmd_t = np.array([c[0] for c in cmds]) if cmds else np.zeros(0)
-    ego_rows, world_rows, actions = [], [], []
-    step = max(1, round(settings.ego_hz / WORLD_HZ))
-    for k, g in enumerate(truth):
-        e, t = g.ego, g.header.stamp
-        i = int(np.searchsorted(cmd_t, t, side="right")) - 1
-        a_cmd, d_cmd = (cmds[i][1], cmds[i][2]) if i >= 0 else (0.0, 0.0)
-        ego_rows.append(
-            (t, e.x, e.y, e.psi, e.vx, e.vy, e.r, e.a_x, e.a_y, e.delta, e.s, e.l, a_cmd, d_cmd)
-        )
-        if k % step:
-            continue
-        agents = np.zeros((1 + MAX_OPPONENTS, len(WORLD_COLUMNS)))
-        for j, v in enumerate([e, *sorted(g.opponents, key=lambda o: o.id)[:MAX_OPPONENTS]]):
-            v_s, v_l = _frenet_velocity(track, v.s, v.vx, v.vy, v.psi)
-            agents[j] = (v.s, v.l, v_s, v_l, 1.0)
-        world_rows.append(agents)
-        actions.append((a_cmd, d_cmd))
+    ego, world, actions = episode_arrays(truth, cmds, load_track(settings.track), settings.ego_hz)
     ep = episodes[-1] if episodes else None
     meta = {
         "seed": seed,
@@ -196,16 +220,8 @@ def record_episode(seed: int, settings: RecordSettings, out: Path) -> dict[str, 
         "settings": _settings_json(settings),
     }
     path = out / f"episode_{seed:05d}.npz"
-    np.savez_compressed(
-        path,
-        ego=np.asarray(ego_rows, dtype=np.float64).reshape(-1, len(EGO_COLUMNS)),
-        world=np.asarray(world_rows, dtype=np.float64).reshape(
-            -1, 1 + MAX_OPPONENTS, len(WORLD_COLUMNS)
-        ),
-        action=np.asarray(actions, dtype=np.float64).reshape(-1, 2),
-        meta=np.array(json.dumps(meta)),
-    )
-    return _row(path, meta, len(ego_rows), len(world_rows))
+    np.savez_compressed(path, ego=ego, world=world, action=actions, meta=np.array(json.dumps(meta)))
+    return _row(path, meta, len(ego), len(world))
 
 
 def _job(args: tuple[int, RecordSettings, Path]) -> dict[str, Any]:

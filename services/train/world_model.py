@@ -42,6 +42,7 @@ class TrainWorldModelSettings:
     seed: int = 0  # seed of initialisation and shuffling
     epochs_scale: float = 1.0  # × the default epochs
     threads: int = 1  # torch threads (1: bitwise reproducible)
+    recordings: tuple[str, ...] = ()  # MCAP recordings of the fleet to train on, not --data
 
     def __post_init__(self) -> None:
         if not self.epochs_scale > 0:
@@ -50,6 +51,32 @@ class TrainWorldModelSettings:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_settings_args(p, TrainWorldModelSettings)
+    p.add_argument(
+        "--from",
+        dest="recordings",
+        nargs="+",
+        default=argparse.SUPPRESS,
+        metavar="FILE",
+        help="train on MCAP recordings of the fleet (files or folders; same as --recordings)",
+    )
+
+
+def training_episodes(run: TrainWorldModelSettings) -> tuple[list[Any], dict[str, Any]]:
+    """The training episodes and their data record (folder or files, hash, count): from the
+    MCAP recordings if given, else from the npz folder (recorded first if absent)."""
+    from racing.world_model import load_episodes
+    from services.recording.dataset import episodes_from_recordings, recordings_hash
+
+    if run.recordings:
+        eps = episodes_from_recordings(run.recordings)
+        return eps, {
+            "recordings": list(run.recordings),
+            "data_hash": recordings_hash(run.recordings),
+            "episodes": len(eps),
+        }
+    man = ensure_recorded(run.data, TRAIN_SEEDS)
+    eps = load_episodes(run.data)
+    return eps, {"folder": run.data, "data_hash": man["data_hash"], "episodes": len(eps)}
 
 
 def _epoch_bar(label: str, total: int) -> Any:
@@ -90,9 +117,9 @@ def train(run: TrainWorldModelSettings) -> dict[str, Any]:
     from racing.world_model import interaction as inter
 
     torch.set_num_threads(max(1, run.threads))
-    man_train = ensure_recorded(run.data, TRAIN_SEEDS)
+    train_eps, train_data = training_episodes(run)
     man_test = ensure_recorded(run.test, TEST_SEEDS)
-    train_eps, test_eps = load_episodes(run.data), load_episodes(run.test)
+    test_eps = load_episodes(run.test)
     t_all = time.perf_counter()
 
     # ---- ego dynamics, with and without the residual
@@ -164,23 +191,19 @@ def train(run: TrainWorldModelSettings) -> dict[str, Any]:
     imetrics = inter.evaluate(imodel, test_eps)
     inter_s = time.perf_counter() - t0
 
+    source = f"--from {' '.join(run.recordings)}" if run.recordings else f"--data {run.data}"
     command = (
-        f"limitrace train world-model --data {run.data} --test {run.test} "
-        f"--out {run.out} --seed {run.seed}"
+        f"limitrace train world-model {source} --test {run.test} --out {run.out} --seed {run.seed}"
     )
     metadata = {
         "version": datetime.now(UTC).strftime("%Y%m%d")
         + f"-s{run.seed}-"
-        + man_train["data_hash"][:8],
+        + train_data["data_hash"][:8],
         "created": datetime.now(UTC).isoformat(timespec="seconds"),
         "command": command,
         "seed": run.seed,
         "data": {
-            "train": {
-                "folder": run.data,
-                "data_hash": man_train["data_hash"],
-                "episodes": len(train_eps),
-            },
+            "train": train_data,
             "test": {
                 "folder": run.test,
                 "data_hash": man_test["data_hash"],

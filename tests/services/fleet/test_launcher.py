@@ -263,3 +263,33 @@ def test_compose_priorities_put_the_control_path_first(repo_root: Path, tmp_path
     bad.write_text("services:\n  a:\n    command: [x]\n    x-limitrace: {rt_priority: 120}\n")
     with pytest.raises(ComposeError, match="rt_priority"):
         load_compose(bad)
+
+
+def test_opt_in_services_start_only_when_their_variable_is_1(repo_root: Path) -> None:
+    """The recorder and the Foxglove server (compose profiles ``record``, ``foxglove``) start
+    under ``limitrace up`` only with LIMITRACE_RECORD=1 / LIMITRACE_FOXGLOVE=1; swap slots
+    never start with the fleet."""
+    from services.fleet.launcher import Launcher
+
+    fleet = load_compose(repo_root / "deploy" / "compose.yaml", env={})
+    for env, on in (
+        ({}, set()),
+        ({"LIMITRACE_RECORD": "1"}, {"recorder"}),
+        ({"LIMITRACE_RECORD": "1", "LIMITRACE_FOXGLOVE": "1"}, {"recorder", "foxglove"}),
+        ({"LIMITRACE_RECORD": "yes"}, set()),
+    ):
+        started = {n for n, c in Launcher(fleet, env=env).children.items() if not c.stopped}
+        assert {"recorder", "foxglove"} & started == on, env
+        assert not {"controller_b", "planner_b"} & started
+        assert "sim_bridge" in started
+
+
+def test_an_opt_in_variable_needs_a_profile(tmp_path: Path) -> None:
+    body = """
+        services:
+          a:
+            command: [limitrace, run, recorder]
+            x-limitrace: {enable_env: LIMITRACE_RECORD}
+    """
+    with pytest.raises(ComposeError, match="needs a profile"):
+        load_compose(write(tmp_path, body), env={})

@@ -1,0 +1,38 @@
+"""D_real from MCAP: a recorder on the recording bus of ``limitrace record`` gives the very
+arrays the npz episode holds, and bad input is refused clearly."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from racing.world_model import load_episodes
+from services.nodes.recorder import RecorderNode, RecorderSettings
+from services.recording.dataset import episodes_from_recordings, recordings_hash
+from services.recording.files import RecordingWriter
+from services.train.record import RecordSettings, record_episode
+
+
+def test_a_recording_of_an_episode_gives_the_npz_episode_arrays(tmp_path: Path) -> None:
+    rec = RecorderNode(RecorderSettings(out=str(tmp_path / "mcap"), views=False))
+    st = RecordSettings(duration_s=6.0)
+    record_episode(3, st, tmp_path, extra=(rec,))
+    rec.on_stop()  # LocalBus stops nodes only on remove: close the file
+    (npz,) = load_episodes(tmp_path / "episode_00003.npz")
+    (ep,) = episodes_from_recordings([tmp_path / "mcap"])
+    assert ep.meta["seed"] == 3 and ep.meta["track"] == st.track
+    assert ep.ego_hz == pytest.approx(st.ego_hz)
+    for name in ("ego", "world", "action"):
+        assert np.array_equal(getattr(ep, name), getattr(npz, name)), name
+    h = recordings_hash([tmp_path / "mcap"])
+    assert len(h) == 64 and h == recordings_hash(sorted((tmp_path / "mcap").glob("*.mcap")))
+
+
+def test_a_recording_without_episodes_is_refused(tmp_path: Path) -> None:
+    w = RecordingWriter(tmp_path)
+    w.raw("limitrace/ego/sensors/imu", b"\x80", 1)
+    w.close()
+    with pytest.raises(FileNotFoundError, match="no episode"):
+        episodes_from_recordings([tmp_path])
