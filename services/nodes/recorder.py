@@ -27,10 +27,18 @@ from services.runtime.settings import add_settings_args, settings_from_args
 __all__ = ["RecorderNode", "RecorderSettings", "main", "parser"]
 
 
+EGO_VIEW_HZ = 25.0  # [Hz] views of the ego estimate (state/ego, 100 Hz, all goes on file)
+
+
 @dataclass(frozen=True)
 class RecorderSettings:
     out: str = "runs/recordings"  # folder of the MCAP files
     views: bool = True  # also write the Foxglove views (docs/recording.md)
+    lidar_view_hz: float = 2.0  # [Hz] LiDAR point-cloud views (the bus's scans all go in)
+
+    def __post_init__(self) -> None:
+        if not self.lidar_view_hz > 0:
+            raise ValueError(f"lidar_view_hz must be > 0, got {self.lidar_view_hz}")
 
 
 class RecorderNode(Node):
@@ -68,7 +76,10 @@ class RecorderNode(Node):
         )
         self._files_seen = len(self.writer.files)
         if self.settings.views:
-            self.views = FoxgloveViews(self.writer.context)
+            self.views = FoxgloveViews(
+                self.writer.context,
+                max_hz={"sensors/lidar": self.settings.lidar_view_hz, "state/ego": EGO_VIEW_HZ},
+            )
         self.log.info("recording into %s", self.writer.path)
 
     def on_sample(self, key_expr: str, payload: bytes, t_ns: int) -> None:

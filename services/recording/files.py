@@ -67,7 +67,7 @@ class RotationSettings:
     flush_s: float = 1.0  # [s] wall: the open chunk is written out this often (the tail a
     # killed recorder loses)
     chunk_kb: int = 1024  # [kB] target uncompressed chunk size
-    compression: Literal["lz4", "zstd", "none"] = "lz4"  # chunk compression
+    compression: Literal["lz4", "zstd", "none"] = "none"  # chunks: LiDAR scans hardly compress
 
     def __post_init__(self) -> None:
         if not (self.max_file_mb > 0 and self.max_file_s > 0 and self.flush_s > 0):
@@ -183,7 +183,7 @@ class RecordingWriter:
                 metadata=meta,
             )
         try:
-            ch.log(payload, log_time=t_ns)
+            ch.base.log(payload, t_ns)  # the SDK's own channel: bytes as they are
         except Exception as exc:  # the SDK raises its own error types on a failed write
             self.write_errors += 1
             log.warning("could not write a sample of %s: %s", key_expr, exc)

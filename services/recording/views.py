@@ -50,6 +50,8 @@ __all__ = ["VIEW_TOPICS", "FoxgloveViews", "score_colours"]
 
 log = logging.getLogger("limitrace.recording")
 
+CANDIDATE_POINTS = 10  # [-] vertices drawn per candidate (of its H + 1 points), end included
+
 #: wire topic → the views made from it
 VIEW_TOPICS: dict[str, tuple[str, ...]] = {
     "sim/ground_truth": ("/foxglove/cars", "/foxglove/tf"),
@@ -109,10 +111,14 @@ def _line(xy: np.ndarray, rgba: tuple[float, ...], width: float, z: float = 0.05
 class FoxgloveViews:
     """Makes the views of bus samples into the channels of one foxglove Context."""
 
-    def __init__(self, context: Any) -> None:
+    def __init__(self, context: Any, *, max_hz: dict[str, float] | None = None) -> None:
+        """``max_hz``: wire topic → the most views per second made from it (by arrival
+        time; the recorder caps the LiDAR view, which would double the file's size)."""
         import foxglove.channels as fc
 
         self.context = context
+        self._min_gap_ns = {k: round(1e9 / hz) for k, hz in (max_hz or {}).items() if hz > 0}
+        self._last_ns: dict[str, int] = {}
         self.track: TrackGeometry | None = None
         self.errors = 0
         self._track_asked = -math.inf
@@ -157,12 +163,19 @@ class FoxgloveViews:
     def sample(self, key_expr: str, payload: bytes, t_ns: int) -> None:
         """One bus sample: its views, if it has any and anyone takes them."""
         parts = relative_topic(key_expr)
-        entry = self._handlers.get(parts[1]) if parts else None
+        name = parts[1] if parts else ""
+        entry = self._handlers.get(name)
         if entry is None:
             return
         cls, handler, channels = entry
         if not any(ch.has_sinks() for ch in channels):
             return
+        gap = self._min_gap_ns.get(name)
+        if gap is not None:
+            last = self._last_ns.get(name)
+            if last is not None and 0 <= t_ns - last < gap:
+                return
+            self._last_ns[name] = t_ns
         try:
             msg = decode(payload, cls)
         except DecodeError:
@@ -264,9 +277,12 @@ class FoxgloveViews:
         from foxglove.messages import SceneEntity, SceneUpdate
 
         pts = np.asarray(c.points)
+        h = pts.shape[1]
+        every = max(1, h // CANDIDATE_POINTS)  # a 3 s line needs no 30 vertices to be seen
+        idx = np.unique(np.r_[np.arange(0, h, every), h - 1])
         colours = score_colours(np.asarray(c.score, dtype=np.float64), np.asarray(c.rejected))
         lines = [
-            _line(pts[k, :, 1:3], tuple(colours[k]), 0.35 if k == c.selected else 0.12)
+            _line(pts[k, idx, 1:3], tuple(colours[k]), 0.35 if k == c.selected else 0.12)
             for k in range(pts.shape[0])
         ]
         ent = SceneEntity(

@@ -226,9 +226,12 @@ class Node:
     def tap(self, pattern: str, handler: Callable[[str, bytes, int], None]) -> Subscription:
         """Call ``handler(key, payload, t_ns)`` for every sample whose key matches the key
         expression ``pattern`` (absolute, e.g. ``limitrace/ego/**``), undecoded: the
-        recorder's input. ``t_ns`` is the arrival time [ns]: Unix wall time on Zenoh, taken
-        on Zenoh's thread before the sample waits for the executor; bus time on LocalBus.
-        Taps are not counted per topic and not filtered by the active instance."""
+        recorder's input. ``t_ns`` is the arrival time [ns]: on Zenoh the Unix time the
+        router stamped the sample with as it passed (its own clock, before the sample
+        waited anywhere), on LocalBus the bus time. ZenohBus drains a tap in batches, at
+        least every ``TAP_POLL_S``, rather than waking the executor per sample: a recorder
+        takes every sample of the fleet. Taps are not counted per topic and not filtered by
+        the active instance."""
         sub = Subscription(pattern, pattern, Message, handler, raw=True)
         self.subscriptions.append(sub)
         return sub

@@ -187,8 +187,21 @@ def ingress_limits(node: Node) -> dict[str, float]:
     return out
 
 
-_DELIVER, _SERVE, _CLOCK, _WAKE, _TAP = 0, 1, 2, 3, 4
+_DELIVER, _SERVE, _CLOCK, _WAKE = 0, 1, 2, 3
 MAX_WAIT_S = 0.05  # [s] wall: the executor looks at its timers at least this often
+#: [samples] a tap's FIFO, ~25 s of the whole fleet: while it is full, Zenoh's receiving thread
+#: waits and the router, behind it, drops samples for this session
+TAP_CAPACITY = 16384
+TAP_POLL_S = 0.05  # [s] wall: a node with taps drains them at least this often
+
+
+def _arrival_ns(sample: zenoh.Sample) -> int:
+    """[ns, Unix] when a sample arrived: the timestamp the router gave it as it passed (Zenoh
+    routers stamp every sample by default), else now."""
+    ts = sample.timestamp
+    if ts is None:
+        return time.time_ns()
+    return int(ts.get_time_as_ntp64().as_nanos())
 
 
 class ZenohBus:
@@ -221,6 +234,7 @@ class ZenohBus:
         self._queue: queue.SimpleQueue[tuple[int, Any, Any]] = queue.SimpleQueue()
         self._pubs: dict[str, Any] = {}
         self._declared: list[Any] = []
+        self._taps: list[tuple[Subscription, Any]] = []
 
     # ---- Bus protocol -------------------------------------------------------------------
     def now(self) -> float:
@@ -274,8 +288,17 @@ class ZenohBus:
             self._declared.append(
                 self.session.declare_subscriber(key("sim/clock", node.car), self._on_clock)
             )
+        taps: list[tuple[Subscription, Any]] = []
         for sub in node.subscriptions:
+            if sub.raw:  # a tap: a FIFO the executor drains, no thread wake-up per sample
+                zsub = self.session.declare_subscriber(
+                    sub.key, zenoh.handlers.FifoChannel(TAP_CAPACITY)
+                )
+                taps.append((sub, zsub))
+                self._declared.append(zsub)
+                continue
             self._declared.append(self.session.declare_subscriber(sub.key, self._sample_cb(sub)))
+        self._taps = taps
         for q in node.queryables:
             self._declared.append(self.session.declare_queryable(q.key, self._query_cb(q)))
         for pub_key in (p.key for p in node.publishers.values()):
@@ -306,6 +329,7 @@ class ZenohBus:
                     pub.undeclare()
                 self._declared.clear()
                 self._pubs.clear()
+                self._taps = []
 
     def close(self) -> None:
         if self._own_session:
@@ -327,14 +351,6 @@ class ZenohBus:
 
     def _sample_cb(self, sub: Subscription) -> Any:
         put = self._queue.put
-        if sub.raw:  # a tap: the sample's own key, and its arrival time before the queue
-            wall_ns = time.time_ns
-
-            def tap(sample: zenoh.Sample) -> None:
-                data = (str(sample.key_expr), bytes(sample.payload.to_bytes()), wall_ns())
-                put((_TAP, sub, data))
-
-            return tap
 
         def cb(sample: zenoh.Sample) -> None:
             put((_DELIVER, sub, bytes(sample.payload.to_bytes())))
@@ -356,8 +372,17 @@ class ZenohBus:
         timers = [(t, wall if t.wall else self.clock) for t in node.timers]
         for t, clk in timers:
             t.next_due = clk.now() + t.period
+        taps = self._taps
         while not stop.is_set() and not node.stop_requested:
-            wait = MAX_WAIT_S
+            wait = TAP_POLL_S if taps else MAX_WAIT_S
+            for sub, zsub in taps:
+                while (sample := zsub.try_recv()) is not None:
+                    node.deliver(
+                        sub,
+                        bytes(sample.payload.to_bytes()),
+                        str(sample.key_expr),
+                        _arrival_ns(sample),
+                    )
             for t, clk in timers:
                 now = clk.now()
                 if now >= t.next_due:
@@ -373,8 +398,6 @@ class ZenohBus:
                 continue
             if kind == _DELIVER:
                 node.deliver(what, data)
-            elif kind == _TAP:
-                node.deliver(what, data[1], data[0], data[2])
             elif kind == _CLOCK:
                 self._update_clock(data)
             elif kind == _SERVE:
