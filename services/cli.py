@@ -209,6 +209,14 @@ TOOLS: tuple[Tool, ...] = (
         "reports, missed control and plan cycles, speed, episodes and the real-time factor.",
     ),
     Tool(
+        ("bench", "recording"),
+        "benchmarks.recording",
+        "ego-dynamics model trained on fleet recordings against the npz recorder",
+        "Train the ego-dynamics model on MCAP recordings of the fleet and on as many seconds "
+        "of npz episodes (recorded if absent), with the same settings and seed; multi-step "
+        "RMSE of both on the held-out episodes, and their ratio.",
+    ),
+    Tool(
         ("bench", "faults"),
         "benchmarks.faults",
         "fault injection on the real fleet over Zenoh: the safety reaction",

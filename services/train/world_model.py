@@ -26,7 +26,14 @@ from benchmarks.report import progress_bar
 from services.runtime.settings import add_settings_args, settings_from_args
 from services.train.record import TEST_SEEDS, TRAIN_SEEDS, ensure_recorded
 
-__all__ = ["TrainWorldModelSettings", "add_arguments", "main", "train"]
+__all__ = [
+    "TrainWorldModelSettings",
+    "add_arguments",
+    "epoch_bar",
+    "main",
+    "train",
+    "training_episodes",
+]
 
 DEFAULT_TRAIN = "data/world_model/train"
 DEFAULT_TEST = "data/world_model/test"
@@ -79,7 +86,7 @@ def training_episodes(run: TrainWorldModelSettings) -> tuple[list[Any], dict[str
     return eps, {"folder": run.data, "data_hash": man["data_hash"], "episodes": len(eps)}
 
 
-def _epoch_bar(label: str, total: int) -> Any:
+def epoch_bar(label: str, total: int) -> Any:
     t0 = time.perf_counter()
 
     def progress(epoch: int, loss: float) -> None:
@@ -134,7 +141,7 @@ def train(run: TrainWorldModelSettings) -> dict[str, Any]:
         t0 = time.perf_counter()
         model = dyn.EgoDynamicsModel(st)
         rep = dyn.train_dynamics(
-            model, seq_train, st, progress=_epoch_bar(f"ego dynamics ({name})", st.epochs)
+            model, seq_train, st, progress=epoch_bar(f"ego dynamics ({name})", st.epochs)
         )
         print()
         held = {
@@ -185,7 +192,7 @@ def train(run: TrainWorldModelSettings) -> dict[str, Any]:
         ist = replace(ist, epochs=max(1, round(ist.epochs * run.epochs_scale)))
     imodel = inter.InteractionModel(ist)
     irep = inter.train_interaction(
-        imodel, train_eps, ist, progress=_epoch_bar("interaction", getattr(ist, "epochs", 1))
+        imodel, train_eps, ist, progress=epoch_bar("interaction", getattr(ist, "epochs", 1))
     )
     print()
     imetrics = inter.evaluate(imodel, test_eps)
