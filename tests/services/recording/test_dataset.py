@@ -12,7 +12,10 @@ from racing.world_model import load_episodes
 from services.nodes.recorder import RecorderNode, RecorderSettings
 from services.recording.dataset import episodes_from_recordings, recordings_hash
 from services.recording.files import RecordingWriter
+from services.cli import build_parser
+from services.runtime.settings import settings_from_args
 from services.train.record import RecordSettings, record_episode
+from services.train.world_model import TrainWorldModelSettings, training_episodes
 
 
 def test_a_recording_of_an_episode_gives_the_npz_episode_arrays(tmp_path: Path) -> None:
@@ -28,6 +31,12 @@ def test_a_recording_of_an_episode_gives_the_npz_episode_arrays(tmp_path: Path) 
         assert np.array_equal(getattr(ep, name), getattr(npz, name)), name
     h = recordings_hash([tmp_path / "mcap"])
     assert len(h) == 64 and h == recordings_hash(sorted((tmp_path / "mcap").glob("*.mcap")))
+    # `limitrace train world-model --from DIR` takes these episodes and cites the files
+    args = build_parser().parse_args(["train", "world-model", "--from", str(tmp_path / "mcap")])
+    run = settings_from_args(TrainWorldModelSettings, args)
+    eps, data = training_episodes(run)
+    assert [e.meta["source"] for e in eps] == [ep.meta["source"]]
+    assert data == {"recordings": [str(tmp_path / "mcap")], "data_hash": h, "episodes": 1}
 
 
 def test_a_recording_without_episodes_is_refused(tmp_path: Path) -> None:

@@ -194,3 +194,23 @@ def test_a_dashboard_fed_by_a_replay_at_2x_shows_the_recorded_state(
     final = seen[-1]
     assert final["ego"]["t"] == pytest.approx(SPAN_S - 1.0 / EGO_HZ)
     assert final["mode"]["mode"] == "degradation"
+
+
+def test_loop_starts_again_until_stopped(tmp_path: Path) -> None:
+    path = _recording(tmp_path)
+    ft = FakeTime()
+    stop = threading.Event()
+    stamps: list[float] = []
+    per_pass = int(SPAN_S * EGO_HZ)
+
+    def publish(k: str, p: bytes) -> None:
+        stamps.append(decode(p, EgoState).header.stamp)
+        if len(stamps) == 2 * per_pass + 5:
+            stop.set()
+
+    stats = replay(
+        str(path), publish, topics=["state/ego"], loop=True, stop=stop,
+        sleep=ft.sleep, clock=ft.clock,
+    )  # fmt: skip
+    assert stats.loops == 3 and len(stamps) == 2 * per_pass + 5
+    assert stamps[per_pass] == stamps[0] == 0.0  # each pass from the start of the file
