@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from racing.world_model import load_episodes
+from services.cli import build_parser
 from services.nodes.recorder import RecorderNode, RecorderSettings
 from services.recording.dataset import episodes_from_recordings, recordings_hash
 from services.recording.files import RecordingWriter
-from services.cli import build_parser
 from services.runtime.settings import settings_from_args
 from services.train.record import RecordSettings, record_episode
 from services.train.world_model import TrainWorldModelSettings, training_episodes
