@@ -50,10 +50,12 @@ def replay(
     stop: threading.Event | None = None,
     sleep: Callable[[float], None] = time.sleep,
     clock: Callable[[], float] = time.monotonic,
+    on_progress: Callable[[ReplayStats], None] | None = None,
 ) -> ReplayStats:
     """Publish the bus channels of ``path`` through ``publish(key, payload)`` with the
     recorded spacing divided by ``rate``; ``start_s`` [s] skips the first seconds of the
-    recording. Raises :class:`RecordingError` for a file that is not MCAP."""
+    recording; ``on_progress(stats)`` is called about once a second of wall time. Raises
+    :class:`RecordingError` for a file that is not MCAP."""
     if not rate > 0:
         raise ValueError(f"--rate must be > 0, got {rate}")
     if start_s < 0:
@@ -72,6 +74,7 @@ def replay(
             log.warning("%s; replaying what was valid", detail)
         stats.truncated = detail
 
+    next_report = clock() + 1.0
     while not stop.is_set():
         w0: float | None = None
         t0 = start_ns
@@ -94,6 +97,9 @@ def replay(
             publish(m.topic, m.payload)
             stats.published += 1
             stats.span_s = max(stats.span_s, (m.log_time - t0) / 1e9)
+            if on_progress is not None and clock() >= next_report:
+                next_report = clock() + 1.0
+                on_progress(stats)
         stats.loops += 1
         if not loop or w0 is None:
             break
@@ -154,7 +160,14 @@ def main(args: argparse.Namespace) -> int:
             loop=args.loop,
             stop=stop,
             sleep=lambda s: stop.wait(s),
+            on_progress=lambda st: print(
+                f"\rreplaying: {st.span_s:7.1f} s of the recording, {st.published} messages"
+                f"{f', pass {st.loops + 1}' if args.loop else ''}",
+                end="",
+                flush=True,
+            ),
         )
+        print()
     except (RecordingError, ValueError) as exc:
         print(f"limitrace replay: {exc}", file=sys.stderr)
         return 2

@@ -74,14 +74,18 @@ def test_the_recorded_spacing_is_kept_at_any_rate(tmp_path: Path, rate: float) -
     path = _recording(tmp_path)
     ft = FakeTime()
     sent: list[tuple[float, str, bytes]] = []
+    reports: list[float] = []
     stats = replay(
         str(path),
         lambda k, p: sent.append((ft.now, k, p)),
         rate=rate,
         sleep=ft.sleep,
         clock=ft.clock,
+        on_progress=lambda st: reports.append(st.span_s),
     )
     assert stats.published == len(sent) == int(SPAN_S * (CLOCK_HZ + EGO_HZ + MODE_HZ))
+    # about once a second of wall time, each further into the recording
+    assert len(reports) == pytest.approx(SPAN_S / rate, abs=1.5) and reports == sorted(reports)
     for wall, k, p in sent:
         cls = {key("sim/clock"): Clock, key("state/ego"): EgoState, key("safety/mode"): SafetyMode}
         stamp = decode(p, cls[k]).header.stamp
