@@ -113,7 +113,6 @@ def measure_replay(path: Path, seconds: float, rate: float) -> dict[str, Any]:
     import subprocess
     import threading
 
-    import httpx
     import numpy as np
     import zenoh
 
@@ -163,20 +162,8 @@ def measure_replay(path: Path, seconds: float, rate: float) -> dict[str, Any]:
             )
 
         player = threading.Thread(target=run, daemon=True)
-        t0 = time.monotonic()
         player.start()
-        with httpx.Client(timeout=2.0) as client:
-            while time.monotonic() - t0 < seconds / rate:
-                r = client.get(f"http://127.0.0.1:{http}/api/state")
-                if r.status_code == 200:
-                    answers.append(r.json())
-                progress_bar(
-                    time.monotonic() - t0,
-                    seconds / rate,
-                    f"replay into a dashboard {time.monotonic() - t0:4.0f}/{seconds / rate:.0f} s",
-                )
-                time.sleep(0.05)
-        print()
+        answers = _poll(f"http://127.0.0.1:{http}/api/state", seconds / rate, "replay")
         stop.set()
         player.join(timeout=10)
     finally:
@@ -187,52 +174,132 @@ def measure_replay(path: Path, seconds: float, rate: float) -> dict[str, Any]:
         stop_process(dash)  # type: ignore[arg-type]
         router.close()
     mode_t = np.array([t for t, _ in modes])
-    ego_lag, mode_lag, pose_bad, mode_bad, n = [], [], 0, 0, 0
+    pose_bad = mode_bad = 0
     for a in answers:
         e, md = a.get("ego"), a.get("mode")
         if e is None or md is None:
             continue
-        n += 1
         want = ego.get(e["t"])
         if want is None or max(abs(e["x"] - want[0]), abs(e["y"] - want[1])) > 1e-6:
             pose_bad += 1
-        ego_lag.append(a["t"] - e["t"])
         i = int(np.searchsorted(mode_t, a["t"], side="right")) - 1
         # the mode in force at the answer's time, or the one just before it (in flight)
         in_force = {modes[k][1] for k in (i - 1, i) if k >= 0}
         if md["mode"] not in in_force:
             mode_bad += 1
-        mode_lag.append(a["t"] - md["t"])
-    q = lambda xs, p: float(np.percentile(xs, p)) if xs else math.nan  # noqa: E731
     return {
-        "answers": n,
+        **_lags(answers),
         "pose_mismatches": pose_bad,
         "mode_mismatches": mode_bad,
-        "ego_lag_p50_ms": 1e3 * q(ego_lag, 50),
-        "ego_lag_p99_ms": 1e3 * q(ego_lag, 99),
-        "ego_lag_max_ms": 1e3 * (max(ego_lag) if ego_lag else math.nan),
-        "mode_lag_max_ms": 1e3 * (max(mode_lag) if mode_lag else math.nan),
         "seconds": seconds,
         "rate": rate,
     }
 
 
+def _lags(answers: list[dict[str, Any]]) -> dict[str, float]:
+    """The ego's and the mode's stamps behind each ``/api/state`` answer's bus time [ms]."""
+    import numpy as np
+
+    ego = [a["t"] - a["ego"]["t"] for a in answers if a.get("ego") and a.get("mode")]
+    mode = [a["t"] - a["mode"]["t"] for a in answers if a.get("ego") and a.get("mode")]
+    if not ego:
+        return {"answers": 0}
+    return {
+        "answers": len(ego),
+        "ego_lag_p50_ms": 1e3 * float(np.percentile(ego, 50)),
+        "ego_lag_p99_ms": 1e3 * float(np.percentile(ego, 99)),
+        "ego_lag_max_ms": 1e3 * max(ego),
+        "mode_lag_max_ms": 1e3 * max(mode),
+    }
+
+
+def _poll(url: str, seconds: float, label: str) -> list[dict[str, Any]]:
+    """``/api/state`` at 20 Hz for ``seconds`` of wall time."""
+    import httpx
+
+    answers: list[dict[str, Any]] = []
+    t0 = time.monotonic()
+    with httpx.Client(timeout=2.0) as client:
+        while (done := time.monotonic() - t0) < seconds:
+            r = client.get(url)
+            if r.status_code == 200:
+                answers.append(r.json())
+            progress_bar(done, seconds, f"{label} {done:4.0f}/{seconds:.0f} s")
+            time.sleep(0.05)
+    print()
+    return answers
+
+
+def measure_live(seconds: float, warmup_s: float = 30.0) -> dict[str, float]:
+    """The same ``/api/state`` lags on the live compose fleet (``limitrace up``), for
+    comparison with a replay: what the dashboard shows while the car races."""
+    import os
+    import secrets
+    import subprocess
+
+    import httpx
+
+    from services.fleet.observe import free_port, stop_process, wait_listening
+
+    port, dash = free_port(), free_port()
+    env = {
+        **os.environ,
+        "LIMITRACE_TOKEN": secrets.token_urlsafe(12),
+        "LIMITRACE_DASHBOARD_PORT": str(dash),
+    }
+    cmd = [sys.executable, "-m", "services", "up", "--router-port", str(port)]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT, env=env)
+    url = f"http://127.0.0.1:{dash}/api/state"
+    try:
+        wait_listening(port, proc)
+        deadline = time.monotonic() + 240.0
+        while time.monotonic() < deadline:  # racing: an ego and a mode on the page
+            try:
+                a = httpx.get(url, timeout=1.0).json()
+                if a.get("ego") and a.get("mode") and a["ego"]["vx"] > 5.0:
+                    break
+            except (httpx.HTTPError, ValueError):
+                pass
+            time.sleep(0.5)
+        else:
+            raise RuntimeError("the fleet did not start racing within 240 s")
+        time.sleep(warmup_s)
+        answers = _poll(url, seconds, "the live fleet's dashboard")
+    finally:
+        stop_process(proc)  # type: ignore[arg-type]
+    return _lags(answers)
+
+
 def _replay_part(st: RecordingBenchSettings, path: Path) -> tuple[str, dict[str, float]]:
     r = measure_replay(path, st.replay_s, st.replay_rate)
+    live = measure_live(st.replay_s)
+    lag = "ego stamp behind the bus time p50 / p99 / max [ms]"
     rows = [
         ["/api/state answers with an ego and a mode", r["answers"]],
         ["ego pose not the recorded state/ego of its stamp", r["pose_mismatches"]],
         ["mode not the recorded safety/mode of that time", r["mode_mismatches"]],
-        ["ego stamp behind the bus time p50 / p99 / max [ms]",
+        [lag,
          f"{r['ego_lag_p50_ms']:.1f} / {r['ego_lag_p99_ms']:.1f} / {r['ego_lag_max_ms']:.1f}"],
         ["mode stamp behind the bus time, max [ms]", f"{r['mode_lag_max_ms']:.1f}"],
+        [f"the live fleet's dashboard ({live.get('answers', 0)} answers): {lag}",
+         f"{live.get('ego_lag_p50_ms', math.nan):.1f} / {live.get('ego_lag_p99_ms', math.nan):.1f}"
+         f" / {live.get('ego_lag_max_ms', math.nan):.1f}"],
+        ["the live fleet's dashboard: mode stamp behind the bus time, max [ms]",
+         f"{live.get('mode_lag_max_ms', math.nan):.1f}"],
     ]  # fmt: skip
     text = (
         f"The first {st.replay_s:g} s of `{path.name}` replayed at {st.replay_rate:g}× into a "
         "dashboard process alone, `/api/state` polled at 20 Hz (times are simulated):\n\n"
         + format_table(["figure", "value"], rows)
     )
-    return text, {f"replay_{k}": v for k, v in r.items()}
+    text += (
+        "\n\nThe live rows: the compose fleet through `limitrace up`, 30 s after it started "
+        f"racing, its dashboard polled the same way for {st.replay_s:g} s."
+    )
+    return text, {
+        **{f"replay_{k}": v for k, v in r.items()},
+        **{f"live_{k}": v for k, v in live.items()},
+    }
 
 
 def _training_part(st: RecordingBenchSettings) -> tuple[str, dict[str, float]]:
