@@ -119,7 +119,7 @@ def measure_replay(path: Path, seconds: float, rate: float) -> dict[str, Any]:
     from schemas import EgoState, SafetyMode, decode
     from services.fleet.observe import free_port, stop_process, wait_listening
     from services.recording.files import read_recording
-    from services.recording.replay import replay
+    from services.recording.replay import SessionPublisher, replay
     from services.runtime import ZenohSettings, zenoh_config
 
     ego: dict[float, tuple[float, float, float]] = {}
@@ -139,13 +139,7 @@ def measure_replay(path: Path, seconds: float, rate: float) -> dict[str, Any]:
            "--http-port", str(http), "--viser-port", str(viser)]  # fmt: skip
     dash = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.STDOUT)
     session = zenoh.open(zenoh_config(ZenohSettings(connect=(endpoint,))))
-    pubs: dict[str, Any] = {}
-
-    def publish(k: str, p: bytes) -> None:
-        if k not in pubs:
-            pubs[k] = session.declare_publisher(k)
-        pubs[k].put(p)
-
+    publish = SessionPublisher(session)
     answers: list[dict[str, Any]] = []
     stop = threading.Event()
     try:
@@ -155,7 +149,7 @@ def measure_replay(path: Path, seconds: float, rate: float) -> dict[str, Any]:
         def run() -> None:
             replay(
                 str(path),
-                lambda k, p: publish(k, p),
+                publish,
                 rate=rate,
                 stop=stop,
                 sleep=lambda d: stop.wait(d),
@@ -168,8 +162,7 @@ def measure_replay(path: Path, seconds: float, rate: float) -> dict[str, Any]:
         player.join(timeout=10)
     finally:
         stop.set()
-        for p in pubs.values():
-            p.undeclare()
+        publish.close()
         session.close()
         stop_process(dash)  # type: ignore[arg-type]
         router.close()

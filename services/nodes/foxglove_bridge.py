@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from schemas import TrackGeometry, TrackRequest, key
+from schemas import TrackRequest, key
 from services.recording.views import VIEW_TOPICS, FoxgloveViews
 from services.runtime import Node, add_fleet_args, run_node, setup_logging
 from services.runtime.settings import add_settings_args, settings_from_args
@@ -81,11 +81,9 @@ class FoxgloveBridgeNode(Node):
         if v is None:
             return
         now = time.monotonic()
-        if v.want_track(now):
-            track = self.query("sim/track", TrackRequest(), timeout=1.0)
-            if isinstance(track, TrackGeometry):
-                v.set_track(track, time.time_ns())
-                self._track_logged = now
+        ask = lambda: self.query("sim/track", TrackRequest(), timeout=1.0)  # noqa: E731
+        if v.ensure_track(ask, now, time.time_ns()):
+            self._track_logged = now
         elif v.track is not None and now - self._track_logged >= TRACK_EVERY_S:
             v.relog_track(time.time_ns())  # for the clients that connected since
             self._track_logged = now

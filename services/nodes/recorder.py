@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from schemas import PREFIX, TrackGeometry, TrackRequest
+from schemas import PREFIX, TrackRequest
 from services.recording.files import RecordingWriter, RotationSettings, relative_topic
 from services.recording.views import FoxgloveViews
 from services.runtime import Node, add_fleet_args, package_version, run_node, setup_logging
@@ -103,10 +103,11 @@ class RecorderNode(Node):
             if len(w.files) != self._files_seen:  # a new file: it needs the track again
                 self._files_seen = len(w.files)
                 self.views.relog_track(time.time_ns())
-            if self.views.want_track(time.monotonic()):
-                track = self.query("sim/track", TrackRequest(), timeout=1.0)
-                if isinstance(track, TrackGeometry):
-                    self.views.set_track(track, time.time_ns())
+            self.views.ensure_track(
+                lambda: self.query("sim/track", TrackRequest(), timeout=1.0),
+                time.monotonic(),
+                time.time_ns(),
+            )
         self.record_loop("flush", (time.perf_counter() - t0) * 1e3)
 
     def health(self) -> Any:

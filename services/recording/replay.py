@@ -22,7 +22,7 @@ from typing import Any
 
 from .files import MSGPACK, RecordingError, read_recording, relative_topic
 
-__all__ = ["ReplayStats", "add_arguments", "main", "replay"]
+__all__ = ["ReplayStats", "SessionPublisher", "add_arguments", "main", "replay"]
 
 log = logging.getLogger("limitrace.replay")
 
@@ -37,6 +37,26 @@ class ReplayStats:
     loops: int = 0
     truncated: str = ""  # why the file ended early, if it did
     late_s: float = 0.0  # [s] the furthest behind its schedule the replay fell
+
+
+class SessionPublisher:
+    """``publish(key, payload)`` on a Zenoh session, declaring one publisher per key on
+    first use (what :func:`replay` publishes through); :meth:`close` undeclares them."""
+
+    def __init__(self, session: Any) -> None:
+        self.session = session
+        self._pubs: dict[str, Any] = {}
+
+    def __call__(self, key_expr: str, payload: bytes) -> None:
+        pub = self._pubs.get(key_expr)
+        if pub is None:
+            pub = self._pubs[key_expr] = self.session.declare_publisher(key_expr)
+        pub.put(payload)
+
+    def close(self) -> None:
+        for pub in self._pubs.values():
+            pub.undeclare()
+        self._pubs.clear()
 
 
 def replay(
@@ -139,17 +159,10 @@ def main(args: argparse.Namespace) -> int:
     setup_logging(args.log_level)
     connect = tuple(e.strip() for e in (args.connect or "").split(",") if e.strip())
     session = zenoh.open(zenoh_config(ZenohSettings.from_env(connect=connect)))
-    pubs: dict[str, Any] = {}
+    publish = SessionPublisher(session)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-
-    def publish(key_expr: str, payload: bytes) -> None:
-        pub = pubs.get(key_expr)
-        if pub is None:
-            pub = pubs[key_expr] = session.declare_publisher(key_expr)
-        pub.put(payload)
-
     try:
         stats = replay(
             args.file,
@@ -172,8 +185,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"limitrace replay: {exc}", file=sys.stderr)
         return 2
     finally:
-        for pub in pubs.values():
-            pub.undeclare()
+        publish.close()
         session.close()
     print(
         f"replayed {stats.published} messages over {stats.span_s:.1f} s of the recording "

@@ -187,12 +187,19 @@ class FoxgloveViews:
             self.errors += 1
             log.warning("view of %s failed: %s", key_expr, exc)
 
-    def want_track(self, now: float, retry_s: float = 2.0) -> bool:
-        """Whether to ask ``sim/track`` now (wall ``now`` [s]): while no track is drawn, at
-        most once per ``retry_s``."""
+    def ensure_track(
+        self, ask: Callable[[], Any], now: float, t_ns: int, retry_s: float = 2.0
+    ) -> bool:
+        """While no track is drawn, at most once per ``retry_s`` of wall ``now`` [s], call
+        ``ask()`` (a ``sim/track`` query) and draw the TrackGeometry it returns; True when
+        the track was drawn by this call."""
         if self.track is not None or now - self._track_asked < retry_s:
             return False
         self._track_asked = now
+        track = ask()
+        if not isinstance(track, TrackGeometry):
+            return False
+        self.set_track(track, t_ns)
         return True
 
     def set_track(self, track: TrackGeometry, t_ns: int) -> None:

@@ -229,7 +229,7 @@ class Node:
         recorder's input. ``t_ns`` is the arrival time [ns]: on Zenoh the Unix time the
         router stamped the sample with as it passed (its own clock, before the sample
         waited anywhere), on LocalBus the bus time. ZenohBus drains a tap in batches, at
-        least every ``TAP_POLL_S``, rather than waking the executor per sample: a recorder
+        least every ``MAX_WAIT_S``, rather than waking the executor per sample: a recorder
         takes every sample of the fleet. Taps are not counted per topic and not filtered by
         the active instance."""
         sub = Subscription(pattern, pattern, Message, handler, raw=True)

@@ -188,11 +188,10 @@ def ingress_limits(node: Node) -> dict[str, float]:
 
 
 _DELIVER, _SERVE, _CLOCK, _WAKE = 0, 1, 2, 3
-MAX_WAIT_S = 0.05  # [s] wall: the executor looks at its timers at least this often
+MAX_WAIT_S = 0.05  # [s] wall: the executor looks at its timers and taps at least this often
 #: [samples] a tap's FIFO, ~25 s of the whole fleet: while it is full, Zenoh's receiving thread
 #: waits and the router, behind it, drops samples for this session
 TAP_CAPACITY = 16384
-TAP_POLL_S = 0.05  # [s] wall: a node with taps drains them at least this often
 
 
 def _arrival_ns(sample: zenoh.Sample) -> int:
@@ -374,7 +373,7 @@ class ZenohBus:
             t.next_due = clk.now() + t.period
         taps = self._taps
         while not stop.is_set() and not node.stop_requested:
-            wait = TAP_POLL_S if taps else MAX_WAIT_S
+            wait = MAX_WAIT_S
             for sub, zsub in taps:
                 while (sample := zsub.try_recv()) is not None:
                     node.deliver(

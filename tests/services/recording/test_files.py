@@ -278,3 +278,29 @@ def test_score_colours_run_from_red_to_green_and_grey_out_the_rejected() -> None
     assert c[0, 0] == 1.0 and c[0, 1] == 0.0  # worst admissible: red
     assert c[1, 0] == 0.0 and c[1, 1] == 1.0  # best: green
     assert c[3, 3] < 0.5 and c[3, 0] == c[3, 1] == c[3, 2]  # rejected: translucent grey
+
+
+def test_the_track_is_asked_for_at_most_every_retry_until_one_is_drawn(tmp_path: Path) -> None:
+    w = RecordingWriter(tmp_path)
+    views = FoxgloveViews(w.context)
+    asked: list[float] = []
+    n = 50
+    th = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    track = schemas.TrackGeometry(
+        name="circle", length=2 * np.pi * 50, s=th * 50, x=50 * np.cos(th), y=50 * np.sin(th),
+        psi=th + np.pi / 2, kappa=np.full(n, 0.02), w_left=np.full(n, 5.0),
+        w_right=np.full(n, 5.0),
+    )  # fmt: skip
+    answers = iter([None, track])
+
+    def ask() -> Any:
+        asked.append(now)
+        return next(answers)
+
+    drawn = []
+    for now in (0.0, 1.0, 2.5, 3.0, 5.0, 9.0):
+        drawn.append(views.ensure_track(ask, now, 1))
+    w.close()
+    assert asked == [0.0, 2.5]  # no answer at 0 s; asked again 2 s later, then never
+    assert drawn == [False, False, True, False, False, False]
+    assert views.track is track

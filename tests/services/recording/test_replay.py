@@ -15,7 +15,7 @@ import pytest
 
 from schemas import Clock, EgoState, Mode, SafetyMode, decode, encode, key
 from services.recording.files import RecordingError, RecordingWriter, RotationSettings
-from services.recording.replay import replay
+from services.recording.replay import SessionPublisher, replay
 from tests.conftest import free_port
 
 EGO_HZ, MODE_HZ, CLOCK_HZ = 50.0, 10.0, 20.0
@@ -145,12 +145,7 @@ def test_a_dashboard_fed_by_a_replay_at_2x_shows_the_recorded_state(
     runner = threading.Thread(target=zbus.run, args=(node, stop), daemon=True)
     runner.start()
     url = f"http://127.0.0.1:{settings.http_port}/api/state"
-    pubs: dict[str, Any] = {}
-
-    def publish(k: str, p: bytes) -> None:
-        if k not in pubs:
-            pubs[k] = client_session.declare_publisher(k)
-        pubs[k].put(p)
+    publish = SessionPublisher(client_session)
 
     snapshots: list[dict[str, Any]] = []
     try:
@@ -182,8 +177,7 @@ def test_a_dashboard_fed_by_a_replay_at_2x_shows_the_recorded_state(
         stop.set()
         runner.join(timeout=10)
         zbus.close()
-        for p in pubs.values():
-            p.undeclare()
+        publish.close()
     # samples of different keys reach the dashboard on different Zenoh threads: on a loaded
     # machine one may overtake another by a few ms of wall time (SKEW_S of simulated time)
     seen = [s for s in snapshots if s["ego"] is not None and s["mode"] is not None]
