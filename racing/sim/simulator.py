@@ -209,6 +209,7 @@ class Simulator:
         for f in scenario.faults:
             self.sensors.inject(f)
         self.sensors.reset(t_now)
+        self.cmd = (0.0, 0.0)  # the last episode's command does not drive this one
         self.cmd_t = t_now  # the driver gets a grace period of one timeout at the start
         self.metrics = {
             "distance_m": 0.0,

@@ -55,7 +55,7 @@ class SimBridgeSettings:
     rate: str = "1.0"  # [-] simulated seconds per wall second, or auto: slower when lagging
     tick_hz: float = 200.0  # [Hz] stepping timer; each tick integrates up to the bus time
     clock_hz: float = 50.0  # [Hz] sim/clock publication
-    truth_hz: float = 50.0  # [Hz] sim/ground_truth publication
+    truth_hz: float = 50.0  # [Hz] sim/ground_truth, every 1/truth_hz of simulated time
     episode_hz: float = 2.0  # [Hz] sim/episode publication (and at every change)
     pause_s: float = 1.5  # [s] between two episodes of the loop
     point_clouds: bool = True  # publish LiDAR and radar point clouds
@@ -117,6 +117,7 @@ class SimBridge(Node):
         # the grid until a controller speaks, instead of rolling off at the first corner
         self._waiting = st.wait_for_driver and st.mode != "idle"
         self._last_command = -math.inf  # [s] stamp of the newest command applied
+        self._episode_start = -math.inf  # [s] simulated time the current episode began
         self._stale_commands = 0  # commands older than one applied, ignored
         self._next_episode: float | None = 0.0 if st.mode != "idle" and not self._waiting else None
         self._last_status = self.sim.status
@@ -130,7 +131,7 @@ class SimBridge(Node):
         self.queryable("sim/control", self.on_control)
         self.timer(st.tick_hz, self.tick, main=True)
         self.timer(st.clock_hz, self.publish_clock)
-        self.timer(st.truth_hz, self.publish_truth)
+        self._next_truth = self._truth_after(self.sim.t)  # [s] of the next sim/ground_truth
         self.timer(st.episode_hz, self.publish_episode)
 
     def on_start(self) -> None:
@@ -141,6 +142,11 @@ class SimBridge(Node):
         if msg.header.stamp < self._last_command:
             # older than one already applied: a backlog a controller worked off late (a new
             # instance that was starved while it stood by); applying it would step back
+            self._stale_commands += 1
+            return
+        if 0.0 < msg.state_stamp < self._episode_start:
+            # computed for the car of the episode before (in flight at the reset): it would
+            # steer the new car by the old one's state for a cycle or two
             self._stale_commands += 1
             return
         self._last_command = msg.header.stamp
@@ -226,6 +232,7 @@ class SimBridge(Node):
                 self.seed, self.track, ScenarioSettings(), n_opponents=None if n < 0 else n
             )
         self.sim.reset(scenario)
+        self._episode_start = self.sim.t
         if self._stale_commands:
             self.log.info("%d stale commands ignored last episode", self._stale_commands)
         self._last_command, self._stale_commands = -math.inf, 0  # a reset may send time back
@@ -252,6 +259,11 @@ class SimBridge(Node):
             for name, msg in sim.step():
                 self.publisher(name).put(msg, stamp=sim.t)
             steps += 1
+            if sim.t + 0.5 * dt >= self._next_truth:
+                # on the simulated time grid, as the sensors are: a wall timer would sample
+                # the steps with jitter, and a learned model reads the samples as evenly spaced
+                self.publish_truth()
+                self._next_truth = self._truth_after(sim.t)
         if self.governor is not None and self.rate > 0:
             self.governor.lag(t_bus - sim.t)  # the physics behind its own clock
             new = self.governor.update(time.monotonic())
@@ -272,6 +284,11 @@ class SimBridge(Node):
 
     def publish_clock(self) -> None:
         self.out["sim/clock"].put(Clock(rate=self.rate, running=self.rate > 0), stamp=self.sim.t)
+
+    def _truth_after(self, t: float) -> float:
+        """[s] the truth grid's next point after the step nearest to ``t``."""
+        period = 1.0 / self.settings.truth_hz
+        return (math.floor(t / period + 0.5) + 1) * period
 
     def publish_truth(self) -> None:
         self.out["sim/ground_truth"].put(self.sim.ground_truth(), stamp=self.sim.t)

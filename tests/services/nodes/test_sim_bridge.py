@@ -9,6 +9,7 @@ import threading
 from collections import defaultdict
 from typing import Any
 
+import numpy as np
 import pytest
 from numpy.random import default_rng
 
@@ -173,6 +174,41 @@ def test_a_command_older_than_one_applied_is_ignored() -> None:
     assert sim.sim.cmd[0] == pytest.approx(2.0) and sim._stale_commands == 1
     sim.on_command(command(1.02, 1.0))
     assert sim.sim.cmd[0] == pytest.approx(1.0)
+
+
+def test_the_truth_is_sampled_on_the_simulated_time_grid() -> None:
+    """sim/ground_truth every 1/truth_hz of simulated time, whatever the stepping timer's
+    rate: a learned model reads its samples as evenly spaced."""
+    from services.harness.stack import Tape
+
+    bus = LocalBus()
+    bus.add(SimBridge(SimBridgeSettings(mode="practice", point_clouds=False, tick_hz=30.0)))
+    tape = bus.add(Tape(("sim/ground_truth",)))
+    bus.run_until(3.0)
+    t = np.array([g.header.stamp for g in tape.of("sim/ground_truth")])
+    assert len(t) > 100
+    assert np.allclose(np.diff(t), 0.02, atol=1e-9)
+
+
+def test_a_new_episode_is_not_driven_by_the_car_before() -> None:
+    """At a reset the command the old car was given is dropped, and a command computed for a
+    state of the episode before (in flight at the reset) is not applied to the new car."""
+    from schemas import ControlCommand
+
+    bus = LocalBus()
+    sim = bus.add(SimBridge(SimBridgeSettings(mode="idle", point_clouds=False)))
+    bus.run_until(1.0)
+    sim.on_command(ControlCommand(a_x=-9.0, delta=0.3, state_stamp=0.98))
+    assert sim.sim.cmd == (-9.0, 0.3)
+    reply = sim.on_control(SimControlRequest(command=SimCommand.reset, seed=4))
+    assert reply.ok and sim.sim.cmd == (0.0, 0.0)
+    t0 = sim.sim.t
+    late = ControlCommand(a_x=-8.0, delta=0.2, state_stamp=t0 - 0.02)
+    late.header.stamp = t0 + 0.01
+    sim.on_command(late)
+    assert sim.sim.cmd == (0.0, 0.0) and sim._stale_commands == 1
+    sim.on_command(ControlCommand(a_x=2.0, delta=0.0, state_stamp=t0 + 0.02))
+    assert sim.sim.cmd == (2.0, 0.0)
 
 
 @pytest.mark.parametrize("realtime", [False, True])

@@ -36,7 +36,8 @@ def test_an_episode_is_written_with_its_manifest(tmp_path: Path) -> None:
     data = np.load(tmp_path / row["file"])
     ego, world, action = data["ego"], data["world"], data["action"]
     assert ego.shape[1] == len(EGO_COLUMNS) and 95 <= ego.shape[0] <= 101  # 2 s at 50 Hz
-    assert world.shape[1:] == (5, 5) and world.shape[0] == action.shape[0] == 20  # 10 Hz
+    # 10 Hz: every 5th ego sample, the first included
+    assert world.shape[1:] == (5, 5) and world.shape[0] == action.shape[0] == -(-len(ego) // 5)
     assert world[:, 0, 4].all()  # the ego is always present
     meta = json.loads(str(data["meta"]))
     assert meta["seed"] == 3 and 0.75 <= meta["rho"] <= 0.95 and meta["behaviours"]
