@@ -1,5 +1,7 @@
 """D_real from MCAP recordings of the fleet (S7.1): the episodes ``limitrace record`` writes,
-made from what the fleet saw (docs/recording.md).
+made from what the fleet saw (docs/recording.md). An episode holds the truth from its
+start to its end, as ``limitrace record`` writes it: the car waiting before a reset and
+standing after the end are not part of it.
 
 A recording's ``sim/ground_truth`` (the true states of every car, at the simulator's
 ``--truth-hz``), ``control/command`` (the commands the car received) and ``sim/episode`` (which
@@ -31,8 +33,32 @@ MIN_EPISODE_S = 4.0  # [s] shorter episodes hold no window of history and a 3 s 
 @dataclass
 class _Segment:
     truth: list[GroundTruth] = field(default_factory=list)
-    cmds: list[tuple[float, float, float]] = field(default_factory=list)
+    cmds: list[tuple[float, float, float, float]] = field(default_factory=list)  # t, a_x, δ, t_u
     episode: Episode | None = None
+    end: float = math.inf  # [s] stamp of its first sim/episode with a final status
+
+    def _start(self) -> float:
+        assert self.episode is not None
+        return self.episode.header.stamp - self.episode.t  # [s] when the episode began
+
+    def driven(self) -> list[GroundTruth]:
+        """The truth of the episode itself: from its start (stamp − t of its sim/episode)
+        to its end, without the samples before the reset (the car waiting, or the episode
+        before) or after it ended (a car that stands)."""
+        if self.episode is None:
+            return []
+        start = self._start() + 1e-9  # a state of that time may still be the car of the
+        # episode before (published before the reset)
+        return [g for g in self.truth if start < g.header.stamp <= self.end + 1e-9]
+
+    def applied(self) -> list[tuple[float, float, float]]:
+        """The commands ``(stamp [s], a_x, δ)`` in time order that the sim_bridge applied
+        in this episode: not those computed for the car of the episode before (their state
+        stamp ``t_u`` is older than the episode), which it drops."""
+        if self.episode is None:
+            return []
+        start = self._start() - 1e-9
+        return sorted((t, a, d) for t, a, d, t_u in self.cmds if not 0.0 < t_u < start)
 
 
 def _segments(path: Path) -> list[_Segment]:
@@ -46,10 +72,20 @@ def _segments(path: Path) -> list[_Segment]:
             if name == "sim/episode":
                 ep = decode(m.payload, Episode)
                 if episode_id is not None and ep.episode_id != episode_id and out[-1].truth:
-                    out.append(_Segment())
-                    last_t = -math.inf
+                    # what arrived of the new episode before its first sim/episode goes with it
+                    start, prev = ep.header.stamp - ep.t - 1e-9, out[-1]
+                    seg = _Segment(
+                        truth=[g for g in prev.truth if g.header.stamp >= start],
+                        cmds=[c for c in prev.cmds if c[0] >= start],
+                    )
+                    prev.truth = [g for g in prev.truth if g.header.stamp < start]
+                    prev.cmds = [c for c in prev.cmds if c[0] < start]
+                    out.append(seg)
+                    last_t = seg.truth[-1].header.stamp if seg.truth else -math.inf
                 episode_id = ep.episode_id
                 out[-1].episode = ep
+                if ep.status.value not in ("idle", "running"):
+                    out[-1].end = min(out[-1].end, ep.header.stamp)
             elif name == "sim/ground_truth":
                 g = decode(m.payload, GroundTruth)
                 t = g.header.stamp
@@ -58,9 +94,11 @@ def _segments(path: Path) -> list[_Segment]:
                 if t > last_t:
                     out[-1].truth.append(g)
                     last_t = t
+                elif t == last_t:  # the newest state of that time: the reset's, not the end's
+                    out[-1].truth[-1] = g
             elif name == "control/command":
                 c = decode(m.payload, ControlCommand)
-                out[-1].cmds.append((c.header.stamp, c.a_x, c.delta))
+                out[-1].cmds.append((c.header.stamp, c.a_x, c.delta, c.state_stamp))
         except DecodeError:
             continue  # a sample of another version: left out, like a subscriber would
     return out
@@ -93,17 +131,17 @@ def episodes_from_recordings(
     tracks: dict[str, Any] = {}
     for path in files:
         for k, seg in enumerate(_segments(path)):
-            if len(seg.truth) < 2 or seg.episode is None:
+            truth = seg.driven()
+            if len(truth) < 2 or seg.episode is None:
                 continue
-            t = np.array([g.header.stamp for g in seg.truth])
+            t = np.array([g.header.stamp for g in truth])
             if t[-1] - t[0] < min_s:
                 continue
             hz = float(1.0 / np.median(np.diff(t)))
             name = seg.episode.track
             if name not in tracks:
                 tracks[name] = load_track(name)
-            seg.cmds.sort()
-            ego, world, action = episode_arrays(seg.truth, seg.cmds, tracks[name], hz)
+            ego, world, action = episode_arrays(truth, seg.applied(), tracks[name], hz)
             meta = {
                 "seed": seg.episode.seed,
                 "track": name,

@@ -50,6 +50,7 @@ __all__ = [
     "RecordSettings",
     "add_arguments",
     "episode_arrays",
+    "episode_controller",
     "main",
     "record_episode",
 ]
@@ -82,6 +83,24 @@ def _line(seed: int, settings: RecordSettings) -> tuple[float, float]:
     """The ego line's speed factor ρ and edge margin [m] of scenario ``seed``."""
     rng = np.random.default_rng([seed, 7041])
     return float(rng.uniform(*settings.rho)), float(rng.uniform(*settings.margin))
+
+
+def episode_controller(seed: int, settings: RecordSettings) -> Any:
+    """The :class:`~services.nodes.controller.ControllerSettings` that drive scenario ``seed``:
+    the racing line under ρ × E0 and the edge margin of :func:`_line`, tracked from the
+    simulator's truth. The LocalBus recorder and the fleet run of ``limitrace bench
+    recording`` both drive with it."""
+    from services.nodes.controller import ControllerSettings
+
+    rho, margin = _line(seed, settings)
+    return ControllerSettings(
+        reference="raceline",
+        state_source="ground_truth",
+        line_rho_dec=rho,
+        line_rho_acc=rho,
+        line_rho_y=rho,
+        line_margin=margin,
+    )
 
 
 def _settings_json(settings: RecordSettings) -> dict[str, Any]:
@@ -168,7 +187,7 @@ def record_episode(
     from racing.control import ControlLoopSettings
     from racing.track import load_track
     from services.harness.stack import Stack, Tape
-    from services.nodes.controller import ControllerNode, ControllerSettings
+    from services.nodes.controller import ControllerNode
     from services.nodes.sim_bridge import SimBridgeSettings
 
     rho, margin = _line(seed, settings)
@@ -181,17 +200,7 @@ def record_episode(
         SimBridgeSettings(
             track=settings.track, mode="idle", point_clouds=False, truth_hz=settings.ego_hz
         ),
-        ControllerNode(
-            ControllerSettings(
-                reference="raceline",
-                state_source="ground_truth",
-                line_rho_dec=rho,
-                line_rho_acc=rho,
-                line_rho_y=rho,
-                line_margin=margin,
-            ),
-            ControlLoopSettings(),
-        ),
+        ControllerNode(episode_controller(seed, settings), ControlLoopSettings()),
         *extra,
         tape=Tape(("sim/ground_truth", "sim/episode"), on={"control/command": on_cmd}),
         seed=seed,
