@@ -51,6 +51,7 @@ from schemas import (
     key,
     topic,
 )
+from services.fleet.observe import wait_until
 from services.harness.processes import PRACTICE, ProcessFleet
 from services.runtime import ZenohSettings, zenoh_config
 from services.runtime.settings import add_settings_args, settings_from_args
@@ -183,15 +184,6 @@ class _Fleet:
         self.router.close()
 
 
-def _wait(cond: Callable[[], bool], timeout: float) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if cond():
-            return True
-        time.sleep(0.05)
-    return False
-
-
 def _ready(fleet: _Fleet, v_min: float) -> bool:
     """The car at speed, the mode Normal."""
     m = fleet.obs.mode_now()
@@ -230,10 +222,10 @@ def run_case(
     fleet = _Fleet(port, token="bench-faults", log_dir=log_dir / case.name)
     row: dict[str, Any] = {"fault": case.name, "expected": "/".join(m.name for m in case.expected)}
     try:
-        if not _wait(lambda: fleet.query("sim/track", TrackRequest(), 1.0) is not None, 60):
+        if not wait_until(lambda: fleet.query("sim/track", TrackRequest(), 1.0) is not None, 60):
             raise RuntimeError("the sim_bridge did not answer sim/track")
         geo = fleet.query("sim/track", TrackRequest())
-        if not _wait(lambda: _ready(fleet, v_min), 60):
+        if not wait_until(lambda: _ready(fleet, v_min), 60):
             raise RuntimeError(
                 f"the car did not reach {v_min} m/s in Normal: {fleet.obs.mode_now()}"
             )
@@ -307,7 +299,7 @@ def run_clean(
     for k in range(n):
         fleet = _Fleet(port, token="bench-faults", log_dir=log_dir / f"clean_{k}")
         try:
-            if not _wait(lambda f=fleet: _ready(f, v_min), 60):  # type: ignore[misc]
+            if not wait_until(lambda f=fleet: _ready(f, v_min), 60):  # type: ignore[misc]
                 raise RuntimeError("the car did not reach speed in Normal")
             t0 = fleet.obs.t_now()
             time.sleep(duration_s)

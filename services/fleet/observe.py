@@ -7,6 +7,7 @@ import socket
 import subprocess
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import zenoh
@@ -21,6 +22,7 @@ __all__ = [
     "observe_fleet",
     "stop_process",
     "wait_listening",
+    "wait_until",
 ]
 
 
@@ -32,6 +34,17 @@ def stop_process(proc: subprocess.Popen[bytes], timeout_s: float = 30.0) -> None
     except subprocess.TimeoutExpired:
         proc.kill()
         proc.wait()
+
+
+def wait_until(cond: Callable[[], bool], timeout_s: float, poll_s: float = 0.05) -> bool:
+    """Poll ``cond`` every ``poll_s`` [s] until it holds (True) or ``timeout_s`` [s] of wall
+    time pass (False): how a bench or a test waits on a fleet it watches."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if cond():
+            return True
+        time.sleep(poll_s)
+    return bool(cond())
 
 
 def wait_listening(port: int, proc: subprocess.Popen[bytes], timeout_s: float = 60.0) -> None:
