@@ -153,6 +153,11 @@ def _service_paths(
             str(http_port),
             "--http-host",
             "127.0.0.1",
+            # back-to-back timed rollouts: the per-address rate limit (10/s) would answer 429
+            "--http-post-hz",
+            "1000",
+            "--http-post-burst",
+            "1000",
             "--track-timeout-s",
             "0.2",
         ],

@@ -5,6 +5,7 @@ how to open it. :mod:`dashboard.scene` (viser) is imported only where a scene is
 """
 
 from .app import SceneInfo, create_app
+from .http_errors import answer_validation_errors
 from .operator import OperatorDesk, RequestedMode, mode_of
 from .store import ModeChange, ServiceSeen, Snapshot, Store, StoreSettings, TracePoint
 
@@ -18,6 +19,7 @@ __all__ = [
     "Store",
     "StoreSettings",
     "TracePoint",
+    "answer_validation_errors",
     "create_app",
     "mode_of",
 ]

@@ -15,7 +15,10 @@
 
 Only the two POSTs change anything, and only with ``Authorization: Bearer
 <token>`` (the operator token, ``LIMITRACE_TOKEN``): without it or with a wrong one the
-answer is 401 and nothing is published. Units are SI; times are simulated seconds.
+answer is 401 and nothing is published. A body that fails validation is a 422 that says where
+and what, without echoing the value (:mod:`dashboard.http_errors`). Units are SI; times are
+simulated seconds. The service that serves this app (:mod:`services.nodes.dashboard`) puts
+body-size, rate and CORS guards in front of it (``services.runtime.http_guard``).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ from fastapi.responses import HTMLResponse
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel, Field
 
+from .http_errors import answer_validation_errors
 from .operator import OperatorDesk, RequestedMode
 from .store import Snapshot, Store
 
@@ -314,7 +318,7 @@ def candidates_out(s: Snapshot) -> CandidatesOut:
 class SwapIn(BaseModel):
     service: str = Field(min_length=1, max_length=40, pattern=r"^[a-z_]+$")
     to: str = Field(min_length=1, max_length=80, description="variant or version, e.g. osqp_mpc")
-    timeout_s: float = Field(default=30.0, gt=0.0, le=300.0)
+    timeout_s: float = Field(default=30.0, gt=0.0, le=300.0, allow_inf_nan=False)
 
 
 class SwapOut(BaseModel):
@@ -343,6 +347,7 @@ def create_app(
     """The FastAPI application over a :class:`~dashboard.store.Store`."""
     scene = scene or SceneInfo()
     app = FastAPI(title="limitrace dashboard", version="1.0", description=__doc__)
+    answer_validation_errors(app)  # a 422 that never echoes a NaN it cannot encode
 
     @app.get("/", response_class=HTMLResponse, include_in_schema=False)
     def page() -> HTMLResponse:
@@ -399,26 +404,30 @@ def create_app(
         ]
         return SafetyOut(mode=_mode(s), changes=changes, requests_sent=len(desk.sent))
 
-    @app.post(
-        "/api/safety/mode",
-        response_model=ModeRequestOut,
-        status_code=202,
-        responses={401: {"description": "no or wrong bearer token: nothing was published"}},
-    )
-    def request_mode(
-        body: ModeRequestIn,
+    def operator(
         credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
-    ) -> ModeRequestOut:
-        """Publish a signed operator request on ``safety/request`` (bearer token required).
-
-        The safety monitor merges it with its own checks: a more conservative mode applies
-        at once; a return towards Normal only when the automatic checks allow it.
-        """
+    ) -> None:
+        """401 unless the bearer token is the operator's. A dependency: FastAPI runs it before
+        it reads the body, so a caller without the token learns nothing else."""
         token = credentials.credentials if credentials is not None else None
         if not desk.authorized(token):
             raise HTTPException(
                 401, "a valid operator token is required", headers={"WWW-Authenticate": "Bearer"}
             )
+
+    @app.post(
+        "/api/safety/mode",
+        response_model=ModeRequestOut,
+        status_code=202,
+        dependencies=[Depends(operator)],
+        responses={401: {"description": "no or wrong bearer token: nothing was published"}},
+    )
+    def request_mode(body: ModeRequestIn) -> ModeRequestOut:
+        """Publish a signed operator request on ``safety/request`` (bearer token required).
+
+        The safety monitor merges it with its own checks: a more conservative mode applies
+        at once; a return towards Normal only when the automatic checks allow it.
+        """
         req = desk.request(body.mode, body.reason)
         return ModeRequestOut(
             published=True,
@@ -431,23 +440,16 @@ def create_app(
     @app.post(
         "/api/fleet/swap",
         response_model=SwapOut,
+        dependencies=[Depends(operator)],
         responses={
             401: {"description": "no or wrong bearer token: nothing was asked"},
             503: {"description": "no launcher answered fleet/swap"},
         },
     )
-    def swap(
-        body: SwapIn,
-        credentials: Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)],
-    ) -> SwapOut:
+    def swap(body: SwapIn) -> SwapOut:
         """Hot-swap ``service`` to ``to``, make-before-break (DESIGN §5), and wait for the
         outcome: ``ok`` false with the reason when the new version was not healthy in time
         (the old one stays active)."""
-        token = credentials.credentials if credentials is not None else None
-        if not desk.authorized(token):
-            raise HTTPException(
-                401, "a valid operator token is required", headers={"WWW-Authenticate": "Bearer"}
-            )
         reply = swapper(body.service, body.to, body.timeout_s) if swapper is not None else None
         if reply is None:
             raise HTTPException(503, "no launcher answered fleet/swap (is `limitrace up` running?)")

@@ -7,10 +7,13 @@ Reads ``state/ego``, ``state/objects``, ``sim/ground_truth``, ``sim/episode``,
 OpenAPI at ``/docs``) and the viser scene (``--viser-port``); publishes signed operator
 requests on ``safety/request``.
 
-Both servers bind to loopback by default. The operator token is ``LIMITRACE_TOKEN``; if it is
-unset the dashboard makes one and logs it (then no safety monitor that was started without it
-will accept the requests). The viser view offers no mode control: modes change only through
-``POST /api/safety/mode`` with the token as bearer.
+Both servers bind to loopback by default. In front of the REST API,
+:mod:`services.runtime.http_guard` limits body size (413) and POSTs per client address (429
+with ``Retry-After``), and no cross-origin request is answered unless ``--cors-origins`` names
+its origin. The operator token is ``LIMITRACE_TOKEN``; if it is unset the dashboard makes one
+and logs it (then no safety monitor that was started without it will accept the requests).
+The viser view offers no mode control: modes change only through ``POST /api/safety/mode``
+with the token as bearer.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from dashboard import OperatorDesk, SceneInfo, Store, StoreSettings, create_app
 from racing.track import DEFAULT_TRACK, Track, load_track
 from schemas import SafetyRequest, SwapReply, TrackRequest
 from services.runtime import Node, add_fleet_args, env, run_node, setup_logging
+from services.runtime.http_guard import HttpGuardSettings, guard_of
 from services.runtime.settings import add_settings_args, settings_from_args
 from services.runtime.tracks import track_from_geometry
 
@@ -41,6 +45,13 @@ VIEW_HZ = 20.0  # [Hz, wall] the most samples of a fast stream the dashboard tak
 class DashboardSettings:
     http_host: str = "127.0.0.1"  # page and REST API address
     http_port: int = 8080  # page and REST API port (0: no HTTP server)
+    # the REST API's guards (services.runtime.http_guard): its largest valid body (a mode
+    # request with a 200-character reason, every character escaped) is under 3 KiB; POSTs are
+    # button presses and scripted swaps, so 20/s from one address is far above any use
+    http_max_body_kib: int = 64  # [KiB] largest request body (413 above)
+    http_post_hz: float = 20.0  # [1/s] POSTs per client address, sustained (429 above)
+    http_post_burst: int = 40  # [-] POSTs per client address in one burst
+    cors_origins: tuple[str, ...] = ()  # browser origins allowed to call the API (none: no CORS)
     viser_host: str = "127.0.0.1"  # viser scene address (loopback: no mode control there)
     viser_port: int = 8081  # viser scene port (0: no scene)
     scene_hz: float = 10.0  # [Hz] scene redraw rate
@@ -58,6 +69,11 @@ class DashboardSettings:
             raise ValueError(f"scene_hz must be in [1, 60], got {self.scene_hz}")
         if not self.operator:
             raise ValueError("operator must not be empty")
+        self.http_guard()  # ValueError for a bad limit or origin
+
+    def http_guard(self) -> HttpGuardSettings:
+        """The REST API's guards from the ``http_*`` and ``cors_origins`` fields."""
+        return guard_of(self)
 
 
 class DashboardNode(Node):
@@ -135,7 +151,9 @@ class DashboardNode(Node):
             from services.nodes.world_model.http import HttpServer
 
             app = create_app(self.store, self.desk, self.scene_info, swapper=self._swap)
-            self.http = HttpServer(app, cfg.http_host, cfg.http_port).start()
+            self.http = HttpServer(
+                app, cfg.http_host, cfg.http_port, guard=cfg.http_guard()
+            ).start()
             self.log.info("dashboard on http://%s:%d", cfg.http_host, cfg.http_port)
         if self.scene is not None:  # the track only matters to the scene
             threading.Thread(target=self._load_track, name="track", daemon=True).start()

@@ -1,4 +1,5 @@
-"""The REST API over a filled store: shapes, the bearer token, signed requests, schemathesis."""
+"""The REST API over a filled store: shapes, the bearer token, signed requests, schemathesis,
+and 4xx (never 5xx) for bodies that fail validation."""
 
 from __future__ import annotations
 
@@ -124,29 +125,70 @@ def test_an_empty_store_answers_with_nulls(desk: Any) -> None:
         assert c.get("/api/services").json() == []
 
 
-def test_schemathesis_finds_no_server_error(desk: Any, sent: Sent) -> None:
-    """Property-based requests generated from the OpenAPI document: never a 5xx, and never a
-    request published without the token."""
+@pytest.mark.parametrize("headers", [{}, BEARER], ids=["no token", "token"])
+def test_schemathesis_finds_no_server_error(desk: Any, sent: Sent, headers: dict[str, str]) -> None:
+    """Property-based requests generated from the OpenAPI document, with and without the
+    token: never a 5xx, and never a request published without the token."""
     from dashboard import SceneInfo, create_app
+    from schemas import SwapReply
 
     def nothing_went_out_for_a_401(response: Any) -> None:
         if response.status_code == 401:
             assert not any(r.nonce in response.text for r in sent.requests)
 
+    def swapper(service: str, to: str, timeout_s: float) -> SwapReply:
+        return SwapReply(ok=True, service=service, reason="swapped")
+
     assert_no_server_error(
-        create_app(filled_store(), desk, SceneInfo(port=1)),
+        create_app(filled_store(), desk, SceneInfo(port=1), swapper=swapper),
         {
             "GET /api/state",
             "GET /api/services",
             "GET /api/safety",
             "POST /api/safety/mode",
+            "POST /api/fleet/swap",
             "GET /api/episode",
             "GET /api/envelope",
         },
-        max_examples=30,
+        max_examples=25,
+        headers=headers,
         also=nothing_went_out_for_a_401,
     )
     assert all(r.operator == "alice" for r in sent.requests)
+    assert bool(sent.requests) == bool(headers)
+
+
+@pytest.mark.parametrize(
+    ("path", "raw"),
+    [
+        ("/api/safety/mode", b'{"mode": NaN}'),
+        ("/api/safety/mode", b'{"mode": "normal", "reason": Infinity}'),
+        ("/api/fleet/swap", b'{"service": "planner", "to": "rule", "timeout_s": NaN}'),
+        ("/api/fleet/swap", b'{"service": "planner", "to": "rule", "timeout_s": 1e400}'),
+    ],
+)
+def test_a_non_finite_number_is_a_422_not_a_500(client: Any, path: str, raw: bytes) -> None:
+    """Python's JSON parser takes NaN and Infinity; FastAPI's own 422 echoed them and failed
+    to encode its answer (a 500). Now the answer says where and what, without the value."""
+    json_ct = {"content-type": "application/json"}
+    r = client.post(path, content=raw, headers={**json_ct, **BEARER})
+    assert r.status_code == 422, r.text
+    (err,) = r.json()["detail"]
+    assert err["loc"][0] == "body" and err["msg"] and "input" not in err
+    assert client.post(path, content=raw, headers=json_ct).status_code == 401
+
+
+def test_the_token_is_checked_before_the_body(client: Any, sent: Sent) -> None:
+    """A caller without the token gets 401 whatever it sends: no validation detail."""
+    for path, body in (
+        ("/api/safety/mode", {"mode": "fast"}),
+        ("/api/fleet/swap", {"service": "Ctrl; rm", "to": ""}),
+        ("/api/fleet/swap", []),
+    ):
+        for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": f"Basic {TOKEN}"}):
+            r = client.post(path, json=body, headers=headers)
+            assert r.status_code == 401 and r.headers["www-authenticate"] == "Bearer", r.text
+    assert sent.requests == []
 
 
 def test_the_swap_endpoint_needs_the_token_and_relays_the_outcome(desk: Any) -> None:
@@ -163,7 +205,7 @@ def test_the_swap_endpoint_needs_the_token_and_relays_the_outcome(desk: Any) -> 
 
     with TestClient(create_app(filled_store(), desk, swapper=swapper)) as c:
         body = {"service": "controller", "to": "osqp_mpc"}
-        for headers in ({}, {"Authorization": "Bearer wrong"}):
+        for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": "Bearer"}):
             assert c.post("/api/fleet/swap", json=body, headers=headers).status_code == 401
         assert asked == []
         r = c.post("/api/fleet/swap", json=body, headers=BEARER)

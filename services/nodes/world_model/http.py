@@ -12,6 +12,12 @@ Bad input is a 4xx with a message that says what is wrong: 422 for malformed or 
 values, 413 when K or H exceed the documented limits (``GET /v1/model`` → ``limits``), 409
 when the request relies on the live world state and the server has none yet. Arrays travel
 as nested JSON lists; units are SI (docs/conventions.md).
+
+No endpoint needs a token: none changes anything (a rollout or prediction only computes, from
+the request and a snapshot of the live state), and the planner asks over Zenoh, not here. The
+server binds to loopback unless told otherwise (``--http-host``); in front of it,
+:mod:`services.runtime.http_guard` limits body size (413), POSTs per client address (429 with
+``Retry-After``) and answers no cross-origin request unless ``--cors-origins`` names it.
 """
 
 from __future__ import annotations
@@ -22,13 +28,14 @@ from dataclasses import replace
 from typing import TYPE_CHECKING, Annotated, Any
 
 import numpy as np
-from fastapi import FastAPI, HTTPException, Query, Request
-from fastapi.exceptions import RequestValidationError
-from fastapi.responses import JSONResponse, Response
+from fastapi import FastAPI, HTTPException, Query
+from fastapi.responses import Response
 from pydantic import BaseModel, ConfigDict, Field
 
+from dashboard.http_errors import answer_validation_errors
 from racing.world_model import WorldState
 from schemas import EgoState
+from services.runtime.http_guard import HttpGuardSettings, protect
 
 if TYPE_CHECKING:
     from services.nodes.world_model.node import WorldModelCore
@@ -36,6 +43,7 @@ if TYPE_CHECKING:
 __all__ = ["HttpServer", "create_app", "serve_in_thread"]
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
+MU_MIN = 0.01  # [-] lowest friction a request may assume (below it ρ_a can underflow to 0)
 Control = Annotated[float, Field(allow_inf_nan=False, ge=-60.0, le=30.0)]
 
 
@@ -87,7 +95,7 @@ class RolloutIn(_Strict):
     opponents: list[OpponentIn] | None = Field(
         None, max_length=16, description="null: the server's tracked opponents"
     )
-    mu: Finite | None = Field(None, gt=0.0, le=3.0, description="[-] friction to assume")
+    mu: Finite | None = Field(None, ge=MU_MIN, le=3.0, description="[-] friction to assume")
 
 
 class RolloutOut(BaseModel):
@@ -182,14 +190,7 @@ def create_app(core: WorldModelCore) -> FastAPI:
         description=__doc__,
     )
 
-    @app.exception_handler(RequestValidationError)
-    async def invalid(_: Request, exc: RequestValidationError) -> JSONResponse:
-        # where and what, without echoing the input: it may hold NaN, which JSON cannot carry
-        detail = [
-            {"loc": list(e.get("loc", ())), "msg": str(e.get("msg", "")), "type": e.get("type")}
-            for e in exc.errors()
-        ]
-        return JSONResponse(status_code=422, content={"detail": detail})
+    answer_validation_errors(app)  # where and what, without echoing a NaN JSON cannot carry
 
     @app.post("/v1/rollout", response_model=RolloutOut, responses={409: {}, 413: {}, 422: {}})
     def rollout(body: RolloutIn) -> Response:
@@ -235,7 +236,8 @@ def create_app(core: WorldModelCore) -> FastAPI:
     def envelope(
         v: Annotated[float, Query(ge=0.0, le=120.0, allow_inf_nan=False, description="[m/s]")],
         mu: Annotated[
-            float | None, Query(gt=0.0, le=3.0, allow_inf_nan=False, description="[-] μ_t")
+            float | None,
+            Query(ge=MU_MIN, le=3.0, allow_inf_nan=False, description="[-] μ_t"),
         ] = None,
         tire_temp: Annotated[
             float | None,
@@ -247,7 +249,10 @@ def create_app(core: WorldModelCore) -> FastAPI:
     ) -> EnvelopeOut:
         """E_t = ρ_a ρ_e ⊙ E0 at speed v (eq. supp_online_envelope); unset factors are live."""
         temps = None if tire_temp is None else np.full(4, tire_temp)
-        env = core.envelope(mu=mu, tire_temps_c=temps, eps_wm=eps_wm)
+        try:
+            env = core.envelope(mu=mu, tire_temps_c=temps, eps_wm=eps_wm)
+        except ValueError as exc:  # e.g. ρ_a = μ/μ_ref ψ(T) exp(−λ ε) underflowing to 0
+            raise HTTPException(422, f"no envelope for these factors: {exc}") from None
         a_acc, a_dec, a_y, c = env.limits_at(v)
         return EnvelopeOut(
             v=v,
@@ -298,13 +303,28 @@ def create_app(core: WorldModelCore) -> FastAPI:
 
 
 class HttpServer:
-    """uvicorn serving the app on a daemon thread."""
+    """uvicorn serving the app on a daemon thread, behind the guards of
+    :mod:`services.runtime.http_guard` (body size, rate limit, CORS closed unless named).
 
-    def __init__(self, app: FastAPI, host: str, port: int) -> None:
+    The client address the rate limit counts by is the TCP peer's: ``X-Forwarded-For`` is not
+    read (``proxy_headers`` off), since nothing proxies these servers and a client could
+    forge it."""
+
+    def __init__(
+        self, app: FastAPI, host: str, port: int, *, guard: HttpGuardSettings | None = None
+    ) -> None:
         import uvicorn
 
+        protect(app, guard if guard is not None else HttpGuardSettings())
         self.server = uvicorn.Server(
-            uvicorn.Config(app, host=host, port=port, log_level="warning", access_log=False)
+            uvicorn.Config(
+                app,
+                host=host,
+                port=port,
+                log_level="warning",
+                access_log=False,
+                proxy_headers=False,
+            )
         )
         self.thread = threading.Thread(target=self.server.run, name="http", daemon=True)
 
@@ -322,5 +342,8 @@ class HttpServer:
         self.thread.join(timeout=5.0)
 
 
-def serve_in_thread(core: WorldModelCore, host: str, port: int) -> HttpServer:
-    return HttpServer(create_app(core), host, port).start()
+def serve_in_thread(
+    core: WorldModelCore, host: str, port: int, *, guard: HttpGuardSettings
+) -> HttpServer:
+    """The world model's API on ``host:port`` behind ``guard``."""
+    return HttpServer(create_app(core), host, port, guard=guard).start()

@@ -5,7 +5,8 @@ Reads ``state/ego``, ``control/command``, ``state/objects``, ``sensors/tires`` a
 ``wm/envelope`` (E_t = ρ_a ρ_e ⊙ E0) and ``wm/prediction`` (the opponents' futures for an ego
 that holds its speed and lateral offset) at ``--envelope-hz``; answers the ``wm/rollout``
 queryable with the parallel futures of K candidates; serves the same model over HTTP
-(FastAPI, ``--http-port``, OpenAPI at ``/docs``; ``services.nodes.world_model.http``).
+(FastAPI, ``--http-port``, OpenAPI at ``/docs``; ``services.nodes.world_model.http``), on
+loopback unless ``--http-host`` says otherwise.
 
 The trained models come from ``--models`` (the shipped ``models/world_model`` bundle by
 default; ``limitrace train world-model`` rebuilds it).
@@ -49,6 +50,7 @@ from schemas import (
     TrackedObjects,
 )
 from services.runtime import Node, add_fleet_args, run_node, setup_logging
+from services.runtime.http_guard import HttpGuardSettings, guard_of
 from services.runtime.settings import add_settings_args, settings_from_args
 from services.runtime.tracks import query_track
 
@@ -61,8 +63,17 @@ class WorldModelServiceSettings:
     track: str = DEFAULT_TRACK  # circuit to load if nobody answers sim/track
     envelope_hz: float = 10.0  # [Hz] wm/envelope and wm/prediction rate
     prediction_horizon_s: float = 3.0  # [s] horizon of wm/prediction
-    http_host: str = "0.0.0.0"  # HTTP API address
+    http_host: str = "127.0.0.1"  # HTTP API address (loopback; 0.0.0.0: every interface)
     http_port: int = 8090  # HTTP API port (0: no HTTP server)
+    # the HTTP API's guards (services.runtime.http_guard). A 36 x 30 rollout request with 4
+    # opponents is ~48 KiB of JSON, the largest allowed (K = 64, H = 60, 16 opponents, floats
+    # at full precision) ~225 KiB: 1 MiB is 4x that. An HTTP rollout costs ~26 ms of CPU
+    # (docs/world_model.md), so 10 POSTs/s from one address are a quarter of a core and a
+    # burst of 20 half a second of one; the planner's rollouts come over Zenoh, not HTTP.
+    http_max_body_kib: int = 1024  # [KiB] largest request body (413 above)
+    http_post_hz: float = 10.0  # [1/s] POSTs per client address, sustained (429 above)
+    http_post_burst: int = 20  # [-] POSTs per client address in one burst
+    cors_origins: tuple[str, ...] = ()  # browser origins allowed to call the API (none: no CORS)
     track_timeout_s: float = 1.0  # [s] wait for sim/track at start
     keep_timings: int = 20000  # [-] rollout times kept for benchmarks
 
@@ -73,6 +84,11 @@ class WorldModelServiceSettings:
             raise ValueError(f"http_port must be in [0, 65535], got {self.http_port}")
         if not 0.1 <= self.prediction_horizon_s <= 6.0:
             raise ValueError("prediction_horizon_s must be in [0.1, 6] s")
+        self.http_guard()  # ValueError for a bad limit or origin
+
+    def http_guard(self) -> HttpGuardSettings:
+        """The HTTP API's guards from the ``http_*`` and ``cors_origins`` fields."""
+        return guard_of(self)
 
 
 class WorldModelCore:
@@ -228,10 +244,13 @@ class WorldModelNode(Node):
         if self.settings.http_port:
             from services.nodes.world_model.http import serve_in_thread
 
+            cfg = self.settings
             self._http = serve_in_thread(
-                self.core, self.settings.http_host, self.settings.http_port
+                self.core, cfg.http_host, cfg.http_port, guard=cfg.http_guard()
             )
-            self.log.info("HTTP API on port %d (OpenAPI at /docs)", self.settings.http_port)
+            self.log.info(
+                "HTTP API on http://%s:%d (OpenAPI at /docs)", cfg.http_host, cfg.http_port
+            )
 
     def on_stop(self) -> None:
         if self._http is not None:

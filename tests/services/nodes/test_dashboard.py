@@ -21,6 +21,7 @@ from services.harness.synthetic import fan_candidates
 from services.nodes.dashboard import DashboardNode, DashboardSettings, parser
 from services.nodes.safety_monitor import SafetyMonitorNode, SafetyServiceSettings
 from services.runtime import LocalBus, Node
+from services.runtime.settings import settings_from_args
 from tests.conftest import REPO, free_port
 
 TOKEN = "dashboard-fleet-token"
@@ -34,6 +35,45 @@ def test_cli_options() -> None:
         DashboardSettings(http_port=70000)
     with pytest.raises(ValueError):
         DashboardSettings(scene_hz=0.1)
+    a = parser().parse_args(["--cors-origins", "https://pit.example", "--http-post-hz", "5"])
+    st = settings_from_args(DashboardSettings, a)
+    g = st.http_guard()
+    assert g.cors_origins == ("https://pit.example",) and g.post_hz == 5.0
+    assert DashboardSettings().http_guard().cors_origins == ()  # CORS closed by default
+    for bad in ({"cors_origins": ("*",)}, {"http_post_burst": 0}, {"http_max_body_kib": 0}):
+        with pytest.raises(ValueError):
+            DashboardSettings(**bad)  # type: ignore[arg-type]
+
+
+def test_the_rest_api_is_served_behind_the_guards() -> None:
+    """The app as ``on_start`` serves it (``HttpServer`` with the settings' guard): bodies
+    over 64 KiB are 413, POSTs past the burst of 40 are 429 with Retry-After (the fake clock
+    stands still), reads are not limited, and a cross-origin preflight gets no CORS header."""
+    from fastapi.testclient import TestClient
+
+    from dashboard import OperatorDesk, Store, create_app
+    from services.runtime.http_guard import protect
+
+    sent: list[Any] = []
+    desk = OperatorDesk(TOKEN, "op", now=lambda: 1.0, publish=lambda r, t: sent.append(r))
+    app = protect(create_app(Store(), desk), DashboardSettings().http_guard(), clock=lambda: 5.0)
+    c = TestClient(app)
+    bearer = {"Authorization": f"Bearer {TOKEN}"}
+    big = c.post("/api/safety/mode", content=b" " * (64 * 1024 + 1), headers=bearer)
+    assert big.status_code == 413 and sent == []
+    codes = [
+        c.post("/api/safety/mode", json={"mode": "degradation"}, headers=bearer).status_code
+        for _ in range(39)  # the 413 took the first token
+    ]
+    assert codes == [202] * 39 and len(sent) == 39
+    r = c.post("/api/safety/mode", json={"mode": "emergency_stop"}, headers=bearer)
+    assert r.status_code == 429 and int(r.headers["retry-after"]) >= 1 and len(sent) == 39
+    assert c.get("/api/state").status_code == 200
+    pre = c.options(
+        "/api/safety/mode",
+        headers={"Origin": "https://evil.example", "Access-Control-Request-Method": "POST"},
+    )
+    assert "access-control-allow-origin" not in pre.headers and pre.status_code < 500
 
 
 def test_without_a_token_one_is_made(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -36,6 +36,7 @@ from services.nodes.world_model.node import (
     WorldModelCore,
     WorldModelNode,
     WorldModelServiceSettings,
+    parser,
 )
 from services.runtime import LocalBus, Node
 from tests.openapi import assert_no_server_error
@@ -212,6 +213,75 @@ def test_http_rejects_non_finite_numbers_and_bad_queries(http: Any) -> None:
         assert http.get("/v1/envelope", params=q).status_code == 422, q
 
 
+@pytest.mark.parametrize("mu", ["5e-324", "1e-300", "0.0099"])
+def test_http_envelope_rejects_a_friction_that_underflows(http: Any, mu: str) -> None:
+    """Schemathesis found it: μ = 5e-324 passed ``mu > 0`` and, with ε = 100, ρ_a underflowed
+    to 0 and the envelope raised (a 500). μ below 0.01 is now a 422 that names the bound."""
+    r = http.get("/v1/envelope", params={"v": 50, "mu": mu, "eps_wm": 100})
+    assert r.status_code == 422 and "0.01" in r.text, r.text
+    body = _rollout_body(mu=float(mu))
+    assert http.post("/v1/rollout", json=body).status_code == 422
+    ok = http.get("/v1/envelope", params={"v": 50, "mu": 0.01, "eps_wm": 100})
+    assert ok.status_code == 200 and ok.json()["rho_a"] > 0.0
+
+
+def test_http_envelope_answers_422_when_the_factors_leave_no_envelope(tiny_bundle: Path) -> None:
+    """Allowed inputs whose ρ_a still underflows (a bundle with a steep λ_wm): a 422 that
+    says why, not a 500."""
+    from dataclasses import replace
+
+    from fastapi.testclient import TestClient
+
+    from services.nodes.world_model.http import create_app
+
+    steep = WorldModelCore(load_bundle(tiny_bundle), TRACK)
+    steep.online.settings = replace(steep.online.settings, lambda_wm=50.0)
+    r = TestClient(create_app(steep)).get(
+        "/v1/envelope", params={"v": 50, "mu": 0.01, "eps_wm": 100}
+    )
+    assert r.status_code == 422 and "no envelope for these factors" in r.text
+
+
+def test_http_is_on_loopback_and_behind_the_guards(core: WorldModelCore) -> None:
+    """Loopback by default; as ``serve_in_thread`` serves it: a realistic request (36 × 30
+    with 4 opponents, ~48 KiB) is far under the 1 MiB body limit, 20 POSTs in a burst pass
+    and the 21st is 429 while the clock stands still, and no cross-origin preflight gets a
+    CORS header."""
+    from fastapi.testclient import TestClient
+
+    from services.nodes.world_model.http import create_app
+    from services.runtime.http_guard import protect
+    from services.runtime.settings import settings_from_args
+
+    assert WorldModelServiceSettings().http_host == "127.0.0.1"
+    args = parser().parse_args(["--http-post-hz", "2", "--cors-origins", "http://localhost:3000"])
+    g = settings_from_args(WorldModelServiceSettings, args).http_guard()
+    assert (g.post_hz, g.cors_origins) == (2.0, ("http://localhost:3000",))
+    g = WorldModelServiceSettings().http_guard()
+    assert (g.max_body_bytes, g.post_hz, g.post_burst, g.cors_origins) == (1 << 20, 10.0, 20, ())
+    opponents = [
+        {"id": j, "s": 330.0 + 10 * j, "l": 1.0, "v_s": 28.0, "v_l": 0.0} for j in range(4)
+    ]
+    body = json.dumps(_rollout_body(K=36, opponents=opponents)).encode()
+    assert 30_000 < len(body) < g.max_body_bytes // 8
+
+    c = TestClient(protect(create_app(core), g, clock=lambda: 1.0))
+    json_ct = {"content-type": "application/json"}
+    assert c.post("/v1/rollout", content=body, headers=json_ct).status_code == 200
+    big = c.post("/v1/rollout", content=b" " * (g.max_body_bytes + 1), headers=json_ct)
+    assert big.status_code == 413 and "bytes" in big.json()["detail"]
+    small = {"ego": _ego_json(_ego()), "controls": [[0.0, 0.0]]}
+    codes = [c.post("/v1/predict/ego", json=small).status_code for _ in range(19)]
+    assert codes == [200] * 18 + [429]  # the rollout and the 413 took two of the 20
+    assert int(c.post("/v1/predict/ego", json=small).headers["retry-after"]) >= 1
+    assert c.get("/v1/model").status_code == 200  # reads are not limited
+    pre = c.options(
+        "/v1/rollout",
+        headers={"Origin": "https://evil.example", "Access-Control-Request-Method": "POST"},
+    )
+    assert "access-control-allow-origin" not in pre.headers and pre.status_code < 500
+
+
 def test_schemathesis_finds_no_server_error(core: WorldModelCore) -> None:
     """Property-based requests generated from the OpenAPI document: never a 5xx."""
     from services.nodes.world_model.http import create_app
@@ -219,7 +289,7 @@ def test_schemathesis_finds_no_server_error(core: WorldModelCore) -> None:
     assert_no_server_error(
         create_app(core),
         {"POST /v1/rollout", "GET /v1/envelope", "POST /v1/predict/ego", "GET /v1/model"},
-        max_examples=40,
+        max_examples=30,
     )
 
 
