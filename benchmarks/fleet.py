@@ -114,6 +114,7 @@ class FleetBenchSettings(PlotReportSettings):
     only: str = ""  # services of the fleet to run (default: all)
     log: str | None = None  # write the fleet's output here
     record: bool = False  # run the recorder too (LIMITRACE_RECORD=1) and check its files
+    auth_flood: bool = False  # while measuring, open sessions with wrong credentials nonstop
 
     def __post_init__(self) -> None:
         if not self.seconds > 0 or self.warmup_s < 0:
@@ -148,7 +149,11 @@ class Observer:
     def __init__(self, endpoint: str) -> None:
         import zenoh
 
-        self.session = zenoh.open(zenoh_config(ZenohSettings(connect=(endpoint,))))
+        from services.fleet.security import OBSERVER, admitted
+
+        # the observer identity: it reads everything and may put nothing (docs/security.md)
+        settings = admitted(ZenohSettings(connect=(endpoint,)), OBSERVER)
+        self.session = zenoh.open(zenoh_config(settings))
         self.record = FleetRecord()
         handlers: dict[str, tuple[type, Any]] = {
             "safety/mode": (SafetyMode, self._mode),
@@ -455,9 +460,12 @@ def measure_fleet(
     prefix: tuple[str, ...] = (),
     log_path: Path | None = None,
     progress: bool = True,
+    auth_flood: bool = False,
 ) -> FleetRun:
     """Run the compose fleet through ``limitrace up`` (``prefix`` before the command, e.g.
-    ``("taskset", "-c", "0")``), race ``warmup_s``, then measure for ``seconds``."""
+    ``("taskset", "-c", "0")``), race ``warmup_s``, then measure for ``seconds``; with
+    ``auth_flood``, while a thread of this process opens Zenoh sessions with wrong
+    credentials back to back (:class:`AuthFlood`)."""
     port, dash, token = free_port(), free_port(), secrets.token_urlsafe(12)
     log_path = log_path or Path(tempfile.mkdtemp()) / "fleet.log"
     full_env = {
@@ -485,6 +493,8 @@ def measure_fleet(
                     stack.enter_context(chromium_page(f"http://127.0.0.1:{dash}/"))
                 _wait_racing(obs, proc, START_TIMEOUT_S)
                 _wait(warmup_s, "warming up", proc, None, progress)
+                if auth_flood:
+                    flood = stack.enter_context(AuthFlood(f"tcp/127.0.0.1:{port}"))
                 cpu.start()
                 t0 = time.monotonic()
                 _wait(seconds, "measuring", proc, cpu, progress)
@@ -497,7 +507,53 @@ def measure_fleet(
     assert obs is not None
     with obs.record.lock:
         res = analyse(obs.record, t0, t1)
+    if auth_flood:
+        res["auth_flood"] = flood.summary(t1 - t0)
     return FleetRun(res, cpu.percent(t1 - t0), log_path)
+
+
+class AuthFlood:
+    """A thread that opens Zenoh client sessions on ``endpoint`` with made-up users and
+    passwords back to back, until the ``with`` block ends: what an attacker on the network
+    does to the router. Counts the attempts and any that were admitted."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.endpoint = endpoint
+        self.attempts = self.admitted = 0
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="auth-flood", daemon=True)
+
+    def _run(self) -> None:
+        import tempfile
+
+        import zenoh
+
+        with tempfile.TemporaryDirectory() as tmp:
+            cred = Path(tmp) / "forged"
+            while not self._stop.is_set():
+                cred.write_text(f"dashboard:{secrets.token_urlsafe(12)}\n")
+                conf = zenoh_config(ZenohSettings(connect=(self.endpoint,), credentials=str(cred)))
+                try:
+                    zenoh.open(conf).close()
+                    self.admitted += 1
+                except zenoh.ZError:
+                    pass
+                self.attempts += 1
+
+    def __enter__(self) -> AuthFlood:
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join(timeout=10.0)
+
+    def summary(self, seconds: float) -> dict[str, float]:
+        return {
+            "attempts": self.attempts,
+            "admitted": self.admitted,
+            "attempts_per_s": self.attempts / max(seconds, 1e-9),
+        }
 
 
 def main(args: argparse.Namespace) -> int:
@@ -515,6 +571,7 @@ def main(args: argparse.Namespace) -> int:
             only=st.only,
             env=env,
             log_path=log_path,
+            auth_flood=st.auth_flood,
         )
     except RuntimeError as exc:
         print(f"limitrace bench fleet: {exc} (log {log_path})", file=sys.stderr)
@@ -664,9 +721,19 @@ def _report(st: FleetBenchSettings, res: dict[str, Any]) -> int:
             ["recorder CPU [% of one core]", f"{cpu.get('recorder', 0.0):.1f}"],
         ]  # fmt: skip
         parts.append(format_table(["recording", "value"], rows))
+    flood = res.get("auth_flood")
+    if flood is not None:
+        metrics.update({f"auth_flood_{k}": v for k, v in flood.items()})
+        rows = [
+            ["session attempts with wrong credentials", flood["attempts"]],
+            ["attempts per second", f"{flood['attempts_per_s']:.0f}"],
+            ["of those admitted", flood["admitted"]],
+        ]
+        parts.append(format_table(["authentication flood", "value"], rows))
     text = "\n\n".join(parts)
     print(text)
     suffix = ("_browser" if st.browser else "") + ("_record" if st.record else "")
+    suffix += "_auth_flood" if st.auth_flood else ""
     if st.plots:
         _plot(st.plots / f"fleet_cpu{suffix}.png", cpu, st.browser)
     if st.json:
@@ -674,13 +741,15 @@ def _report(st: FleetBenchSettings, res: dict[str, Any]) -> int:
     if st.doc:
         what = "with a headless chromium on the dashboard" if st.browser else "no browser"
         what += ", recorder on" if st.record else ""
+        what += ", a flood of sessions with wrong credentials" if st.auth_flood else ""
         img = f"\n\n![CPU per service](img/fleet_cpu{suffix}.png)" if st.plots else ""
         update_doc_section(
             st.doc,
             f"fleet{suffix}",
             f"## The whole fleet on this machine ({what})\n\n"
             f"`limitrace bench fleet --seconds {st.seconds:g}"
-            f"{' --browser' if st.browser else ''}{' --record' if st.record else ''}` "
+            f"{' --browser' if st.browser else ''}{' --record' if st.record else ''}"
+            f"{' --auth-flood' if st.auth_flood else ''}` "
             "(also `python -m benchmarks.fleet`): "
             "the compose "
             f"fleet through `limitrace up` at the rate compose sets, measured for "

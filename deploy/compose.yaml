@@ -15,6 +15,9 @@ x-fleet-env: &fleet-env
   LIMITRACE_TOKEN: ${LIMITRACE_TOKEN:-}
   # 1: start in standby, taken by consumers only once `limitrace swap` makes it active
   LIMITRACE_STANDBY: ${LIMITRACE_STANDBY:-}
+  # each container's own Zenoh identity: its secret zenoh_{service} (docs/security.md);
+  # `limitrace up` points the same variable at deploy/secrets
+  LIMITRACE_SECRETS: /run/secrets
   # one compute thread per process: the fleet's small matrices gain nothing from more, and
   # idle BLAS/OpenMP threads spinning on two cores starve the other services (docs/realtime.md)
   OMP_NUM_THREADS: "1"
@@ -39,8 +42,10 @@ x-service: &service
 services:
   router:
     image: eclipse/zenoh:1.10.2
-    command: ["--cfg", "mode:\"router\"", "--cfg", "scouting/multicast/enabled:false",
-              "-l", "tcp/0.0.0.0:7447"]
+    # mode router on tcp/0.0.0.0:7447, users from zenoh_users, access control default deny
+    # generated from DESIGN §4's topic table (`limitrace secrets` writes both; docs/security.md)
+    command: ["-c", "/run/secrets/zenoh_router_config"]
+    secrets: [zenoh_router_config, zenoh_users]
     ports: ["7447:7447"]
     restart: unless-stopped
     x-limitrace:
@@ -50,6 +55,7 @@ services:
 
   sim_bridge:
     <<: *service
+    secrets: [zenoh_sim_bridge]
     command: ["limitrace", "run", "sim_bridge", "--rate", "${LIMITRACE_SIM_RATE:-auto}",
               "--track", "${LIMITRACE_TRACK:-yas_north}", "--wait-for-driver",
               "--tick-hz", "100", "--truth-hz", "20"]
@@ -67,6 +73,7 @@ services:
 
   localizer:
     <<: *service
+    secrets: [zenoh_localizer]
     command: ["limitrace", "run", "localizer"]
     depends_on:
       router:
@@ -85,6 +92,7 @@ services:
 
   perception:
     <<: *service
+    secrets: [zenoh_perception]
     command: ["limitrace", "run", "perception"]
     depends_on:
       router:
@@ -100,6 +108,7 @@ services:
 
   controller:
     <<: *service
+    secrets: [zenoh_controller]
     # tracks the planner's trajectory on the localizer's estimate
     command: ["limitrace", "run", "controller", "--controller", "${LIMITRACE_CONTROLLER:-cilqr}",
               "--reference", "trajectory", "--state-source", "estimate",
@@ -124,6 +133,7 @@ services:
   # over when `limitrace swap` switches fleet/active/controller to it
   controller_b:
     <<: *service
+    secrets: [zenoh_controller]
     profiles: ["swap"]
     command: ["limitrace", "run", "controller", "--controller",
               "${LIMITRACE_CONTROLLER_B:-osqp_mpc}",
@@ -142,10 +152,12 @@ services:
 
   world_model:
     <<: *service
+    secrets: [zenoh_world_model]
     # learned ego dynamics + interaction (models/world_model), wm/envelope, wm/rollout,
     # and the HTTP API (OpenAPI at http://localhost:8090/docs)
-    command: ["limitrace", "run", "world_model", "--http-port", "8090"]
-    ports: ["8090:8090"]
+    command: ["limitrace", "run", "world_model", "--http-host", "${LIMITRACE_BIND:-0.0.0.0}",
+              "--http-port", "8090"]
+    ports: ["127.0.0.1:8090:8090"]
     depends_on:
       router:
         condition: service_started
@@ -160,6 +172,7 @@ services:
 
   planner:
     <<: *service
+    secrets: [zenoh_planner]
     # 36 candidates, world-model futures, S5.5 scoring (LIMITRACE_PLANNER=world_model|
     # world_model_rule|no_world_model|rule|bc|sac). The fleet races world_model_rule until
     # the learned decision (world_model) beats it in bench scenarios (docs/planner.md).
@@ -181,6 +194,7 @@ services:
 
   planner_b:
     <<: *service
+    secrets: [zenoh_planner]
     profiles: ["swap"]
     command: ["limitrace", "run", "planner", "--planner",
               "${LIMITRACE_PLANNER_B:-no_world_model}"]
@@ -195,6 +209,7 @@ services:
 
   safety_monitor:
     <<: *service
+    secrets: [zenoh_safety_monitor]
     command: ["limitrace", "run", "safety_monitor", "--expect-planner"]
     depends_on:
       router:
@@ -215,6 +230,7 @@ services:
   # LIMITRACE_RECORD=1 (`make up`, `limitrace up`) or `docker compose --profile record up`
   recorder:
     <<: *service
+    secrets: [zenoh_recorder]
     profiles: ["record"]
     command: ["limitrace", "run", "recorder", "--out", "${LIMITRACE_RECORD_DIR:-runs/recordings}",
               "--budget-mb", "${LIMITRACE_RECORD_BUDGET_MB:-4096}"]
@@ -232,8 +248,10 @@ services:
   # with LIMITRACE_FOXGLOVE=1 (`make up`, `limitrace up`) or `docker compose --profile foxglove`
   foxglove:
     <<: *service
+    secrets: [zenoh_foxglove]
     profiles: ["foxglove"]
-    command: ["limitrace", "run", "foxglove", "--host", "0.0.0.0", "--port", "8765"]
+    command: ["limitrace", "run", "foxglove", "--host", "${LIMITRACE_BIND:-0.0.0.0}",
+              "--port", "8765"]
     ports: ["127.0.0.1:8765:8765"]
     healthcheck:
       test: ["CMD", "limitrace", "health", "foxglove"]
@@ -247,11 +265,12 @@ services:
 
   dashboard:
     <<: *service
+    secrets: [zenoh_dashboard]
     # the page and REST API (OpenAPI at /docs) and the viser scene; the mode changes only
     # through POST /api/safety/mode with the operator token (docs/dashboard.md)
-    command: ["limitrace", "run", "dashboard", "--http-host", "0.0.0.0",
+    command: ["limitrace", "run", "dashboard", "--http-host", "${LIMITRACE_BIND:-0.0.0.0}",
               "--http-port", "${LIMITRACE_DASHBOARD_PORT:-8080}",
-              "--viser-host", "0.0.0.0", "--viser-port", "8081"]
+              "--viser-host", "${LIMITRACE_BIND:-0.0.0.0}", "--viser-port", "8081"]
     ports: ["127.0.0.1:${LIMITRACE_DASHBOARD_PORT:-8080}:${LIMITRACE_DASHBOARD_PORT:-8080}",
             "127.0.0.1:8081:8081"]
     healthcheck:
@@ -262,3 +281,31 @@ services:
       start_period: 10s
     x-limitrace:
       nice: 5    # a person's view may lag a frame; the car may not
+
+# generated by `limitrace secrets` (and `make up`) into deploy/secrets/, git-ignored: one
+# Zenoh identity per service, the router's users and its configuration (docs/security.md)
+secrets:
+  zenoh_router_config:
+    file: ./secrets/zenoh_router_config
+  zenoh_users:
+    file: ./secrets/zenoh_users
+  zenoh_sim_bridge:
+    file: ./secrets/zenoh_sim_bridge
+  zenoh_localizer:
+    file: ./secrets/zenoh_localizer
+  zenoh_perception:
+    file: ./secrets/zenoh_perception
+  zenoh_controller:
+    file: ./secrets/zenoh_controller
+  zenoh_world_model:
+    file: ./secrets/zenoh_world_model
+  zenoh_planner:
+    file: ./secrets/zenoh_planner
+  zenoh_safety_monitor:
+    file: ./secrets/zenoh_safety_monitor
+  zenoh_recorder:
+    file: ./secrets/zenoh_recorder
+  zenoh_foxglove:
+    file: ./secrets/zenoh_foxglove
+  zenoh_dashboard:
+    file: ./secrets/zenoh_dashboard

@@ -45,7 +45,7 @@ from .state import (
     TrackedObject,
     TrackedObjects,
 )
-from .topics import DEFAULT_CAR, PREFIX, TOPICS, Topic, alive_key, key, topic
+from .topics import DEFAULT_CAR, EVERY_SERVICE, PREFIX, TOPICS, Topic, alive_key, key, topic
 from .world_model import Envelope, Prediction, RolloutReply, RolloutRequest
 
 
@@ -70,6 +70,7 @@ def json_schema(cls: type[Message]) -> dict[str, Any]:
 
 __all__ = [
     "DEFAULT_CAR",
+    "EVERY_SERVICE",
     "PREFIX",
     "TOPICS",
     "TRAJECTORY_COLUMNS",

@@ -268,22 +268,38 @@ def _module_main(module: str) -> Callable[[argparse.Namespace], int]:
 def _cmd_up(args: argparse.Namespace) -> int:
     from services.fleet.compose import ComposeError, load_compose
     from services.fleet.launcher import Launcher
+    from services.fleet.security import DEFAULT_SECRETS, ensure_tls, prepare_secrets
     from services.runtime import env as envvars
 
     # the token first: the compose file passes ${LIMITRACE_TOKEN} to the services
     env = dict(os.environ)
     if not envvars.token(env):
         env["LIMITRACE_TOKEN"] = secrets.token_urlsafe(18)
+    env.setdefault("LIMITRACE_BIND", "127.0.0.1")  # HTTP and viser: loopback unless asked
     try:
         fleet = load_compose(args.compose, env=env)
     except ComposeError as exc:
         print(f"limitrace up: {exc}", file=sys.stderr)
         return 2
-    if args.router_port:
-        if not 0 < args.router_port < 65536:
-            print(f"limitrace up: bad --router-port {args.router_port}", file=sys.stderr)
+    port = args.router_port or int(fleet.router_endpoint.rpartition(":")[2])
+    if not 0 < port < 65536:
+        print(f"limitrace up: bad --router-port {args.router_port}", file=sys.stderr)
+        return 2
+    scheme = "tls" if envvars.tls(env) else "tcp"
+    fleet = dataclasses.replace(fleet, router_endpoint=f"{scheme}/127.0.0.1:{port}")
+    # one Zenoh identity per service, and the router's users and access control
+    # (docs/security.md); --insecure: an open router, as a test's
+    if args.insecure:
+        env.pop("LIMITRACE_SECRETS", None)
+        if scheme == "tls":
+            print("limitrace up: LIMITRACE_TLS=1 needs the secrets: no --insecure", file=sys.stderr)
             return 2
-        fleet = dataclasses.replace(fleet, router_endpoint=f"tcp/127.0.0.1:{args.router_port}")
+    else:
+        car = envvars.car("ego", env)
+        folder = prepare_secrets(fleet, envvars.secrets_dir(str(DEFAULT_SECRETS), env), car)
+        env["LIMITRACE_SECRETS"] = str(folder)
+        if scheme == "tls":
+            env["LIMITRACE_ZENOH_CA"] = str(ensure_tls(folder).ca)
     if args.only:
         wanted = set(args.only.split(","))
         unknown = wanted - set(fleet.names())
@@ -306,6 +322,11 @@ def _cmd_up(args: argparse.Namespace) -> int:
             port = envvars.dashboard_port(env)
             print(f"limitrace: dashboard  http://127.0.0.1:{port}")
         print(f"limitrace: operator token  {env['LIMITRACE_TOKEN']}")
+        if env.get("LIMITRACE_SECRETS"):
+            where = env["LIMITRACE_SECRETS"]
+            print(f"limitrace: Zenoh identities in {where} (limitrace zenoh-config --as NAME)")
+        else:
+            print("limitrace: an open router: no authentication, no access control (--insecure)")
         print("limitrace: Ctrl-C stops the fleet", flush=True)
 
     return Launcher(fleet, env=env, embedded_router=not args.no_router, on_ready=ready).run()
@@ -323,13 +344,16 @@ def _observe(command: str, args: argparse.Namespace, wait_s: float) -> Any:
     import zenoh
 
     from services.fleet.observe import observe_fleet
+    from services.fleet.security import ADMIN, tool_settings
     from services.runtime.run import zenoh_settings_from_args
 
-    settings = zenoh_settings_from_args(args)
+    # a container holds its own service's identity only
+    identities = (ADMIN, args.service) if command == "health" else (ADMIN,)
     try:
+        settings = tool_settings(args, *identities)
         return observe_fleet(car=args.car, settings=settings, wait_s=wait_s)
     except zenoh.ZError:
-        where = ", ".join(settings.connect)
+        where = ", ".join(zenoh_settings_from_args(args).connect)
         print(
             f"limitrace {command}: no Zenoh router at {where} (is the fleet up? `make up`)",
             file=sys.stderr,
@@ -447,7 +471,10 @@ def _args_foxglove(p: argparse.ArgumentParser) -> None:
 
 
 def _cmd_echo(args: argparse.Namespace) -> int:
+    import zenoh
+
     from schemas import topic
+    from services.fleet.security import OBSERVER, tool_settings
     from services.nodes.echo import Echo
     from services.runtime import run_node, setup_logging
 
@@ -459,7 +486,12 @@ def _cmd_echo(args: argparse.Namespace) -> int:
             return 2
     setup_logging(args.log_level)
     node = Echo(args.topics, count=args.count, car=args.car, instance=args.instance, seed=args.seed)
-    return run_node(node, args, clock="wall")
+    try:
+        settings = tool_settings(args, OBSERVER)
+    except zenoh.ZError as exc:
+        print(f"limitrace echo: cannot join the fleet: {exc}", file=sys.stderr)
+        return 1
+    return run_node(node, args, clock="wall", credentials=settings.credentials)
 
 
 def _cmd_tracks(args: argparse.Namespace) -> int:
@@ -493,6 +525,70 @@ def _cmd_tracks(args: argparse.Namespace) -> int:
         )
     headers = ["track", "source", "length km", "corners", "min radius m", "longest straight m"]
     print(format_table([*headers, "width m", "crossings"], rows))
+    return 0
+
+
+def _secrets_folder() -> str:
+    from services.fleet.security import DEFAULT_SECRETS
+    from services.runtime import env as envvars
+
+    return envvars.secrets_dir(str(DEFAULT_SECRETS))
+
+
+def _cmd_secrets(args: argparse.Namespace) -> int:
+    from services.fleet.compose import ComposeError, load_compose
+    from services.fleet.security import ensure_tls, prepare_secrets
+    from services.runtime import env as envvars
+
+    try:
+        fleet = load_compose(args.compose)
+    except ComposeError as exc:
+        print(f"limitrace secrets: {exc}", file=sys.stderr)
+        return 2
+    folder = prepare_secrets(fleet, _secrets_folder(), envvars.car("ego"))
+    made = sorted(p.name for p in folder.glob("zenoh_*"))
+    if args.tls:
+        tls = ensure_tls(folder, hosts=tuple(args.tls_host) or ("localhost", "router"))
+        made += [tls.ca.name, tls.cert.name, tls.key.name]
+    print(f"limitrace secrets: {folder}: {', '.join(made)}")
+    return 0
+
+
+def _cmd_zenoh_config(args: argparse.Namespace) -> int:
+    from services.fleet.compose import ComposeError, load_compose
+    from services.fleet.security import fleet_identities
+    from services.runtime.zenoh_bus import credentials_file, read_credentials
+
+    try:
+        known = fleet_identities(load_compose(args.compose))
+    except ComposeError as exc:
+        print(f"limitrace zenoh-config: {exc}", file=sys.stderr)
+        return 2
+    if args.identity not in known:
+        print(
+            f"limitrace zenoh-config: no identity {args.identity!r}; known: {', '.join(known)}",
+            file=sys.stderr,
+        )
+        return 2
+    folder = _secrets_folder()
+    try:
+        user, password = read_credentials(str(credentials_file(folder, args.identity)))
+    except ValueError as exc:
+        print(f"limitrace zenoh-config: {exc} (`make up` or `limitrace secrets` makes them)",
+              file=sys.stderr)  # fmt: skip
+        return 2
+    connect = [e.strip() for e in args.connect.split(",") if e.strip()]
+    conf: dict[str, Any] = {
+        "mode": "client",
+        "connect": {"endpoints": connect},
+        "scouting": {"multicast": {"enabled": False}},
+        "transport": {"auth": {"usrpwd": {"user": user, "password": password}}},
+    }
+    if any(e.startswith("tls/") for e in connect):
+        ca = Path(folder) / "tls_ca.pem"
+        conf["transport"]["link"] = {"tls": {"root_ca_certificate": str(ca.resolve())}}
+    print(f"// limitrace: Zenoh client configuration of {args.identity!r} (docs/security.md)")
+    print(json.dumps(conf, indent=2))
     return 0
 
 
@@ -554,6 +650,43 @@ def _args_up(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--router-port", type=int, default=0, help="embedded router port (default: compose's)"
+    )
+    p.add_argument(
+        "--insecure",
+        action="store_true",
+        help="an open router: no Zenoh authentication and no access control (docs/security.md)",
+    )
+
+
+def _args_compose(p: argparse.ArgumentParser) -> None:
+    from services.fleet.compose import DEFAULT_COMPOSE
+    from services.runtime import env as envvars
+
+    p.add_argument(
+        "--compose",
+        default=envvars.compose_file(str(DEFAULT_COMPOSE)),
+        help="compose file (default deploy/compose.yaml)",
+    )
+
+
+def _args_secrets(p: argparse.ArgumentParser) -> None:
+    _args_compose(p)
+    p.add_argument("--tls", action="store_true", help="also a CA and the router's certificate")
+    p.add_argument(
+        "--tls-host",
+        action="append",
+        default=[],
+        help="a name or address the router is reached by (repeatable; default localhost, router)",
+    )
+
+
+def _args_zenoh_config(p: argparse.ArgumentParser) -> None:
+    _args_compose(p)
+    p.add_argument("--as", dest="identity", required=True, help="identity, e.g. observer")
+    p.add_argument(
+        "--connect",
+        default="tcp/127.0.0.1:7447",
+        help="router endpoints, comma separated (tls/HOST:PORT for TLS)",
     )
 
 
@@ -660,6 +793,25 @@ BUILTINS: tuple[Builtin, ...] = (
         "Serve the fleet's views (track, cars, candidates by score, trajectory, LiDAR, safety "
         "mode, envelope) in Foxglove's schemas on ws://127.0.0.1:8765 for the Foxglove app; "
         "the same as `limitrace run foxglove`.",
+    ),
+    Builtin(
+        ("secrets",),
+        _cmd_secrets,
+        _args_secrets,
+        "generate the fleet's Zenoh identities and router configuration",
+        "Write one Zenoh user per service and tool, the router's users and its access control "
+        "(from the topic table) into deploy/secrets (LIMITRACE_SECRETS), keeping existing "
+        "passwords; `limitrace up` does it too. With --tls, a CA and the router's certificate. "
+        "docs/security.md.",
+    ),
+    Builtin(
+        ("zenoh-config",),
+        _cmd_zenoh_config,
+        _args_zenoh_config,
+        "print a Zenoh client configuration (JSON5) for one identity",
+        "A client configuration with the credentials of one identity (observer: read only; "
+        "admin: everything), for any Zenoh client to join the fleet: zenoh.Config.from_file, "
+        "or z_sub -c FILE.",
     ),
     Builtin(
         ("topics",),

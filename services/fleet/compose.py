@@ -251,7 +251,9 @@ def local_command(spec: ServiceSpec) -> list[str]:
 
 
 def local_environment(spec: ServiceSpec, fleet: Fleet, base: Mapping[str, str]) -> dict[str, str]:
-    """The child's environment: compose's, with compose hostnames rewritten to loopback."""
+    """The child's environment: compose's, with compose hostnames rewritten to loopback (on
+    the router's scheme, tcp/ or tls/), and compose's ``/run/secrets`` the launcher's
+    secrets folder (``base``'s ``LIMITRACE_SECRETS``; without one, no authentication)."""
     env = dict(base)
     names = {s.name for s in fleet.services} | {fleet.router_service}
     host = re.compile(r"(tcp|udp)/(" + "|".join(re.escape(n) for n in names if n) + r"):(\d+)")
@@ -261,8 +263,19 @@ def local_environment(spec: ServiceSpec, fleet: Fleet, base: Mapping[str, str]) 
         port = router_port if m.group(2) == fleet.router_service else m.group(3)
         return f"{m.group(1)}/127.0.0.1:{port}"
 
+    scheme = fleet.router_endpoint.partition("/")[0]  # tls/ when the router listens on TLS
+    local_secrets = base.get("LIMITRACE_SECRETS", "")
+    env.pop("LIMITRACE_ZENOH_CREDENTIALS", None)  # each child joins as its own identity
     for k, v in spec.environment.items():
+        if k == "LIMITRACE_SECRETS":  # compose's secrets are the launcher's folder here
+            if local_secrets:
+                env[k] = local_secrets
+            else:
+                env.pop(k, None)  # no folder: a fleet without authentication (tests)
+            continue
         env[k] = host.sub(local, v)
+        if k == "LIMITRACE_ZENOH_CONNECT" and scheme != "tcp":
+            env[k] = env[k].replace("tcp/127.0.0.1:", f"{scheme}/127.0.0.1:")
     env.setdefault("LIMITRACE_ZENOH_CONNECT", fleet.router_endpoint)
     env["PYTHONUNBUFFERED"] = "1"
     return env

@@ -20,6 +20,7 @@ is healthy and producing, switches ``fleet/active/{service}`` and lets the old o
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import os
 import secrets
@@ -177,9 +178,9 @@ class Launcher:
     def _start_router(self) -> None:
         import zenoh
 
-        from services.runtime.zenoh_bus import ZenohSettings, zenoh_config
+        from services.runtime.zenoh_bus import zenoh_config
 
-        conf = zenoh_config(ZenohSettings(mode="router", listen=(self.fleet.router_endpoint,)))
+        conf = zenoh_config(self.router_settings())
         rt = self.fleet.router_rt_priority if self._realtime else 0
         if rt:
             try:  # the router's threads inherit the class of the thread that opens it
@@ -193,6 +194,27 @@ class Launcher:
             if rt:
                 _schedule(threading.get_native_id(), 0)  # the supervisor stays normal
         self._emit("router", f"embedded Zenoh router listening on {self.fleet.router_endpoint}")
+
+    def router_settings(self) -> Any:
+        """The embedded router's Zenoh settings: compose's router, with the users and the
+        access control of the secrets folder (``LIMITRACE_SECRETS``; none: an open router)
+        and, on a tls/ endpoint, the key pair of :func:`~.security.ensure_tls`."""
+        from services.runtime.zenoh_bus import ZenohSettings
+
+        from .security import access_control, ensure_tls, fleet_identities, users_file
+
+        st = ZenohSettings(mode="router", listen=(self.fleet.router_endpoint,))
+        folder = env.secrets_dir("", self.base_env)
+        if folder:
+            car = env.car(DEFAULT_CAR, self.base_env)
+            acl = access_control(car, fleet_identities(self.fleet))
+            st = dataclasses.replace(st, users_file=str(users_file(folder)), access_control=acl)
+        if self.fleet.router_endpoint.startswith("tls/"):
+            if not folder:
+                raise ValueError("a tls/ router needs the secrets folder (LIMITRACE_SECRETS)")
+            tls = ensure_tls(folder)
+            st = dataclasses.replace(st, tls_key=str(tls.key), tls_cert=str(tls.cert))
+        return st
 
     def _take_priority(self, pid: int, spec: ServiceSpec) -> bool:
         """``spec``'s nice value and, where allowed here, its real-time class for ``pid``."""
@@ -273,10 +295,15 @@ class Launcher:
         from schemas import alive_key, key
         from services.fleet.swap import MAX_AGE_S
         from services.runtime.node import package_version
-        from services.runtime.zenoh_bus import ZenohSettings, zenoh_config
+        from services.runtime.zenoh_bus import ZenohSettings, identity_credentials, zenoh_config
 
         car = env.car(DEFAULT_CAR, self.base_env)
-        conf = zenoh_config(ZenohSettings(connect=(self.fleet.router_endpoint,)))
+        settings = ZenohSettings(
+            connect=(self.fleet.router_endpoint,),
+            credentials=identity_credentials("launcher", self.base_env),
+            ca=env.zenoh_ca(self.base_env),
+        )
+        conf = zenoh_config(settings)
         try:
             self._control = zenoh.open(conf)
         except Exception as exc:  # no router reachable: the fleet still runs, without swaps

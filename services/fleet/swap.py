@@ -461,10 +461,19 @@ def main(args: argparse.Namespace) -> int:
     from services.runtime.run import zenoh_settings_from_args
     from services.runtime.zenoh_bus import zenoh_config
 
+    from .security import ADMIN, tool_settings
+
     if not 0 < args.timeout <= 300:
         print("limitrace swap: --timeout must be in (0, 300] s", file=sys.stderr)
         return 2
-    session = zenoh.open(zenoh_config(zenoh_settings_from_args(args)))
+    try:
+        # admin on the operator's host; in a compose container, the swapped service's own
+        # identity, which may announce fleet/active/{service}
+        session = zenoh.open(zenoh_config(tool_settings(args, ADMIN, args.service)))
+    except zenoh.ZError as exc:
+        where = ", ".join(zenoh_settings_from_args(args).connect)
+        print(f"limitrace swap: cannot join the fleet at {where}: {exc}", file=sys.stderr)
+        return 1
     try:
         if launcher_present(session, args.car):
             if not args.token:

@@ -139,7 +139,11 @@ class Observer:
     def __init__(self, endpoint: str) -> None:
         import zenoh
 
-        self.session = zenoh.open(zenoh_config(ZenohSettings(connect=(endpoint,))))
+        from services.fleet.security import ADMIN, admitted
+
+        # the admin identity: a test or a bench asks the launcher for swaps on this session
+        settings = admitted(ZenohSettings(connect=(endpoint,)), ADMIN)
+        self.session = zenoh.open(zenoh_config(settings))
         self.record = Record()
         subs = [
             self.session.declare_subscriber(key(name), self._sample(name, cls))

@@ -153,12 +153,16 @@ def main(args: argparse.Namespace) -> int:
 
     import zenoh
 
+    from services.fleet.security import ADMIN, tool_settings
     from services.runtime import setup_logging
-    from services.runtime.zenoh_bus import ZenohSettings, zenoh_config
+    from services.runtime.zenoh_bus import zenoh_config
 
     setup_logging(args.log_level)
-    connect = tuple(e.strip() for e in (args.connect or "").split(",") if e.strip())
-    session = zenoh.open(zenoh_config(ZenohSettings.from_env(connect=connect)))
+    try:  # a replay puts every key, as only the admin identity may
+        session = zenoh.open(zenoh_config(tool_settings(args, ADMIN)))
+    except zenoh.ZError as exc:
+        print(f"limitrace replay: cannot join the fleet: {exc}", file=sys.stderr)
+        return 1
     publish = SessionPublisher(session)
     stop = threading.Event()
     signal.signal(signal.SIGINT, lambda *_: stop.set())

@@ -21,8 +21,12 @@ __all__ = [
     "instance",
     "log_level",
     "read",
+    "secrets_dir",
     "standby",
+    "tls",
     "token",
+    "zenoh_ca",
+    "zenoh_credentials",
     "zenoh_endpoints",
     "zenoh_mode",
 ]
@@ -39,6 +43,12 @@ VARIABLES: dict[str, str] = {
     "LIMITRACE_ZENOH_CONNECT": "Zenoh endpoints to connect to, comma separated",
     "LIMITRACE_ZENOH_LISTEN": "Zenoh endpoints to listen on, comma separated",
     "LIMITRACE_ZENOH_MODE": "Zenoh mode: client, peer or router",
+    "LIMITRACE_ZENOH_CREDENTIALS": "file holding this process's Zenoh `user:password` "
+    "(docs/security.md); `limitrace up` and compose set it per service",
+    "LIMITRACE_ZENOH_CA": "the CA certificate that signs the router's TLS certificate "
+    "(tls/ endpoints)",
+    "LIMITRACE_TLS": "1: `limitrace up` links every process to the router over TLS",
+    "LIMITRACE_SECRETS": "the folder of the fleet's generated secrets (deploy/secrets)",
     "LIMITRACE_CACHE": "limitrace's cache root (racing lines), read by racing.planning",
 }
 
@@ -52,6 +62,8 @@ COMPOSE: dict[str, str] = {
     "no_world_model, rule, bc, sac)",
     "LIMITRACE_PLANNER_B": "the planner's swap slot's variant",
     "LIMITRACE_TAG": "the image tag",
+    "LIMITRACE_BIND": "the address HTTP, viser and Foxglove bind to (compose: 0.0.0.0 in the "
+    "container; `limitrace up`: 127.0.0.1)",
 }
 
 
@@ -101,3 +113,19 @@ def zenoh_endpoints(which: str, env: Mapping[str, str] | None = None) -> tuple[s
 
 def zenoh_mode(default: str, env: Mapping[str, str] | None = None) -> str:
     return read("LIMITRACE_ZENOH_MODE", default, env)
+
+
+def zenoh_credentials(env: Mapping[str, str] | None = None) -> str:
+    return read("LIMITRACE_ZENOH_CREDENTIALS", "", env)
+
+
+def zenoh_ca(env: Mapping[str, str] | None = None) -> str:
+    return read("LIMITRACE_ZENOH_CA", "", env)
+
+
+def tls(env: Mapping[str, str] | None = None) -> bool:
+    return read("LIMITRACE_TLS", "", env).strip().lower() in ("1", "true", "yes")
+
+
+def secrets_dir(default: str, env: Mapping[str, str] | None = None) -> str:
+    return read("LIMITRACE_SECRETS", default, env)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import signal
 import threading
@@ -12,7 +13,7 @@ from schemas import DEFAULT_CAR
 
 from . import env
 from .node import Node
-from .zenoh_bus import ZenohBus, ZenohSettings, ingress_limits
+from .zenoh_bus import ZenohBus, ZenohSettings, identity_credentials, ingress_limits
 
 __all__ = ["add_fleet_args", "run_node", "setup_logging", "stop_on_signals"]
 
@@ -52,10 +53,19 @@ def setup_logging(level: str) -> None:
     logging.basicConfig(level=level.upper(), format=LOG_FORMAT)
 
 
-def zenoh_settings_from_args(args: argparse.Namespace) -> ZenohSettings:
-    """The Zenoh session settings from the fleet options (:func:`add_fleet_args`)."""
+def zenoh_settings_from_args(
+    args: argparse.Namespace, *, identity: str = "", credentials: str | None = None
+) -> ZenohSettings:
+    """The Zenoh session settings from the fleet options (:func:`add_fleet_args`), joining
+    as ``identity`` (its credentials file, :func:`identity_credentials`) or with the
+    ``credentials`` file given ("" for none)."""
     connect = tuple(e.strip() for e in (args.connect or "").split(",") if e.strip())
-    return ZenohSettings.from_env(connect=connect, mode=args.zenoh_mode)
+    settings = ZenohSettings.from_env(connect=connect, mode=args.zenoh_mode)
+    if credentials is None and identity:
+        credentials = identity_credentials(identity)
+    return (
+        settings if credentials is None else dataclasses.replace(settings, credentials=credentials)
+    )
 
 
 def stop_on_signals(bus: ZenohBus, log: logging.Logger) -> threading.Event:
@@ -78,11 +88,17 @@ def run_node(
     *,
     clock: Literal["sim", "wall"] = "sim",
     rate: float = 1.0,
+    credentials: str | None = None,
 ) -> int:
-    """Host ``node`` on a ZenohBus until SIGTERM or SIGINT; returns the exit code."""
+    """Host ``node`` on a ZenohBus until SIGTERM or SIGINT; returns the exit code. It joins
+    as the identity of its name (:func:`zenoh_settings_from_args`), or with ``credentials``
+    (a tool's)."""
     node.standby = bool(getattr(args, "standby", False))
     bus = ZenohBus(
-        zenoh_settings_from_args(args), clock=clock, rate=rate, max_hz=ingress_limits(node)
+        zenoh_settings_from_args(args, identity=node.name, credentials=credentials),
+        clock=clock,
+        rate=rate,
+        max_hz=ingress_limits(node),
     )
     stop = stop_on_signals(bus, logging.getLogger(node.name))
     try:

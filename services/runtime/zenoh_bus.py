@@ -23,7 +23,9 @@ import math
 import queue
 import threading
 import time
+from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Literal
 
 import zenoh
@@ -39,7 +41,10 @@ __all__ = [
     "SimClock",
     "ZenohBus",
     "ZenohSettings",
+    "credentials_file",
+    "identity_credentials",
     "ingress_limits",
+    "read_credentials",
     "zenoh_config",
 ]
 
@@ -51,11 +56,20 @@ DEFAULT_ROUTER = "tcp/127.0.0.1:7447"
 @dataclass(frozen=True)
 class ZenohSettings:
     """How a process joins the fleet. Environment: ``LIMITRACE_ZENOH_CONNECT`` (comma
-    separated endpoints), ``LIMITRACE_ZENOH_MODE``, ``LIMITRACE_ZENOH_LISTEN``."""
+    separated endpoints), ``LIMITRACE_ZENOH_MODE``, ``LIMITRACE_ZENOH_LISTEN``,
+    ``LIMITRACE_ZENOH_CREDENTIALS`` (a ``user:password`` file) and ``LIMITRACE_ZENOH_CA``
+    (the CA of ``tls/`` endpoints). A router also takes the users it admits, its access
+    control and its TLS key pair (:mod:`services.fleet.security` makes them)."""
 
     connect: tuple[str, ...] = (DEFAULT_ROUTER,)  # endpoints to connect to
     listen: tuple[str, ...] = ()  # endpoints to listen on (router mode)
     mode: Literal["client", "peer", "router"] = "client"  # client: all traffic via the router
+    credentials: str = ""  # file holding `user:password`; "" joins without authentication
+    ca: str = ""  # CA certificate (PEM) the router's TLS certificate must chain to
+    users_file: str = ""  # router: the `user:password` lines it admits ("" admits anyone)
+    access_control: dict[str, Any] | None = None  # router: Zenoh's access_control section
+    tls_key: str = ""  # router: private key (PEM) of its tls/ endpoints
+    tls_cert: str = ""  # router: certificate (PEM) of its tls/ endpoints
 
     @classmethod
     def from_env(cls, **overrides: Any) -> ZenohSettings:
@@ -63,6 +77,8 @@ class ZenohSettings:
             "connect": env.zenoh_endpoints("connect") or cls.connect,
             "listen": env.zenoh_endpoints("listen") or cls.listen,
             "mode": env.zenoh_mode(cls.mode),
+            "credentials": env.zenoh_credentials(),
+            "ca": env.zenoh_ca(),
         }
         values.update({k: v for k, v in overrides.items() if v})
         if values["mode"] not in ("client", "peer", "router"):
@@ -70,10 +86,48 @@ class ZenohSettings:
         return cls(**values)
 
 
+def read_credentials(path: str) -> tuple[str, str]:
+    """``(user, password)`` from a file holding ``user:password`` (one line); ValueError,
+    naming the file, for anything else."""
+    try:
+        with open(path, encoding="utf-8") as fh:
+            text = fh.read().strip()
+    except OSError as exc:
+        raise ValueError(f"cannot read the Zenoh credentials {path}: {exc.strerror}") from None
+    user, sep, password = text.partition(":")
+    if not sep or not user or not password or "\n" in text:
+        raise ValueError(f"{path} must hold one line `user:password`")
+    return user, password
+
+
+def credentials_file(folder: str | Path, identity: str) -> Path:
+    """The file of ``identity``'s Zenoh credentials in a secrets folder."""
+    return Path(folder) / f"zenoh_{identity}"
+
+
+def identity_credentials(identity: str, environ: Mapping[str, str] | None = None) -> str:
+    """The credentials file a process of ``identity`` joins with: ``LIMITRACE_ZENOH_CREDENTIALS``
+    if set, else ``zenoh_{identity}`` in ``LIMITRACE_SECRETS`` if that is set (``limitrace
+    up`` and compose set it), else "" (no authentication: the router of a test or a bench).
+    FileNotFoundError if the secrets folder holds no file for ``identity``."""
+    explicit = env.zenoh_credentials(environ)
+    if explicit:
+        return explicit
+    folder = env.secrets_dir("", environ)
+    if not folder:
+        return ""
+    path = credentials_file(folder, identity)
+    if not path.is_file():
+        raise FileNotFoundError(f"no Zenoh credentials for {identity!r} in {folder}")
+    return str(path)
+
+
 def zenoh_config(
     settings: ZenohSettings, *, max_hz: dict[str, float] | None = None
 ) -> zenoh.Config:
-    """A Zenoh config with multicast scouting off (containers carry no multicast).
+    """A Zenoh config with multicast scouting off (containers carry no multicast), the
+    session's credentials and TLS trust, and for a router the users it admits, its access
+    control and its TLS key pair (docs/security.md).
 
     ``max_hz``: key expression → the most samples per second this session takes (ingress
     downsampling, in Zenoh's own threads: a dropped sample never reaches Python)."""
@@ -84,6 +138,23 @@ def zenoh_config(
     if settings.listen:
         conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
     conf.insert_json5("scouting/multicast/enabled", "false")
+    usrpwd: dict[str, str] = {}
+    if settings.credentials:
+        usrpwd["user"], usrpwd["password"] = read_credentials(settings.credentials)
+    if settings.users_file:
+        usrpwd["dictionary_file"] = settings.users_file
+    if usrpwd:
+        conf.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
+    tls = {
+        "root_ca_certificate": settings.ca,
+        "listen_private_key": settings.tls_key,
+        "listen_certificate": settings.tls_cert,
+    }
+    for name, path in tls.items():
+        if path:
+            conf.insert_json5(f"transport/link/tls/{name}", json.dumps(path))
+    if settings.access_control is not None:
+        conf.insert_json5("access_control", json.dumps(settings.access_control))
     if max_hz:
         rules = [{"key_expr": k, "freq": hz} for k, hz in sorted(max_hz.items())]
         conf.insert_json5(

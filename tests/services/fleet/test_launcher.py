@@ -16,7 +16,8 @@ import pytest
 
 from services.cli import SERVICES, build_parser
 from services.fleet.compose import ComposeError, load_compose, local_command, local_environment
-from services.fleet.observe import observe_fleet
+from services.fleet.observe import observe_fleet, wait_listening
+from services.fleet.security import ADMIN, admitted
 from services.runtime import ZenohSettings
 from tests.conftest import free_port
 
@@ -93,8 +94,10 @@ def test_interpolation_order_and_rewrite(tmp_path: Path) -> None:
 
 
 def _launch(compose: Path) -> subprocess.Popen[str]:
+    # an open router: these fleets of `limitrace echo` test the launcher, and an echo joins
+    # as a read-only tool (authentication: tests/services/fleet/test_security.py)
     return subprocess.Popen(
-        [sys.executable, "-m", "services", "up", "--compose", str(compose)],
+        [sys.executable, "-m", "services", "up", "--insecure", "--compose", str(compose)],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -122,6 +125,8 @@ def test_launcher_runs_the_fleet_status_sees_it_sigterm_stops_it(tmp_path: Path)
     )
     proc = _launch(compose)
     settings = ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",))
+    wait_listening(port, proc)  # then the fleet's identities exist: join as admin
+    settings = admitted(settings, ADMIN)
     try:
         deadline = time.monotonic() + 30
         instances: set[str] = set()
