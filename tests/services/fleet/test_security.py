@@ -87,6 +87,9 @@ def test_compose_hands_each_service_its_own_identity(repo_root: Path) -> None:
     router = doc["services"][fleet.router_service]
     assert router["command"] == ["-c", "/run/secrets/zenoh_router_config"]
     assert set(router["secrets"]) == {"zenoh_router_config", "zenoh_users"}
+    # the image is built from the repository (COPY deploy …): the secrets stay out of it
+    ignored = (repo_root / ".dockerignore").read_text().split()
+    assert "deploy/secrets" in ignored and ".git" in ignored
 
 
 class _Router:
