@@ -557,7 +557,7 @@ def _cmd_secrets(args: argparse.Namespace) -> int:
 def _cmd_zenoh_config(args: argparse.Namespace) -> int:
     from services.fleet.compose import ComposeError, load_compose
     from services.fleet.security import fleet_identities
-    from services.runtime.zenoh_bus import credentials_file, read_credentials
+    from services.runtime.zenoh_bus import ZenohSettings, config_document, credentials_file
 
     try:
         known = fleet_identities(load_compose(args.compose))
@@ -571,22 +571,19 @@ def _cmd_zenoh_config(args: argparse.Namespace) -> int:
         )
         return 2
     folder = _secrets_folder()
+    connect = tuple(e.strip() for e in args.connect.split(",") if e.strip())
+    ca = Path(folder) / "tls_ca.pem"
+    settings = ZenohSettings(
+        connect=connect,
+        credentials=str(credentials_file(folder, args.identity)),
+        ca=str(ca.resolve()) if any(e.startswith("tls/") for e in connect) else "",
+    )
     try:
-        user, password = read_credentials(str(credentials_file(folder, args.identity)))
+        conf = config_document(settings)
     except ValueError as exc:
         print(f"limitrace zenoh-config: {exc} (`make up` or `limitrace secrets` makes them)",
               file=sys.stderr)  # fmt: skip
         return 2
-    connect = [e.strip() for e in args.connect.split(",") if e.strip()]
-    conf: dict[str, Any] = {
-        "mode": "client",
-        "connect": {"endpoints": connect},
-        "scouting": {"multicast": {"enabled": False}},
-        "transport": {"auth": {"usrpwd": {"user": user, "password": password}}},
-    }
-    if any(e.startswith("tls/") for e in connect):
-        ca = Path(folder) / "tls_ca.pem"
-        conf["transport"]["link"] = {"tls": {"root_ca_certificate": str(ca.resolve())}}
     print(f"// limitrace: Zenoh client configuration of {args.identity!r} (docs/security.md)")
     print(json.dumps(conf, indent=2))
     return 0

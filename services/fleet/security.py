@@ -188,7 +188,6 @@ def access_control(car: str, services: Sequence[str]) -> dict[str, Any]:
     rules: list[dict[str, Any]] = []
     subjects: list[dict[str, Any]] = []
     policies: list[dict[str, Any]] = []
-    readable = ["**"]
     harmless = [t.name for t in TOPICS.values() if t.kind == "query" and not t.control]
     for identity in services:
         subjects.append({"id": identity, "usernames": [identity]})
@@ -208,7 +207,7 @@ def access_control(car: str, services: Sequence[str]) -> dict[str, Any]:
             if identity in t.consumers or EVERY_SERVICE in t.consumers:
                 grants["sub" if t.kind == "pub" else "ask"].add(t.name.replace("{service}", "*"))
         if identity in READ_ALL:
-            grants["sub"].update(readable)
+            grants["sub"].add("**")
             grants["ask"].update(harmless)
         if identity == LAUNCHER:  # a swap nominates the new instance of any service
             grants["pub"].add("fleet/active/*")
@@ -239,22 +238,22 @@ def router_config(
     *,
     users: str,
     listen: Sequence[str] = ("tcp/0.0.0.0:7447",),
-    credentials: tuple[str, str] | None = None,
+    credentials: str = "",
 ) -> dict[str, Any]:
     """A ``zenohd`` configuration (JSON, which is JSON5): a router on ``listen`` that admits
     the users of the dictionary ``users`` (a path as the router sees it) and applies
-    :func:`access_control`. ``credentials`` (user, password): its own, for the links it
-    opens to other routers."""
-    usrpwd: dict[str, str] = {"dictionary_file": users}
-    if credentials is not None:
-        usrpwd["user"], usrpwd["password"] = credentials
-    return {
-        "mode": "router",
-        "listen": {"endpoints": list(listen)},
-        "scouting": {"multicast": {"enabled": False}},
-        "transport": {"auth": {"usrpwd": usrpwd}},
-        "access_control": access_control(car, identities),
-    }
+    :func:`access_control`. ``credentials``: the file of its own, for the links it opens to
+    other routers."""
+    from services.runtime.zenoh_bus import ZenohSettings, config_document
+
+    settings = ZenohSettings(
+        mode="router",
+        listen=tuple(listen),
+        credentials=credentials,
+        users_file=users,
+        access_control=access_control(car, identities),
+    )
+    return config_document(settings)
 
 
 def prepare_secrets(fleet: Fleet, folder: str | Path, car: str) -> Path:
@@ -263,8 +262,6 @@ def prepare_secrets(fleet: Fleet, folder: str | Path, car: str) -> Path:
     router's dictionary (:func:`ensure_secrets`), and compose's router configuration
     ``zenoh_router_config`` with the paths its container sees."""
     import json
-
-    from services.runtime.zenoh_bus import read_credentials
 
     # the identities of this fleet, and of any other compose file run with this folder: one
     # folder serves them all (an identity's rules come from the topic table, not the fleet)
@@ -276,7 +273,7 @@ def prepare_secrets(fleet: Fleet, folder: str | Path, car: str) -> Path:
         car,
         identities,
         users="/run/secrets/zenoh_users",
-        credentials=read_credentials(str(credentials_file(root, ROUTER))),
+        credentials=str(credentials_file(root, ROUTER)),
     )
     _write_private(root / "zenoh_router_config", json.dumps(conf, indent=1) + "\n")
     return root

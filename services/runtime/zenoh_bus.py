@@ -41,6 +41,7 @@ __all__ = [
     "SimClock",
     "ZenohBus",
     "ZenohSettings",
+    "config_document",
     "credentials_file",
     "identity_credentials",
     "ingress_limits",
@@ -122,46 +123,52 @@ def identity_credentials(identity: str, environ: Mapping[str, str] | None = None
     return str(path)
 
 
-def zenoh_config(
+def config_document(
     settings: ZenohSettings, *, max_hz: dict[str, float] | None = None
-) -> zenoh.Config:
-    """A Zenoh config with multicast scouting off (containers carry no multicast), the
-    session's credentials and TLS trust, and for a router the users it admits, its access
-    control and its TLS key pair (docs/security.md).
+) -> dict[str, Any]:
+    """A Zenoh configuration as a JSON5 document: multicast scouting off (containers carry
+    no multicast), the session's credentials (read from their file) and TLS trust, and for a
+    router the users it admits, its access control and its TLS key pair (docs/security.md).
+    The one source of every configuration the project writes: the sessions' own
+    (:func:`zenoh_config`), compose's router's and ``limitrace zenoh-config``'s.
 
     ``max_hz``: key expression → the most samples per second this session takes (ingress
     downsampling, in Zenoh's own threads: a dropped sample never reaches Python)."""
-    conf = zenoh.Config()
-    conf.insert_json5("mode", json.dumps(settings.mode))
+    doc: dict[str, Any] = {"mode": settings.mode, "scouting": {"multicast": {"enabled": False}}}
     if settings.connect and settings.mode != "router":
-        conf.insert_json5("connect/endpoints", json.dumps(list(settings.connect)))
+        doc["connect"] = {"endpoints": list(settings.connect)}
     if settings.listen:
-        conf.insert_json5("listen/endpoints", json.dumps(list(settings.listen)))
-    conf.insert_json5("scouting/multicast/enabled", "false")
+        doc["listen"] = {"endpoints": list(settings.listen)}
+    transport: dict[str, Any] = {}
     usrpwd: dict[str, str] = {}
     if settings.credentials:
         usrpwd["user"], usrpwd["password"] = read_credentials(settings.credentials)
     if settings.users_file:
         usrpwd["dictionary_file"] = settings.users_file
     if usrpwd:
-        conf.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
+        transport["auth"] = {"usrpwd": usrpwd}
     tls = {
         "root_ca_certificate": settings.ca,
         "listen_private_key": settings.tls_key,
         "listen_certificate": settings.tls_cert,
     }
-    for name, path in tls.items():
-        if path:
-            conf.insert_json5(f"transport/link/tls/{name}", json.dumps(path))
+    if any(tls.values()):
+        transport["link"] = {"tls": {k: v for k, v in tls.items() if v}}
+    if transport:
+        doc["transport"] = transport
     if settings.access_control is not None:
-        conf.insert_json5("access_control", json.dumps(settings.access_control))
+        doc["access_control"] = settings.access_control
     if max_hz:
         rules = [{"key_expr": k, "freq": hz} for k, hz in sorted(max_hz.items())]
-        conf.insert_json5(
-            "downsampling",
-            json.dumps([{"messages": ["put"], "flows": ["ingress"], "rules": rules}]),
-        )
-    return conf
+        doc["downsampling"] = [{"messages": ["put"], "flows": ["ingress"], "rules": rules}]
+    return doc
+
+
+def zenoh_config(
+    settings: ZenohSettings, *, max_hz: dict[str, float] | None = None
+) -> zenoh.Config:
+    """The session's Zenoh config: :func:`config_document`."""
+    return zenoh.Config.from_json5(json.dumps(config_document(settings, max_hz=max_hz)))
 
 
 class ScaledWallClock:

@@ -392,3 +392,20 @@ def test_the_fleet_races_with_authentication_through_garbage_and_a_flood(
     finally:
         stop_process(proc)  # type: ignore[arg-type]
         log.close()
+
+
+def test_compose_routers_configuration_admits_the_users_and_applies_the_acl(
+    tmp_path: Path,
+) -> None:
+    """``zenoh_router_config`` (compose's router): the dictionary as its container sees it,
+    the router's own credentials for meshed links, and the generated access control."""
+    import json
+
+    fleet = load_compose(DEFAULT_COMPOSE, env={})
+    folder = prepare_secrets(fleet, tmp_path / "secrets", "ego")
+    conf = json.loads((folder / "zenoh_router_config").read_text())
+    usrpwd = conf["transport"]["auth"]["usrpwd"]
+    assert usrpwd["dictionary_file"] == "/run/secrets/zenoh_users"
+    assert f"{usrpwd['user']}:{usrpwd['password']}" == (folder / "zenoh_router").read_text().strip()
+    assert conf["mode"] == "router" and conf["listen"]["endpoints"] == ["tcp/0.0.0.0:7447"]
+    assert conf["access_control"] == access_control("ego", fleet_identities(fleet))
