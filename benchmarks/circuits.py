@@ -30,7 +30,7 @@ import time
 from dataclasses import asdict, dataclass, field
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -70,6 +70,8 @@ class CircuitsBenchSettings(PlotReportSettings):
     episodes: int = 30  # held-out episodes recorded per circuit for ADE / FDE
     models: str = ""  # world-model bundle (default: the shipped one)
     workers: int = 2  # trials and recordings in parallel
+    engine: Literal["local", "ray"] = "local"  # trials: local process pool | Ray
+    address: str = ""  # Ray head HOST:PORT to join ("": a local Ray)
     out: str = "runs/circuits"  # per-circuit results (resumable)
     data: str = "data/circuits"  # recorded held-out episodes, one folder per circuit
 
@@ -131,12 +133,13 @@ def _lap(name: str, st: CircuitsBenchSettings) -> dict[str, float]:
 
 def _scenarios(name: str, label: str, st: CircuitsBenchSettings) -> dict[str, float]:
     from benchmarks.scenarios import run_trials, summarize
+    from services.harness.engine import engine_of
     from services.harness.trial import TrialSettings
 
     trial = TrialSettings(planner=st.planner, track=name, models=st.models)
     seeds = list(range(st.seed, st.seed + st.trials))
     path = Path(st.out) / f"{st.planner}_{label}_ground_truth.csv"
-    rows = run_trials(trial, seeds, path, workers=st.workers, label=f"{label} scenarios")
+    rows = run_trials(trial, seeds, path, engine=engine_of(st), label=f"{label} scenarios")
     s = summarize(rows)
     return {
         "success_rate": s["success_rate"],

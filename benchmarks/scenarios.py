@@ -31,7 +31,6 @@ import csv
 import math
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
@@ -47,6 +46,7 @@ from benchmarks.report import (
 )
 from racing.planning import PLANNERS
 from racing.track import DEFAULT_TRACK
+from services.harness.engine import EngineSettings, engine_of, run_jobs
 from services.harness.trial import FIELDS, TrialSettings, run_trial
 from services.runtime.settings import add_settings_args, settings_from_args
 
@@ -63,10 +63,6 @@ __all__ = [
 OUTCOMES = ("success", "collision", "boundary", "instability")
 RACING_PACE = 0.75  # [-] a racing success keeps this fraction of the free run's average speed
 INTERACTION_GAP_M = 30.0  # [m] a trial with an opponent this close (body to body) interacted
-
-
-def _job(args: tuple[int, TrialSettings]) -> dict[str, Any]:
-    return run_trial(*args)
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -168,11 +164,18 @@ def _read(path: Path) -> list[dict[str, Any]]:
 
 
 def run_trials(
-    trial: TrialSettings, seeds: list[int], path: Path, *, workers: int = 2, label: str = ""
+    trial: TrialSettings,
+    seeds: list[int],
+    path: Path,
+    *,
+    engine: EngineSettings | None = None,
+    label: str = "",
+    timing: dict[str, float] | None = None,
 ) -> list[dict[str, Any]]:
     """The rows of ``seeds`` under ``trial``: those on record in the CSV ``path``, and the
-    others run on ``workers`` processes and appended as they finish (an interrupted run
-    resumes where it stopped). Rows in the order of ``seeds``."""
+    others run on ``engine`` (a local pool of two processes by default) and appended as they
+    finish (an interrupted run resumes where it stopped). Rows in the order of ``seeds``;
+    ``timing``, where given, receives how many trials ran and their wall time."""
     path.parent.mkdir(parents=True, exist_ok=True)
     done = {int(r["seed"]): r for r in _read(path)}
     todo = [s for s in seeds if s not in done]
@@ -185,18 +188,30 @@ def run_trials(
         if new_file:
             w.writeheader()
         t0 = time.perf_counter()
-        with ProcessPoolExecutor(max_workers=max(1, workers)) as pool:
-            for i, row in enumerate(pool.map(_job, [(s, trial) for s in todo]), start=1):
-                w.writerow(row)
-                f.flush()
-                done[int(row["seed"])] = row
-                progress_bar(
-                    i,
-                    len(todo),
-                    f"{label}: {i}/{len(todo)} trials ({time.perf_counter() - t0:.0f} s)",
-                )
+        rows = run_jobs(
+            run_trial,
+            [(s, trial) for s in todo],
+            engine or EngineSettings(),
+            track=trial.track,
+            models=trial.models,
+        )
+        for i, row in enumerate(rows, start=1):
+            w.writerow(row)
+            f.flush()
+            done[int(row["seed"])] = row
+            progress_bar(
+                i,
+                len(todo),
+                f"{label}: {i}/{len(todo)} trials ({time.perf_counter() - t0:.0f} s)",
+            )
         if todo:
-            print()
+            wall = time.perf_counter() - t0
+            eng = engine or EngineSettings()
+            rate = 60.0 * len(todo) / wall
+            print(f"\n{label}: {len(todo)} trials in {wall:.0f} s, {rate:.1f} trials/min on "
+                  f"{eng.engine} ({eng.workers} workers)")  # fmt: skip
+            if timing is not None:
+                timing.update(trials_run=len(todo), sweep_wall_s=wall)
     return [done[s] for s in seeds]
 
 
@@ -285,7 +300,9 @@ class ScenariosBenchSettings(PlotReportSettings):
     perception: Literal["ground_truth", "stack"] = "ground_truth"  # opponents: truth or stack
     candidates: Literal["geometric", "learned"] = "geometric"  # delta planner (S5.2)
     models: str = ""  # world-model bundle (default: the shipped one)
-    workers: int = 2  # trials run in parallel
+    workers: int = 2  # trials run in parallel (processes, or a local Ray's CPUs)
+    engine: Literal["local", "ray"] = "local"  # local process pool | Ray (limitrace[cluster])
+    address: str = ""  # Ray head HOST:PORT to join ("": a local Ray)
     out: str = "runs/scenarios"  # folder of the per-trial CSVs
 
     def __post_init__(self) -> None:
@@ -314,7 +331,9 @@ def main(args: argparse.Namespace) -> int:
             models=st.models,
         )
         path = out / f"{_tag(name, st.candidates)}_{_label(st.track)}_{st.perception}.csv"
-        summaries[name] = summarize(run_trials(trial, seeds, path, workers=st.workers))
+        timing: dict[str, float] = {}
+        rows = run_trials(trial, seeds, path, engine=engine_of(st), timing=timing)
+        summaries[name] = summarize(rows) | timing
     table = format_table(list(HEADERS), [table_row(n, s) for n, s in summaries.items()])
     text = (
         f"{st.trials} seeded scenarios (seeds {seeds[0]}–{seeds[-1]}) on {st.track}, "
