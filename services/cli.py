@@ -217,6 +217,14 @@ TOOLS: tuple[Tool, ...] = (
         "RMSE of both on the held-out episodes, and their ratio.",
     ),
     Tool(
+        ("bench", "spin"),
+        "benchmarks.spin",
+        "the spin case (Fig. 4c): a restart at the apex on cold tires, limit degradations",
+        "A hard acceleration command at the apex of the tightest corner from safety-car pace "
+        "on cold tires, with the world model's limit degradation none, Thermal-Adapt, "
+        "WM-Enhanced and synergistic: spin or not, peak slip angle, corner exit.",
+    ),
+    Tool(
         ("bench", "faults"),
         "benchmarks.faults",
         "fault injection on the real fleet over Zenoh: the safety reaction",

@@ -11,7 +11,10 @@ opponents, the tire temperatures and the road friction, and gives
   Fig. 2b RMSE figures), so ε = 1 is an error the size of the paper's and ε = 0 a perfect
   model — dimensionless, as λ_wm expects;
 * :meth:`~OnlineWorldState.envelope`: E_t = ρ_a(w_t) ρ_e ⊙ E0 with ρ_a from μ_t, the mean
-  tire temperature and ε (eq. supp_adaptive_factor).
+  tire temperature and ε (eq. supp_adaptive_factor). ``OnlineSettings.degradation`` picks
+  which of the two limit-degradation signals enter ρ_a (S10.3): ``synergistic`` (both, the
+  equation as written; the default), ``thermal`` (ψ(T̄) alone), ``wm`` (the prediction
+  deviation alone) or ``none`` (μ_t only).
 
 No transport here: the world-model service feeds it from Zenoh, tests and benchmarks feed
 it directly. Times are simulated seconds.
@@ -22,6 +25,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass, replace
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
@@ -35,6 +39,7 @@ from racing.world_model.rollout import DynamicsStepper, WorldState, frenet_veloc
 from schemas import EgoState, TrackedObject, TrackedObjects
 
 __all__ = [
+    "DEGRADATIONS",
     "OnlineSettings",
     "OnlineWorldState",
     "OpponentHistory",
@@ -45,6 +50,14 @@ __all__ = [
 ]
 
 FloatArray = npt.NDArray[np.float64]
+
+#: the limit-degradation mechanisms of S10.3: which signals contract E_t through ρ_a
+DEGRADATIONS = ("none", "thermal", "wm", "synergistic")
+Degradation = Literal["none", "thermal", "wm", "synergistic"]
+
+
+def _no_attenuation(_T_bar_c: float) -> float:
+    return 1.0
 
 
 @dataclass(frozen=True)
@@ -57,8 +70,13 @@ class OnlineSettings:
     lambda_wm: float = 0.05  # [-] λ_wm of eq. supp_adaptive_factor: ε = 1 costs 5 % grip
     stale_s: float = 0.5  # [s] an ego state older than this is not a world state
     mu_ref: float = 1.0  # [-] friction E0 was made for
+    degradation: Degradation = "synergistic"  # ρ_a's signals: none | thermal | wm | both
 
     def __post_init__(self) -> None:
+        if self.degradation not in DEGRADATIONS:
+            raise ValueError(
+                f"degradation must be one of {', '.join(DEGRADATIONS)}, not {self.degradation!r}"
+            )
         if not (self.eps_window_s > 0 and self.eps_max > 0 and self.lambda_wm >= 0):
             raise ValueError("eps_window_s and eps_max must be > 0, lambda_wm >= 0")
         if len(self.eps_scale) != 3 or not all(v > 0 for v in self.eps_scale):
@@ -349,13 +367,19 @@ class OnlineWorldState:
         eps_wm: float | None = None,
         rho_e: tuple[float, float, float] = (1.0, 1.0, 1.0),
     ) -> Envelope:
-        """E_t (eq. supp_online_envelope) from the current (or the given) μ, T and ε."""
+        """E_t (eq. supp_online_envelope) from the current (or the given) μ, T and ε, with
+        the signals ``settings.degradation`` names: a signal left out does not contract ρ_a
+        (ψ ≡ 1 without the thermal one, λ_wm = 0 without the world model's; T̄ and ε are
+        still reported)."""
         st = self.settings
+        thermal = st.degradation in ("thermal", "synergistic")
+        deviation = st.degradation in ("wm", "synergistic")
         factor = adaptive_factor(
             self.mu if mu is None else mu,
             st.mu_ref,
             self.tire_temps_c if tire_temps_c is None else tire_temps_c,
             self.eps_wm() if eps_wm is None else eps_wm,
-            lambda_wm=st.lambda_wm,
+            lambda_wm=st.lambda_wm if deviation else 0.0,
+            psi=None if thermal else _no_attenuation,
         )
         return online_envelope(self.E0, factor, rho_e=rho_e)

@@ -20,6 +20,7 @@ from typing import Any, Literal
 import numpy as np
 
 from racing.sim import (
+    Scenario,
     ScenarioSettings,
     SensorSettings,
     SimSettings,
@@ -231,6 +232,10 @@ class SimBridge(Node):
             scenario = generate_scenario(
                 self.seed, self.track, ScenarioSettings(), n_opponents=None if n < 0 else n
             )
+        self.start(scenario)
+
+    def start(self, scenario: Scenario) -> None:
+        """Start ``scenario`` now: the loop's episodes and a benchmark's hand-made ones."""
         self.sim.reset(scenario)
         self._episode_start = self.sim.t
         if self._stale_commands:

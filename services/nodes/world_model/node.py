@@ -22,7 +22,7 @@ import time
 from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 
@@ -30,6 +30,7 @@ from racing.track import DEFAULT_TRACK, Track, load_track
 from racing.vehicle import Envelope
 from racing.world_model import (
     Futures,
+    OnlineSettings,
     OnlineWorldState,
     RolloutSettings,
     WorldModelBundle,
@@ -63,6 +64,9 @@ class WorldModelServiceSettings:
     track: str = DEFAULT_TRACK  # circuit to load if nobody answers sim/track
     envelope_hz: float = 10.0  # [Hz] wm/envelope and wm/prediction rate
     prediction_horizon_s: float = 3.0  # [s] horizon of wm/prediction
+    # which signals contract E_t through ρ_a (S10.3): both (eq. supp_adaptive_factor as
+    # written), the tire temperature alone, the prediction deviation alone, or neither
+    degradation: Literal["none", "thermal", "wm", "synergistic"] = "synergistic"
     http_host: str = "127.0.0.1"  # HTTP API address (loopback; 0.0.0.0: every interface)
     http_port: int = 8090  # HTTP API port (0: no HTTP server)
     # the HTTP API's guards (services.runtime.http_guard). A 36 x 30 rollout request with 4
@@ -98,13 +102,15 @@ class WorldModelCore:
     queryable or HTTP threads) take a snapshot of w_t under the lock and roll out outside it.
     """
 
-    def __init__(self, bundle: WorldModelBundle, track: Track) -> None:
+    def __init__(
+        self, bundle: WorldModelBundle, track: Track, online: OnlineSettings | None = None
+    ) -> None:
         self.bundle = bundle
         self.track = track
         self.model = bundle.world_model(track)
         self.dynamics = self.model.dynamics
         self.interaction = self.model.interaction
-        self.online = OnlineWorldState(self.dynamics, track, bundle.E0)
+        self.online = OnlineWorldState(self.dynamics, track, bundle.E0, online)
         self.lock = threading.Lock()
         self.now = 0.0  # [s] bus time of the latest input
         self.rollout_ms: deque[float] = deque(maxlen=20000)
@@ -240,7 +246,9 @@ class WorldModelNode(Node):
         if track is None:
             self.log.info("no answer on sim/track: loading %s", self.settings.track)
             track = load_track(self.settings.track)
-        self.core = WorldModelCore(self.bundle, track)
+        self.core = WorldModelCore(
+            self.bundle, track, OnlineSettings(degradation=self.settings.degradation)
+        )
         if self.settings.http_port:
             from services.nodes.world_model.http import serve_in_thread
 

@@ -186,6 +186,29 @@ def test_envelope_shrinks_by_exp_of_lambda_eps() -> None:
     assert half.a_y[0] / a0.a_y[0] == pytest.approx(0.5, rel=1e-12)
 
 
+@pytest.mark.parametrize(
+    ("degradation", "thermal", "deviation"),
+    [("none", False, False), ("thermal", True, False), ("wm", False, True),
+     ("synergistic", True, True)],
+)  # fmt: skip
+def test_each_degradation_contracts_the_envelope_by_its_own_signals(
+    degradation: str, thermal: bool, deviation: bool
+) -> None:
+    """Cold tires (ψ(40 °C) = 1 − 5e-5 · 45² = 0.89875) and ε = 2 (exp(−0.1)): each S10.3
+    mechanism applies only its signals; μ_t / μ_ref applies in every one."""
+    st = OnlineSettings(lambda_wm=0.05, degradation=degradation)  # type: ignore[arg-type]
+    ows = OnlineWorldState(HoldStepper(), TRACK, _grid(), st)
+    env = ows.envelope(mu=0.9, tire_temps_c=[40.0] * 4, eps_wm=2.0)
+    expected = 0.9 * (0.89875 if thermal else 1.0) * (math.exp(-0.1) if deviation else 1.0)
+    assert env.rho_a == pytest.approx(expected, rel=1e-12)
+    assert env.tire_temp_c == pytest.approx(40.0) and env.eps_wm == pytest.approx(2.0)
+
+
+def test_an_unknown_degradation_is_refused() -> None:
+    with pytest.raises(ValueError, match="degradation must be one of"):
+        OnlineSettings(degradation="aggressive")  # type: ignore[arg-type]
+
+
 # ---- the opponents' history: observed acceleration ---------------------------------------------
 def test_opponent_history_gives_the_slope_of_a_speeding_up_car() -> None:
     """Objects at 20 Hz of a car whose v_s grows 4 m/s² and one that holds 50 m/s: a_obs is
