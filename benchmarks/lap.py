@@ -11,6 +11,7 @@ import argparse
 import math
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -47,17 +48,24 @@ class LapRecord:
     r_err: list[float] = field(default_factory=list)
     eta_env: list[float] = field(default_factory=list)
     solve_ms: list[float] = field(default_factory=list)
+    slip_ratio: list[tuple[float, ...]] = field(default_factory=list)  # (4,) fl fr rl rr [-]
+    slip_angle: list[tuple[float, ...]] = field(default_factory=list)  # (4,) [rad]
     episodes: list[Episode] = field(default_factory=list)
 
 
-def _recorder(rec: LapRecord) -> Tape:
-    """A tape that joins each diagnostics message with the newest truth before it."""
+def _recorder(rec: LapRecord, plant: Callable[[], Any] | None = None) -> Tape:
+    """A tape that joins each diagnostics message with the newest truth before it and, where
+    ``plant()`` gives the simulator's last step (``VehicleStepResult``), its tire slips."""
     from services.harness.stack import Tape
 
     def on_diag(d: ControlDiagnostics) -> None:
         tr = tape.last("sim/ground_truth")
-        if tr is None:
+        step = plant() if plant is not None else None
+        if tr is None or (plant is not None and step is None):
             return
+        if step is not None:
+            rec.slip_ratio.append(tuple(step.s_x))
+            rec.slip_angle.append(tuple(step.alpha))
         rec.t.append(d.header.stamp)
         rec.s.append(tr.ego.s)
         rec.vx.append(tr.ego.vx)
@@ -93,6 +101,7 @@ def run_laps(
     from services.nodes.sim_bridge import SimBridgeSettings
 
     rec = LapRecord()
+    nodes: dict[str, SimBridge] = {}
     stack = Stack(
         SimBridgeSettings(track=track, mode="idle", point_clouds=False, truth_hz=100.0),
         ControllerNode(
@@ -101,8 +110,9 @@ def run_laps(
             ),
             ControlLoopSettings(controller=controller),
         ),
-        tape=_recorder(rec),
+        tape=_recorder(rec, lambda: nodes["sim"].sim.last),
     )
+    nodes["sim"] = stack.sim
     stack.control(SimCommand.practice, track=track)
     sim = stack.sim
     stack.run(until=lambda: sim.sim.done or len(sim.sim.laps) >= laps + 1, max_s=max_s, step_s=1.0)
@@ -142,8 +152,98 @@ def summarize(rec: LapRecord, lap_times: list[float], sim: SimBridge) -> dict[st
     }
 
 
+@dataclass(frozen=True)
+class CornerSlips:
+    """Tire-level limit use in one corner over the measured laps (Fig. 4b): the largest
+    |slip ratio| and |slip angle| of each axle's two wheels, and their share of the plant
+    tire's pure-slip peaks (s_x,peak, α_peak)."""
+
+    name: str  # T1, T2, ... in driving order from s = 0
+    radius_m: float  # [m] the centerline's smallest radius in the corner
+    s_x: tuple[float, float]  # [-] front, rear
+    alpha_deg: tuple[float, float]  # [deg] front, rear
+    s_x_use: tuple[float, float]  # [-] of s_x,peak
+    alpha_use: tuple[float, float]  # [-] of α_peak
+
+
+def corner_slips(rec: LapRecord, track: Any, t_from: float) -> list[CornerSlips]:
+    """Per corner of ``track`` (racing.track.find_corners), the slips of the samples from
+    ``t_from`` [s] on (the measured laps)."""
+    from racing.track import find_corners
+    from racing.vehicle import VehicleParams
+
+    p = VehicleParams()
+    t, s = np.asarray(rec.t), np.asarray(rec.s)
+    sx, al = np.abs(np.asarray(rec.slip_ratio)), np.abs(np.asarray(rec.slip_angle))
+    keep = t >= t_from
+    out = []
+    for i, c in enumerate(find_corners(track), start=1):
+        inside = (s >= c.s_start) & (s <= c.s_end) if c.s_end >= c.s_start else (
+            (s >= c.s_start) | (s <= c.s_end))  # fmt: skip
+        m = keep & inside
+        if not m.any():
+            continue
+        f_sx, r_sx = float(sx[m][:, :2].max()), float(sx[m][:, 2:].max())
+        f_al, r_al = float(al[m][:, :2].max()), float(al[m][:, 2:].max())
+        out.append(
+            CornerSlips(
+                name=f"T{i}",
+                radius_m=c.radius_min,
+                s_x=(f_sx, r_sx),
+                alpha_deg=(math.degrees(f_al), math.degrees(r_al)),
+                s_x_use=(f_sx / p.s_x_peak, r_sx / p.s_x_peak),
+                alpha_use=(f_al / p.alpha_peak, r_al / p.alpha_peak),
+            )
+        )
+    return out
+
+
+def plot_corner_slips(corners: list[CornerSlips], title: str, path: Path) -> None:
+    """Bars per corner: the largest slip ratio and slip angle, front and rear axle, against
+    the plant tire's peaks (dashed)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from benchmarks.report import save_figure
+    from racing.vehicle import VehicleParams
+
+    p = VehicleParams()
+    x = np.arange(len(corners))
+    fig, (a0, a1) = plt.subplots(1, 2, figsize=(13, 4.2))
+    for ax, key, peak, unit in (
+        (a0, "s_x", p.s_x_peak, "largest slip ratio |s_x| [-]"),
+        (a1, "alpha_deg", math.degrees(p.alpha_peak), "largest slip angle |α| [deg]"),
+    ):
+        for k, (axle, dx) in enumerate((("front", -0.2), ("rear", 0.2))):
+            ax.bar(x + dx, [getattr(c, key)[k] for c in corners], 0.4, label=f"{axle} axle")
+        ax.axhline(peak, color="crimson", ls="--", lw=1, label="tire peak")
+        ax.set_xticks(x, [f"{c.name}\nR {c.radius_m:.0f} m" for c in corners], fontsize=8)
+        ax.set_ylabel(unit)
+        ax.grid(axis="y", alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    save_figure(fig, path)
+
+
+def corner_table(corners: list[CornerSlips]) -> str:
+    """The Markdown table of :func:`corner_slips`."""
+    return format_table(
+        ["corner", "R [m]", "max s_x front", "max s_x rear", "max α front [deg]",
+         "max α rear [deg]", "of α_peak (rear)"],
+        [[c.name, c.radius_m, c.s_x[0], c.s_x[1], c.alpha_deg[0], c.alpha_deg[1],
+          f"{c.alpha_use[1]:.0%}"] for c in corners],
+    )  # fmt: skip
+
+
 def plot(
-    rec: LapRecord, sim: SimBridge, ctrl: ControllerNode, controller: str, out_dir: Path
+    rec: LapRecord,
+    sim: SimBridge,
+    ctrl: ControllerNode,
+    controller: str,
+    out_dir: Path,
+    corners: list[CornerSlips] | None = None,
 ) -> list[Path]:
     import matplotlib
 
@@ -196,7 +296,12 @@ def plot(
     fig.tight_layout()
     fig.savefig(p2, dpi=110)
     plt.close(fig)
-    return [p1, p2]
+    paths = [p1, p2]
+    if corners:
+        paths.append(out_dir / f"lap_slips_{controller}.png")
+        title = f"{controller} on {sim.track.name}: the largest tire slips per corner"
+        plot_corner_slips(corners, title, paths[-1])
+    return paths
 
 
 @dataclass(frozen=True)
@@ -226,22 +331,29 @@ def main(args: argparse.Namespace) -> int:
     rec, lap_times, sim, ctrl = run_laps(st.controller, st.laps, track=st.track, rate_hz=st.rate_hz)
     m = summarize(rec, lap_times, sim)
     m["wall_s"] = time.perf_counter() - wall0
+    corners = corner_slips(rec, sim.track, sim.sim.t0 + (lap_times[0] if lap_times else 0.0))
+    for c in corners:
+        m[f"{c.name}_slip_angle_rear_deg"] = c.alpha_deg[1]
+        m[f"{c.name}_slip_ratio_rear"] = c.s_x[1]
     rows = [[k, v] for k, v in m.items()]
     table = format_table(["metric", st.controller], rows)
     print(table)
+    slips = corner_table(corners) if corners else ""
+    print(slips)
     if sim.sim.done:
         print(f"episode ended early: {sim.sim.status.value} ({sim.sim.reason})")
     if st.json:
         write_json(st.json, m)
     if st.plots:
-        for p in plot(rec, sim, ctrl, st.controller, st.plots):
+        for p in plot(rec, sim, ctrl, st.controller, st.plots, corners):
             print(f"wrote {p}")
     if st.doc:
         update_doc_section(
             st.doc,
             f"lap_{st.controller}",
             f"### {st.controller} on "
-            f"{st.track}\n\n{table}\n\nCommand: `limitrace bench lap "
+            f"{st.track}\n\n{table}\n\nThe largest tire slips per corner over the measured "
+            f"laps:\n\n{slips}\n\nCommand: `limitrace bench lap "
             f"--controller {st.controller} --laps {st.laps}`",
         )
     return 0

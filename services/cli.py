@@ -225,6 +225,13 @@ TOOLS: tuple[Tool, ...] = (
         "WM-Enhanced and synergistic: spin or not, peak slip angle, corner exit.",
     ),
     Tool(
+        ("bench", "conditions"),
+        "benchmarks.conditions",
+        "the lap-time surface over tire temperature x friction (Fig. 5d), with rho_a",
+        "The racing line's minimum-time lap under E_t = rho_a(mu, T) E0 over a grid of mean "
+        "tire temperatures and road frictions, against the lap the plant's own grip allows.",
+    ),
+    Tool(
         ("bench", "faults"),
         "benchmarks.faults",
         "fault injection on the real fleet over Zenoh: the safety reaction",
