@@ -86,6 +86,15 @@ TOOLS: tuple[Tool, ...] = (
         "valid record.",
     ),
     Tool(
+        ("report",),
+        "benchmarks.paper",
+        "the paper's evaluation as one report: docs/report/index.html and index.md",
+        "Fig. 3d (360 trials x ours, BC, SAC, rule, no world model), Fig. 4a-b (a flying lap "
+        "near the limit, slips per corner), Fig. 4c (the spin case), Fig. 5d (lap time over "
+        "tire temperature x friction) and Fig. 5e (every circuit), each by its benchmark, "
+        "with the command that regenerates every figure; cached trials are reused.",
+    ),
+    Tool(
         ("record",),
         "services.train.record",
         "record world-model training data (seeded scenarios, LocalBus)",
