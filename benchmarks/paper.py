@@ -286,7 +286,8 @@ def _record(out: Path, runs: dict[str, Any]) -> dict[str, Any]:
     wall time and exit, merged with what earlier runs recorded."""
     path = out / "data" / "report_runs.json"
     log = json.loads(path.read_text()) if path.is_file() else {}
-    commit = _git("rev-parse", "--short", "HEAD") + ("+" if _git("status", "--porcelain") else "")
+    dirty = _git("status", "--porcelain", "--untracked-files=no")
+    commit = _git("rev-parse", "--short", "HEAD") + ("+" if dirty else "")
     when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     for name, r in runs.items():
         log[name] = {"when": when, "commit": commit, "wall_s": round(r["wall_s"], 1),
@@ -353,7 +354,7 @@ def _run_part(p: Part, st: ReportRunSettings, out: Path) -> dict[str, Any]:
             ("with the synergistic mechanism it does not", m.get("synergistic_spin") == 0.0),
         ]
     elif p.name == "fig5e":
-        run["bars"] = [(f"`{p.command(st)}` meets its own bars (above)", rc == 0)]
+        run["bars"] = [(f"every bar of `{p.command(st)}` (listed above)", rc == 0)]
     return run
 
 
