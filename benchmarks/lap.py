@@ -332,10 +332,10 @@ def main(args: argparse.Namespace) -> int:
     m = summarize(rec, lap_times, sim)
     m["wall_s"] = time.perf_counter() - wall0
     corners = corner_slips(rec, sim.track, sim.sim.t0 + (lap_times[0] if lap_times else 0.0))
+    rows = [[k, v] for k, v in m.items()]  # the corners have their own table
     for c in corners:
         m[f"{c.name}_slip_angle_rear_deg"] = c.alpha_deg[1]
         m[f"{c.name}_slip_ratio_rear"] = c.s_x[1]
-    rows = [[k, v] for k, v in m.items()]
     table = format_table(["metric", st.controller], rows)
     print(table)
     slips = corner_table(corners) if corners else ""

@@ -298,7 +298,7 @@ def _record(out: Path, runs: dict[str, Any]) -> dict[str, Any]:
 
 def _provenance(st: ReportRunSettings, log: dict[str, Any], total_s: float) -> str:
     rows = [
-        "| part | last computed | commit | wall [s] | exit |",
+        "| part | last run | commit | wall of that run [s] | benchmark's exit |",
         "|---|---|---|---|---|",
         *(f"| {n} | {r['when']} | `{r['commit']}` | {r['wall_s']:.0f} | {r['exit']} |"
           for n, r in sorted(log.items())),
@@ -310,8 +310,8 @@ def _provenance(st: ReportRunSettings, log: dict[str, Any], total_s: float) -> s
             f"This run: `limitrace report --parts {' '.join(st.parts)}` on {platform.machine()} "
             f"with {os.cpu_count()} CPUs, engine `{st.engine}` with {st.workers} workers, "
             f"{total_s:.0f} s. Trials and per-circuit results cached under `{st.runs}/` are "
-            "reused, not rerun; a part's wall time is what it took when it was last computed "
-            "(a `+` after the commit: with uncommitted changes).",
+            "reused, not rerun (what a run from nothing costs: `docs/scaling.md`); a `+` "
+            "after a commit marks uncommitted changes.",
             "",
             *rows,
             "",
