@@ -281,13 +281,18 @@ def _git(*a: str) -> str:
     return done.stdout.strip()
 
 
-def _record(out: Path, runs: dict[str, Any]) -> dict[str, Any]:
+def _commit() -> str:
+    """HEAD's short hash, with ``+`` if tracked files differ from it (taken before the
+    report writes its own files)."""
+    dirty = _git("status", "--porcelain", "--untracked-files=no")
+    return _git("rev-parse", "--short", "HEAD") + ("+" if dirty else "")
+
+
+def _record(out: Path, runs: dict[str, Any], commit: str) -> dict[str, Any]:
     """``data/report_runs.json``: per part, when it was last computed, at which commit, its
     wall time and exit, merged with what earlier runs recorded."""
     path = out / "data" / "report_runs.json"
     log = json.loads(path.read_text()) if path.is_file() else {}
-    dirty = _git("status", "--porcelain", "--untracked-files=no")
-    commit = _git("rev-parse", "--short", "HEAD") + ("+" if dirty else "")
     when = dt.datetime.now(dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     for name, r in runs.items():
         log[name] = {"when": when, "commit": commit, "wall_s": round(r["wall_s"], 1),
@@ -368,6 +373,7 @@ def main(args: argparse.Namespace) -> int:
     (out / "img").mkdir(parents=True, exist_ok=True)
     (out / "data").mkdir(parents=True, exist_ok=True)
     md = out / "index.md"
+    commit = _commit()
     runs: dict[str, Any] = {}
     t0 = time.perf_counter()
     todo = [p for p in PARTS if p.name in st.parts]
@@ -384,7 +390,7 @@ def main(args: argparse.Namespace) -> int:
         # the benchmark filled its sections in index.md; keep them and add the bars
         md.write_text(_skeleton(st, _read_old(md), runs))
     total = time.perf_counter() - t0
-    text = md.read_text().rstrip() + "\n\n" + _provenance(st, _record(out, runs), total)
+    text = md.read_text().rstrip() + "\n\n" + _provenance(st, _record(out, runs, commit), total)
     md.write_text(text + "\n")
     (out / "index.html").write_text(_html(text))
     print(f"\nwrote {md} and {out / 'index.html'} in {total:.0f} s")
