@@ -75,7 +75,7 @@ class SpinSettings(PlotReportSettings):
 
 
 @dataclass(frozen=True)
-class Corner:
+class Apex:
     """Where the restart happens: the racing line's tightest point."""
 
     s: float  # [m] track progress of the apex
@@ -92,10 +92,12 @@ def _line(track: Any) -> FloatArray:
     return line_points(racing_line(track, car_envelope()))
 
 
-def tightest(track: Any, line: FloatArray) -> Corner:
+def tightest(track: Any, line: FloatArray) -> Apex:
     """The apex of the circuit's tightest corner on the racing line ``line`` (N, 9)."""
     i = int(np.argmax(np.abs(line[:, 6])))
-    return Corner(s=float(line[i, 7]), radius_m=1.0 / abs(float(line[i, 6])), v_line=line[i, 4])
+    return Apex(
+        s=float(line[i, 7]), radius_m=1.0 / abs(float(line[i, 6])), v_line=float(line[i, 4])
+    )
 
 
 def _ahead(s: float, s_ref: float, L: float) -> float:
