@@ -98,23 +98,21 @@ def run_laps(
     from racing.control import ControlLoopSettings
     from services.harness.stack import Stack
     from services.nodes.controller import ControllerNode, ControllerSettings
-    from services.nodes.sim_bridge import SimBridgeSettings
+    from services.nodes.sim_bridge import SimBridge, SimBridgeSettings
 
     rec = LapRecord()
-    nodes: dict[str, SimBridge] = {}
+    sim = SimBridge(SimBridgeSettings(track=track, mode="idle", point_clouds=False, truth_hz=100.0))
     stack = Stack(
-        SimBridgeSettings(track=track, mode="idle", point_clouds=False, truth_hz=100.0),
+        sim,
         ControllerNode(
             ControllerSettings(
                 rate_hz=rate_hz, reference="raceline", state_source="ground_truth", **overrides
             ),
             ControlLoopSettings(controller=controller),
         ),
-        tape=_recorder(rec, lambda: nodes["sim"].sim.last),
+        tape=_recorder(rec, lambda: sim.sim.last),
     )
-    nodes["sim"] = stack.sim
     stack.control(SimCommand.practice, track=track)
-    sim = stack.sim
     stack.run(until=lambda: sim.sim.done or len(sim.sim.laps) >= laps + 1, max_s=max_s, step_s=1.0)
     return rec, list(sim.sim.laps), sim, stack.node(ControllerNode)
 

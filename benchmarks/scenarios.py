@@ -182,6 +182,7 @@ def run_trials(
     if done:
         print(f"{path}: {len(done)} trials on record, {len(todo)} to run")
     label = label or trial.planner
+    engine = engine or EngineSettings()
     new_file = not path.is_file()
     with path.open("a", newline="") as f:
         w = csv.DictWriter(f, fieldnames=FIELDS)
@@ -191,7 +192,7 @@ def run_trials(
         rows = run_jobs(
             run_trial,
             [(s, trial) for s in todo],
-            engine or EngineSettings(),
+            engine,
             track=trial.track,
             models=trial.models,
         )
@@ -206,10 +207,9 @@ def run_trials(
             )
         if todo:
             wall = time.perf_counter() - t0
-            eng = engine or EngineSettings()
             rate = 60.0 * len(todo) / wall
             print(f"\n{label}: {len(todo)} trials in {wall:.0f} s, {rate:.1f} trials/min on "
-                  f"{eng.engine} ({eng.workers} workers)")  # fmt: skip
+                  f"{engine.engine} ({engine.workers} workers)")  # fmt: skip
             if timing is not None:
                 timing.update(trials_run=len(todo), sweep_wall_s=wall)
     return [done[s] for s in seeds]
