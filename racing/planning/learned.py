@@ -130,13 +130,13 @@ class LearnedDecisionPolicy:
         seed: int = 0,
         hold_cycles: int = 10,
     ) -> None:
-        from racing.vehicle import car_envelope
+        from racing.world_model.bundle import agent_envelope
 
         self.track = track
         self.ref = reference
         self.actor = actor if actor is not None else load_actor(name)
         self.settings = settings or PolicyStateSettings()
-        self._e0 = car_envelope()
+        self._e0 = agent_envelope()  # until the planner hands it E_t
         self.explore, self.hold_cycles = explore, max(1, hold_cycles)
         self._rng = np.random.default_rng(seed)
         self._calls = 0

@@ -9,7 +9,7 @@ Public surface::
     OnlineWorldState, OnlineSettings, objects_from_opponents, opponents_from_objects,
     steady_history, with_present
                                                               live inputs of the rollout (online)
-    WorldModelBundle, DEFAULT_BUNDLE, load_bundle, save_bundle
+    WorldModelBundle, DEFAULT_BUNDLE, load_bundle, save_bundle, agent_envelope, load_envelope
                                                               the trained models on disk (bundle)
     EGO_COLUMNS, WORLD_COLUMNS, MAX_OPPONENTS, WORLD_HZ, RecordedEpisode, ego_sequence,
     load_episodes, load_manifest                              recorded episodes (dataset)
@@ -23,7 +23,14 @@ and θ_dyn are the car's: :mod:`racing.vehicle`.
 
 from __future__ import annotations
 
-from racing.world_model.bundle import DEFAULT_BUNDLE, WorldModelBundle, load_bundle, save_bundle
+from racing.world_model.bundle import (
+    DEFAULT_BUNDLE,
+    WorldModelBundle,
+    agent_envelope,
+    load_bundle,
+    load_envelope,
+    save_bundle,
+)
 from racing.world_model.dataset import (
     EGO_COLUMNS,
     MAX_OPPONENTS,
@@ -78,6 +85,7 @@ __all__ = [
     "WorldModel",
     "WorldModelBundle",
     "WorldState",
+    "agent_envelope",
     "ego_sequence",
     "eta_control",
     "eta_env",
@@ -87,6 +95,7 @@ __all__ = [
     "frenet_velocity",
     "limit_utilization",
     "load_bundle",
+    "load_envelope",
     "load_episodes",
     "load_manifest",
     "objects_from_opponents",

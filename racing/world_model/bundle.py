@@ -5,10 +5,15 @@ Files of a bundle folder::
     ego_dynamics.pt   EgoDynamicsModel (S4.1), ``racing.world_model.dynamics.save``
     interaction.pt    InteractionModel (S4.2), ``racing.world_model.interaction.save``
     envelope.npz      E0 on its speed grid (Algorithm alg_nominal_ggv from the identified θ_dyn)
+                      and the exploration factor ρ_e (3,) dec, acc, lateral (S4.4; ones if
+                      the file has none)
     metadata.json     version, command, seed, data hashes, training metrics, timings
 
-``limitrace train world-model`` writes it (:func:`save_bundle`); the world-model server
-loads it (:func:`load_bundle`) and serves the numpy kernels of both models.
+``limitrace train world-model`` and ``limitrace refine`` write it (:func:`save_bundle`); the
+world-model server loads it (:func:`load_bundle`) and serves the numpy kernels of both
+models. The planner and the controller read only its envelope (:func:`agent_envelope`,
+numpy alone): the agent plans its racing line and tracks under ρ_e ⊙ E0(θ_dyn), the
+envelope it identified and explored, never under the simulated car's own parameters.
 """
 
 from __future__ import annotations
@@ -20,13 +25,21 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from racing.vehicle.envelope import EnvelopeGrid
+from racing.vehicle.envelope import Envelope, EnvelopeGrid
 
 if TYPE_CHECKING:
     from racing.track import Track
     from racing.world_model.rollout import RolloutSettings, WorldModel
 
-__all__ = ["BUNDLE_FILES", "DEFAULT_BUNDLE", "WorldModelBundle", "load_bundle", "save_bundle"]
+__all__ = [
+    "BUNDLE_FILES",
+    "DEFAULT_BUNDLE",
+    "WorldModelBundle",
+    "agent_envelope",
+    "load_bundle",
+    "load_envelope",
+    "save_bundle",
+]
 
 BUNDLE_FILES = ("ego_dynamics.pt", "interaction.pt", "envelope.npz", "metadata.json")
 #: where the shipped bundle lives, relative to the repository root
@@ -43,6 +56,7 @@ class WorldModelBundle:
     E0: EnvelopeGrid
     metadata: dict[str, Any]
     path: Path | None = None
+    rho_e: tuple[float, float, float] = (1.0, 1.0, 1.0)  # [-] dec, acc, lateral (S4.4)
 
     @property
     def version(self) -> str:
@@ -76,19 +90,20 @@ def save_bundle(bundle: WorldModelBundle, folder: str | Path) -> Path:
     interaction.save(bundle.interaction, out / "interaction.pt", bundle.metadata.get("interaction"))
     g = bundle.E0
     arrays: dict[str, Any] = {k: np.asarray(getattr(g, k)) for k in _GRID_KEYS}
-    np.savez(out / "envelope.npz", mu_ref=np.float64(g.mu_ref), **arrays)
+    rho_e = np.asarray(bundle.rho_e, dtype=np.float64)
+    np.savez(out / "envelope.npz", mu_ref=np.float64(g.mu_ref), rho_e=rho_e, **arrays)
     (out / "metadata.json").write_text(json.dumps(bundle.metadata, indent=2) + "\n")
     return out
 
 
 def load_bundle(folder: str | Path | None = None) -> WorldModelBundle:
-    """Read a bundle folder (the shipped one if None).
+    """Read a bundle folder (the shipped one if None or "").
 
     Raises FileNotFoundError naming the missing files and the command that makes them.
     """
     from racing.world_model import dynamics, interaction
 
-    path = Path(folder) if folder is not None else DEFAULT_BUNDLE
+    path = Path(folder) if folder else DEFAULT_BUNDLE
     missing = [f for f in BUNDLE_FILES if not (path / f).is_file()]
     if missing:
         raise FileNotFoundError(
@@ -96,10 +111,42 @@ def load_bundle(folder: str | Path | None = None) -> WorldModelBundle:
         )
     dyn = dynamics.load(path / "ego_dynamics.pt").model
     inter, _ = interaction.load(path / "interaction.pt")
-    with np.load(path / "envelope.npz") as z:
+    grid, rho_e = _read_envelope(path / "envelope.npz")
+    metadata = json.loads((path / "metadata.json").read_text())
+    return WorldModelBundle(dyn, inter, grid, metadata, path, rho_e)
+
+
+def _read_envelope(file: Path) -> tuple[EnvelopeGrid, tuple[float, float, float]]:
+    with np.load(file) as z:
         grid = EnvelopeGrid(
             **{k: np.asarray(z[k], dtype=np.float64) for k in _GRID_KEYS},
             mu_ref=float(z["mu_ref"]),
         )
-    metadata = json.loads((path / "metadata.json").read_text())
-    return WorldModelBundle(dyn, inter, grid, metadata, path)
+        rho = np.asarray(z["rho_e"], dtype=np.float64) if "rho_e" in z.files else np.ones(3)
+    if rho.shape != (3,) or not np.all(np.isfinite(rho)) or np.any(rho <= 0):
+        raise ValueError(f"{file}: rho_e must be three positive factors, got {rho}")
+    return grid, (float(rho[0]), float(rho[1]), float(rho[2]))
+
+
+def load_envelope(folder: str | Path | None = None) -> Envelope:
+    """The bundle's ρ_e ⊙ E0 (eq. supp_online_envelope at ρ_a = 1) from its ``envelope.npz``
+    alone (the shipped bundle if None); FileNotFoundError if the file is missing."""
+    path = Path(folder) if folder else DEFAULT_BUNDLE
+    file = path / "envelope.npz"
+    if not file.is_file():
+        raise FileNotFoundError(f"{file}: missing; `limitrace train world-model` builds it")
+    grid, rho_e = _read_envelope(file)
+    return Envelope(grid, rho_e=rho_e, mu=grid.mu_ref)
+
+
+_AGENT: dict[tuple[str, int], Envelope] = {}
+
+
+def agent_envelope(models: str | Path | None = None) -> Envelope:
+    """The envelope the agent plans and tracks under before any E_t arrives: the bundle's
+    ρ_e ⊙ E0(θ_dyn) (:func:`load_envelope`), cached per process and per file version."""
+    file = (Path(models) if models else DEFAULT_BUNDLE) / "envelope.npz"
+    key = (str(file.resolve()), file.stat().st_mtime_ns if file.is_file() else 0)
+    if key not in _AGENT:
+        _AGENT[key] = load_envelope(file.parent)
+    return _AGENT[key]

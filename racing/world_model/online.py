@@ -224,6 +224,7 @@ class OnlineWorldState:
         track: the circuit.
         E0: the nominal envelope grid.
         settings: :class:`OnlineSettings`.
+        rho_e: the exploration factor ρ_e (dec, acc, lateral) of eq. supp_online_envelope.
     """
 
     def __init__(
@@ -232,10 +233,12 @@ class OnlineWorldState:
         track: Track,
         E0: EnvelopeGrid,
         settings: OnlineSettings | None = None,
+        rho_e: tuple[float, float, float] = (1.0, 1.0, 1.0),
     ) -> None:
         self.dynamics = dynamics
         self.track = track
         self.E0 = E0
+        self.rho_e = rho_e
         self.settings = settings or OnlineSettings()
         self.mu = self.settings.mu_ref
         self.tire_temps_c = np.full(4, 80.0)
@@ -365,9 +368,10 @@ class OnlineWorldState:
         mu: float | None = None,
         tire_temps_c: npt.ArrayLike | None = None,
         eps_wm: float | None = None,
-        rho_e: tuple[float, float, float] = (1.0, 1.0, 1.0),
+        rho_e: tuple[float, float, float] | None = None,
     ) -> Envelope:
-        """E_t (eq. supp_online_envelope) from the current (or the given) μ, T and ε, with
+        """E_t (eq. supp_online_envelope) from the current (or the given) μ, T, ε and ρ_e
+        (the bundle's if None), with
         the signals ``settings.degradation`` names: a signal left out does not contract ρ_a
         (ψ ≡ 1 without the thermal one, λ_wm = 0 without the world model's; T̄ and ε are
         still reported)."""
@@ -382,4 +386,4 @@ class OnlineWorldState:
             lambda_wm=st.lambda_wm if deviation else 0.0,
             psi=None if thermal else _no_attenuation,
         )
-        return online_envelope(self.E0, factor, rho_e=rho_e)
+        return online_envelope(self.E0, factor, rho_e=self.rho_e if rho_e is None else rho_e)

@@ -17,7 +17,8 @@ from typing import Any, Literal
 
 from racing.control import ControlLoop, ControlLoopSettings, EgoSample, line_points
 from racing.planning import RacelineSettings, racing_line
-from racing.vehicle import Envelope, car_envelope
+from racing.vehicle import Envelope
+from racing.world_model.bundle import agent_envelope
 from schemas import EgoState, GroundTruth, SafetyMode, Trajectory
 from schemas import Envelope as EnvelopeMsg
 from services.runtime import Node, add_fleet_args, run_node, setup_logging
@@ -42,6 +43,7 @@ class ControllerSettings:
     line_rho_acc: float = 0.85  # [-] acceleration limits scale
     line_rho_y: float = 0.85  # [-] lateral limits scale
     line_margin: float = 0.5  # [m] the racing line keeps this much beyond half the car's width
+    models: str = ""  # bundle whose ρ_e ⊙ E0 the controller starts with ("": models/world_model)
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 500.0:
@@ -82,10 +84,11 @@ class ControllerNode(Node):
             self.log.warning("no answer on sim/track yet; braking until the track is known")
             return None
         st = self.settings
-        E_t = car_envelope()
+        E_t = agent_envelope(st.models)
         line = None
         if st.reference == "raceline":
-            E_line = E_t.scaled(rho_e=(st.line_rho_dec, st.line_rho_acc, st.line_rho_y))
+            d, a, y = E_t.rho_e
+            E_line = E_t.scaled(rho_e=(d * st.line_rho_dec, a * st.line_rho_acc, y * st.line_rho_y))
             plan = RacelineSettings(use_nominal=False, margin=st.line_margin)
             line = line_points(racing_line(track, E_line, plan))
         self.loop = ControlLoop(track, E_t, settings=self.loop_settings, racing_line=line)

@@ -178,9 +178,9 @@ class DashboardNode(Node):
             track = load_track(self.settings.track)
         if raceline is None:
             from racing.planning import racing_line
-            from racing.vehicle import car_envelope
+            from racing.world_model.bundle import agent_envelope
 
-            line = racing_line(track, car_envelope())
+            line = racing_line(track, agent_envelope())
             raceline = np.column_stack([line.x, line.y])
         self.scene.set_track(track, raceline)
 

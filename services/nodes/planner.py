@@ -29,8 +29,9 @@ from racing.planning import (
     racing_line,
 )
 from racing.track import Track
-from racing.vehicle import Envelope, car_envelope
+from racing.vehicle import Envelope
 from racing.world_model import WorldState, opponents_from_objects, steady_history
+from racing.world_model.bundle import agent_envelope
 from schemas import (
     Candidates,
     EgoState,
@@ -56,6 +57,7 @@ class PlannerServiceSettings:
     rollout_timeout_s: float = 0.2  # [s] wait for the world model's futures
     stale_s: float = 0.3  # [s] an ego state older than this is not planned from
     track_timeout_s: float = 0.5  # [s] wait per sim/track query
+    models: str = ""  # bundle whose ρ_e ⊙ E0 plans the reference line ("": models/world_model)
 
     def __post_init__(self) -> None:
         if self.planner not in PLANNERS:
@@ -76,7 +78,7 @@ class PlannerNode(Node):
         self.settings = settings
         self._track = track
         self.planner: Any = None
-        self.envelope: Envelope = car_envelope()
+        self.envelope: Envelope = agent_envelope(settings.models)
         self.mode = Mode.emergency_stop  # until the safety monitor says otherwise
         self.ego: EgoState | None = None
         self.objects: TrackedObjects | None = None
@@ -105,7 +107,7 @@ class PlannerNode(Node):
             self.log.warning("no answer on sim/track yet")
             return None
         self.track = track
-        reference = ReferenceLine(racing_line(track, car_envelope()), track)
+        reference = ReferenceLine(racing_line(track, agent_envelope(self.settings.models)), track)
         fn = self._futures if PLANNERS[self.settings.planner].world_model else None
         self.planner = make_planner(
             self.settings.planner,

@@ -110,7 +110,7 @@ class WorldModelCore:
         self.model = bundle.world_model(track)
         self.dynamics = self.model.dynamics
         self.interaction = self.model.interaction
-        self.online = OnlineWorldState(self.dynamics, track, bundle.E0, online)
+        self.online = OnlineWorldState(self.dynamics, track, bundle.E0, online, bundle.rho_e)
         self.lock = threading.Lock()
         self.now = 0.0  # [s] bus time of the latest input
         self.rollout_ms: deque[float] = deque(maxlen=20000)
