@@ -11,7 +11,6 @@ import argparse
 import math
 import sys
 import time
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -21,100 +20,16 @@ import numpy as np
 from benchmarks.report import PlotReportSettings, format_table, update_doc_section, write_json
 from racing.control.registry import CONTROLLER_NAMES, check_controller
 from racing.track import DEFAULT_TRACK
-from schemas import ControlDiagnostics, Episode, SimCommand
+from services.harness.laps import LapRecord, run_laps
 from services.runtime.settings import add_settings_args, settings_from_args
 
 if TYPE_CHECKING:  # the stack is imported when a benchmark runs, not to build the CLI
-    from services.harness.stack import Tape
     from services.nodes.controller import ControllerNode
     from services.nodes.sim_bridge import SimBridge
 
 __all__ = ["LapBenchSettings", "LapRecord", "add_arguments", "main", "run_laps"]
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-@dataclass
-class LapRecord:
-    """Everything the benchmark keeps from a run, one row per controller cycle."""
-
-    t: list[float] = field(default_factory=list)
-    s: list[float] = field(default_factory=list)
-    vx: list[float] = field(default_factory=list)
-    a_x: list[float] = field(default_factory=list)
-    a_y: list[float] = field(default_factory=list)
-    e_y: list[float] = field(default_factory=list)
-    e_v: list[float] = field(default_factory=list)
-    r_err: list[float] = field(default_factory=list)
-    eta_env: list[float] = field(default_factory=list)
-    solve_ms: list[float] = field(default_factory=list)
-    slip_ratio: list[tuple[float, ...]] = field(default_factory=list)  # (4,) fl fr rl rr [-]
-    slip_angle: list[tuple[float, ...]] = field(default_factory=list)  # (4,) [rad]
-    episodes: list[Episode] = field(default_factory=list)
-
-
-def _recorder(rec: LapRecord, plant: Callable[[], Any] | None = None) -> Tape:
-    """A tape that joins each diagnostics message with the newest truth before it and, where
-    ``plant()`` gives the simulator's last step (``VehicleStepResult``), its tire slips."""
-    from services.harness.stack import Tape
-
-    def on_diag(d: ControlDiagnostics) -> None:
-        tr = tape.last("sim/ground_truth")
-        step = plant() if plant is not None else None
-        if tr is None or (plant is not None and step is None):
-            return
-        if step is not None:
-            rec.slip_ratio.append(tuple(step.s_x))
-            rec.slip_angle.append(tuple(step.alpha))
-        rec.t.append(d.header.stamp)
-        rec.s.append(tr.ego.s)
-        rec.vx.append(tr.ego.vx)
-        rec.a_x.append(tr.ego.a_x)
-        rec.a_y.append(tr.ego.a_y)
-        rec.e_y.append(d.e_y)
-        rec.e_v.append(d.e_v)
-        rec.r_err.append(d.yaw_rate_err)
-        rec.eta_env.append(d.eta_env)
-        rec.solve_ms.append(d.solve_ms)
-
-    tape = Tape(
-        latest=("sim/ground_truth",),
-        on={"control/diagnostics": on_diag, "sim/episode": rec.episodes.append},
-    )
-    return tape
-
-
-def run_laps(
-    controller: str,
-    laps: int,
-    *,
-    track: str = DEFAULT_TRACK,
-    rate_hz: float = 50.0,
-    max_s: float = 600.0,
-    **overrides: Any,
-) -> tuple[LapRecord, list[float], SimBridge, ControllerNode]:
-    """Run out-lap + ``laps`` on LocalBus; returns the record, lap times, and the nodes.
-    ``overrides`` are ControllerSettings fields (e.g. the racing line's ρ_e)."""
-    from racing.control import ControlLoopSettings
-    from services.harness.stack import Stack
-    from services.nodes.controller import ControllerNode, ControllerSettings
-    from services.nodes.sim_bridge import SimBridge, SimBridgeSettings
-
-    rec = LapRecord()
-    sim = SimBridge(SimBridgeSettings(track=track, mode="idle", point_clouds=False, truth_hz=100.0))
-    stack = Stack(
-        sim,
-        ControllerNode(
-            ControllerSettings(
-                rate_hz=rate_hz, reference="raceline", state_source="ground_truth", **overrides
-            ),
-            ControlLoopSettings(controller=controller),
-        ),
-        tape=_recorder(rec, lambda: sim.sim.last),
-    )
-    stack.control(SimCommand.practice, track=track)
-    stack.run(until=lambda: sim.sim.done or len(sim.sim.laps) >= laps + 1, max_s=max_s, step_s=1.0)
-    return rec, list(sim.sim.laps), sim, stack.node(ControllerNode)
 
 
 def summarize(rec: LapRecord, lap_times: list[float], sim: SimBridge) -> dict[str, float]:
