@@ -95,6 +95,17 @@ TOOLS: tuple[Tool, ...] = (
         "with the command that regenerates every figure; cached trials are reused.",
     ),
     Tool(
+        ("refine",),
+        "services.train.refine",
+        "closed-loop refinement from a conservative identified start (S7.6, S4.4)",
+        "Round 0 deploys the agent with E0 identified from the fitted tire and rho_e at "
+        "--rho-start; each round then updates the world model on the deployed data, imagines "
+        "D_wm, retrains the decision policy, explores the envelope in world-model rollouts "
+        "(kept only where eta_lim <= 1, then checked on the car) and deploys again: 100 "
+        "seeded trials and flying laps. Resumable; one folder per round; --ship puts the "
+        "last round into models/.",
+    ),
+    Tool(
         ("record",),
         "services.train.record",
         "record world-model training data (seeded scenarios, LocalBus)",

@@ -24,7 +24,13 @@ import numpy as np
 import numpy.typing as npt
 
 from racing.planning.decision import ReferenceLine
-from racing.planning.learned import Cycle, ExploringPolicy, cycle_of
+from racing.planning.learned import (
+    Cycle,
+    ExploringPolicy,
+    LearnedDecisionPolicy,
+    MeanActor,
+    cycle_of,
+)
 from racing.planning.planner import make_planner
 from racing.planning.scoring import PredictedFutures
 from racing.sim.scenario import ScenarioSettings, generate_scenario
@@ -123,8 +129,10 @@ def imagine_episode(
     sigma: float = 0.3,
     settings: ImaginationSettings | None = None,
     progress: Callable[[int], None] | None = None,
+    actor: MeanActor | None = None,
 ) -> ImaginedEpisode:
-    """One imagined episode of ``seed`` (module docstring)."""
+    """One imagined episode of ``seed`` (module docstring). With ``actor`` the decisions are
+    π's, sampled (Rollout(W, π, φ, E) of the refinement loop), instead of the exploring rule."""
     st = settings or ImaginationSettings()
     sc = generate_scenario(seed, track, st.scenarios())
     psi = TireTemperatureWindow()(sc.tire_temp_c)
@@ -137,7 +145,11 @@ def imagine_episode(
         return PredictedFutures.from_futures(f)
 
     planner = make_planner("world_model_rule", track, reference, futures_fn=futures)
-    pol = ExploringPolicy(planner.policy, track, reference, sigma=sigma, seed=seed, hold_cycles=1)
+    pol: ExploringPolicy | LearnedDecisionPolicy = (
+        ExploringPolicy(planner.policy, track, reference, sigma=sigma, seed=seed, hold_cycles=1)
+        if actor is None
+        else LearnedDecisionPolicy(track, reference, actor, explore=True, seed=seed, hold_cycles=1)
+    )
     planner.policy = pol
     dyn = model.dynamics
     h, ddt = int(getattr(dyn, "h", 2)), float(dyn.dt)

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -83,11 +83,13 @@ def run_trial(
     *,
     on_planner: Callable[[Any], None] | None = None,
     on_cycle: Callable[..., None] | None = None,
+    extra: Sequence[Any] = (),
 ) -> dict[str, Any]:
     """One scenario ``seed`` with the stack in the loop; returns its CSV row.
 
     ``on_planner(planner)`` sees the planner once built, ``on_cycle(w, envelope, result)``
-    every planning cycle (the policy recorder's hooks)."""
+    every planning cycle (the policy recorder's hooks); ``extra`` are further nodes on the
+    trial's bus (a tape of the truth, for the refinement loop's world-model data)."""
     from racing.control import ControlLoopSettings
     from racing.sim import SimSettings, Simulator
     from racing.track import load_track
@@ -122,7 +124,8 @@ def run_trial(
         sim.sim = Simulator(sim.track, SimSettings(sensors=_truth_sensors()))
         nodes.append(TruthRelay())
     planner = PlannerNode(
-        PlannerServiceSettings(planner=st.planner, candidates=st.candidates), track=track
+        PlannerServiceSettings(planner=st.planner, candidates=st.candidates, models=st.models),
+        track=track,
     )
     planner.on_planner, planner.on_cycle = on_planner, on_cycle
     nodes += [
@@ -130,12 +133,14 @@ def run_trial(
         planner,
         ControllerNode(
             ControllerSettings(
-                reference="trajectory", state_source="estimate" if stack else "ground_truth"
+                reference="trajectory",
+                state_source="estimate" if stack else "ground_truth",
+                models=st.models,
             ),
             ControlLoopSettings(),
         ),
     ]
-    run = Stack(sim, *nodes, seed=seed)
+    run = Stack(sim, *nodes, *extra, seed=seed)
     first: int | None = None
 
     def ended() -> bool:

@@ -35,6 +35,7 @@ import hashlib
 import json
 import sys
 import time
+from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass, replace
 from datetime import UTC, datetime
@@ -107,10 +108,18 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 # --------------------------------------------------------------------------- D_real
 def record_episode(
-    seed: int, sigma: float, *, planner: str = "world_model_rule", actor: Any = None
+    seed: int,
+    sigma: float,
+    *,
+    planner: str = "world_model_rule",
+    actor: Any = None,
+    models: str = "",
+    explore: bool = True,
+    extra: Sequence[Any] = (),
 ) -> dict[str, Any]:
     """One episode: the cycles' arrays and the trial's row. The ``planner`` variant decides by
-    its rule policy with exploration ``sigma``, or, given an ``actor``, by π sampled."""
+    its rule policy with exploration ``sigma``, or, given an ``actor``, by π (sampled, or its
+    mean without ``explore``: the deployed agent); ``models`` is the world-model bundle."""
     import logging
 
     from racing.planning.learned import Cycle, ExploringPolicy, LearnedDecisionPolicy, cycle_of
@@ -125,7 +134,7 @@ def record_episode(
         pol: Any = (
             ExploringPolicy(planner.policy, track, ref, sigma=sigma, seed=seed)
             if actor is None
-            else LearnedDecisionPolicy(track, ref, actor, explore=True, seed=seed)
+            else LearnedDecisionPolicy(track, ref, actor, explore=explore, seed=seed)
         )
         planner.policy = pol
         box["planner"], box["policy"] = planner, pol
@@ -139,7 +148,13 @@ def record_episode(
         eta = float(result.scores.eta_lim_max[result.selected])
         cycles.append(cycle_of(w, p.track, p.reference, ctx.envelope, ctx.intention, a, a_e, eta))
 
-    row = run_trial(seed, TrialSettings(planner=planner), on_planner=on_planner, on_cycle=on_cycle)
+    row = run_trial(
+        seed,
+        TrialSettings(planner=planner, models=models),
+        on_planner=on_planner,
+        on_cycle=on_cycle,
+        extra=extra,
+    )
     J = max((c.opponent_ids.size for c in cycles), default=0)
     ids = np.full((len(cycles), J), -1, dtype=np.int64)
     opp_s = np.zeros((len(cycles), J))

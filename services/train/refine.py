@@ -1,0 +1,879 @@
+"""``limitrace refine``: closed-loop refinement (Algorithm alg:supp_closed_loop_refinement,
+S7.6) from a conservative, identified start, with S4.4's envelope exploration.
+
+**The start (round 0).** W is the shipped world model. Its envelope is identified, not
+copied from the simulated car: E0(θ̂_dyn) is Algorithm alg_nominal_ggv on the car's prior
+(mass, geometry, aero, power: what a spec sheet gives) with the tire's peak friction scaled
+by the backbone's fitted μ̂ (the peak the recorded driving supports), and ρ_e starts at
+``--rho-start`` in every direction. π_0 is ``--start-policy`` of ``models/policy`` (by
+default the behaviour-cloned actor: the policy before any reinforcement learning).
+
+**Round r ≥ 1** (the paper's loop body, on round r − 1's agent):
+
+1. *deploy* (done at the end of the previous round): ``--trials`` seeded scenarios (seeds
+   0…M − 1, the benchmark's, with the planner ``world_model`` deciding by π) and ``--laps``
+   flying laps of Yas North with the controller under ρ_e ⊙ E0(θ̂). Together D_real^r: the
+   truth and the commands (for W), the planning cycles (for π), the laps' slips and
+   accelerations (for the limit criterion and the coverage);
+2. *update W*: the ego dynamics fine-tuned on every lap and trial recorded so far plus a
+   share of the original training set (eq. supp_s7_update_dyn), from round r − 1's weights;
+   θ̂_dyn and E0(θ̂_dyn) re-identified; the interaction model fine-tuned on the trials
+   (eq. supp_s7_update_int);
+3. *D_wm = Rollout(W, π, φ, E)*: ``--wm-episodes`` imagined episodes in the new W under
+   ρ_e ⊙ E0(θ̂) with π sampled (racing.planning.imagination);
+4. *D = D_real ∪ D_wm*: every deployed episode so far, the original D_real of
+   ``limitrace train policy`` and this round's D_wm;
+5. *update π*: SAC + CQL + BC (eqs. supp_cql_loss, supp_policy_loss) on D;
+6. *refine E* (S4.4, racing.world_model.exploration): the safe-RL exploration proposes
+   per-segment expansions, each accepted only if η_lim^max ≤ 1 in world-model rollouts of
+   the whole lap; then the deployed check: a lap on the car under the new factor, kept only
+   if its hybrid η_lim (tire slips, tracking errors, yaw-rate mismatch, S3.2) and its η_env
+   against the agent's own E_t stay ≤ 1, else halved back towards the last factor.
+
+Then round r's agent is deployed (step 1 of round r + 1) and measured: success, collision
+per interaction and overtakes of the trials, lap time and speed, the coverage of the true
+limit's a_x–a_y–v_x region by the laps (Fig. 5b).
+
+φ is not updated: the agent deploys the geometric delta manifold (the fleet's default), so
+φ is not in its loop. ``--candidates learned`` does not exist here for that reason.
+
+Every round has its folder (``round_NN``: ``models/`` with the world model and the policy,
+``deploy/`` with the data, ``explore.csv``, ``round.json`` with the data hashes and
+metrics); ``metrics.csv`` and ``summary.json`` sum the run up, and ``fig5a.png`` …
+``fig5c.png`` draw it. A run resumes from its last complete round; seeded throughout.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import hashlib
+import json
+import math
+import shutil
+import sys
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from benchmarks.report import progress_bar, write_json
+from racing.track import DEFAULT_TRACK
+from services.runtime.settings import add_settings_args, settings_from_args
+
+__all__ = [
+    "SUMMARY_KEYS",
+    "RefineSettings",
+    "add_arguments",
+    "deployed_limits",
+    "identified_envelope",
+    "main",
+    "refine",
+]
+
+#: the keys of ``--json`` and ``models/refine/summary.json``
+SUMMARY_KEYS = (
+    "rounds",
+    "lap_time_first_s",
+    "lap_time_last_s",
+    "lap_time_true_envelope_s",
+    "success_first",
+    "success_last",
+    "coverage_first",
+    "coverage_last",
+)
+ORIGINAL_POLICY_DATA = "data/policy/real"  # D_real of `limitrace train policy`
+ORIGINAL_WM_DATA = "data/world_model/train"  # the recorded episodes the shipped W learnt
+
+
+@dataclass(frozen=True)
+class RefineSettings:
+    """``limitrace refine``: rounds, data per round, learners and the engine."""
+
+    rounds: int = 4  # refinement rounds after the start
+    out: str = "runs/refine"  # one folder per round, metrics.csv, summary.json, figures
+    trials: int = 100  # M seeded scenarios deployed per round (seeds 0..M-1)
+    laps: int = 2  # flying laps of Yas North deployed per round
+    rho_start: float = 0.8  # [-] ρ_e of the conservative start, every direction
+    start_policy: str = "bc"  # π_0: an actor of models/policy
+    dyn_epochs: int = 6  # ego-dynamics fine-tuning epochs per round
+    dyn_original: int = 40  # episodes of the original training set mixed in (forgetting)
+    int_epochs: int = 3  # interaction fine-tuning epochs per round
+    wm_episodes: int = 100  # D_wm imagined episodes per round
+    policy_steps: int = 4000  # SAC + CQL + BC updates per round
+    passes: int = 2  # exploration passes over the lap's segments per round
+    seed: int = 0  # seeds of training and exploration
+    ship: bool = False  # copy the last round into models/ and write models/refine/summary.json
+    engine: str = "local"  # trials on: local process pool | ray
+    workers: int = 2  # processes (local) or CPUs of a local Ray
+    address: str = ""  # Ray head HOST:PORT ("": a local Ray)
+    threads: int = 1  # torch threads (1: bitwise reproducible)
+    json: str = ""  # write the summary keys here
+
+    def __post_init__(self) -> None:
+        if self.rounds < 1:
+            raise ValueError(f"--rounds must be >= 1, not {self.rounds}")
+        if self.trials < 1 or self.laps < 1:
+            raise ValueError("--trials and --laps must be >= 1")
+        if not 0.1 <= self.rho_start <= 1.5:
+            raise ValueError(f"--rho-start must be in [0.1, 1.5], not {self.rho_start}")
+        for name in ("dyn_epochs", "int_epochs", "wm_episodes", "policy_steps", "passes"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"--{name.replace('_', '-')} must be >= 0")
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_settings_args(p, RefineSettings)
+
+
+# --------------------------------------------------------------------------- the envelope
+def identified_envelope(mu_hat: float) -> Any:
+    """E0(θ̂_dyn) (an EnvelopeGrid): Algorithm alg_nominal_ggv on the car's prior with the
+    tire's peak friction μ0 scaled by the backbone's identified μ̂ [-]."""
+    from racing.vehicle import CAR_C_RULE, NominalSettings, dynamics_params, nominal_envelope
+
+    prior = dynamics_params()
+    theta = replace(prior, mu0=prior.mu0 * float(mu_hat))
+    return nominal_envelope(theta, settings=NominalSettings(c_rule=CAR_C_RULE)).E0
+
+
+def _rho(x: Any) -> tuple[float, float, float]:
+    a = [float(v) for v in x]
+    return (a[0], a[1], a[2])
+
+
+# --------------------------------------------------------------------------- deployment
+def _window(x: np.ndarray, k: int = 5) -> np.ndarray:
+    """Means over k consecutive samples (k = 5 at the controller's 50 Hz: 0.1 s)."""
+    return np.convolve(x, np.ones(k) / k, mode="valid") if x.size >= k else x
+
+
+def deployed_limits(rec: Any, agent: Any, true: Any, t_from: float) -> dict[str, float]:
+    """The S3.2 indicators of a deployed lap record (``services.harness.laps.LapRecord``) from
+    ``t_from`` [s] on: hybrid η_lim from the plant's own slips, the controller's tracking
+    errors and the yaw-rate mismatch r − r^des(v_x, δ); η_env against the agent's E_t
+    (``agent``) and the true car (``true``); the coverage of the true limit (Fig. 5b)."""
+    from racing.world_model.exploration import coverage
+    from racing.world_model.limits import eta_control, eta_stability, eta_tire
+
+    t = np.asarray(rec.t)
+    keep = t >= t_from
+    if not keep.any():
+        raise ValueError("the deployed record has no sample after its out-lap")
+
+    def arr(name: str) -> np.ndarray:
+        return np.asarray(getattr(rec, name), dtype=np.float64)[keep]
+
+    vx = np.maximum(arr("vx"), 1.0)
+    # the indicators over 0.1 s (5 controller cycles), the world-model rollout's step: an
+    # excursion lasts, one noisy 20 ms sample of a measured yaw rate is not one
+    e_tire = _window(eta_tire(arr("slip_ratio"), arr("slip_angle")))
+    e_ctrl = _window(eta_control(arr("e_y"), arr("e_v")))
+    e_stab = _window(eta_stability(arr("r"), vx, arr("delta")))
+    e_lim = np.maximum(np.maximum(e_tire, e_ctrl), e_stab)
+    ax, ay = arr("a_x"), arr("a_y")
+    env_agent = _window(agent.eta(ax, ay, vx))
+    env_true = _window(true.eta(ax, ay, vx))
+    return {
+        "eta_lim_max": float(e_lim.max()),
+        "eta_lim_p99": float(np.percentile(e_lim, 99)),
+        "eta_tire_max": float(e_tire.max()),
+        "eta_control_max": float(e_ctrl.max()),
+        "eta_stability_max": float(e_stab.max()),
+        "eta_env_agent_max": float(env_agent.max()),
+        "eta_env_true_max": float(env_true.max()),
+        "eta_env_true_over_1_frac": float(np.mean(env_true > 1.0)),
+        "coverage": coverage(ax, ay, vx, true),
+    }
+
+
+def _run_laps(
+    models: str, laps: int, line_rho: float | None = None
+) -> tuple[Any, list[float], float]:
+    """``laps`` flying laps (after the out-lap) under the bundle's envelope, the racing line
+    at the controller's default margin (or at ``line_rho`` of the envelope): the record (with
+    the truth), the flying lap times and the time the first flying lap began."""
+    import logging
+
+    from services.harness.laps import run_laps
+
+    logging.disable(logging.WARNING)
+    rho = {} if line_rho is None else {f"line_rho_{k}": line_rho for k in ("dec", "acc", "y")}
+    rec, times, sim, _ = run_laps(
+        "cilqr", laps, models=models, keep_truth=True, max_s=120.0 * (laps + 1), **rho
+    )
+    if len(times) < laps + 1:
+        raise RuntimeError(
+            f"the deployed car did not finish {laps} flying laps ({sim.sim.status.value}: "
+            f"{sim.sim.reason}); its envelope is beyond what it can drive"
+        )
+    return rec, list(times[1:]), sim.sim.t0 + times[0]
+
+
+def _lap_episode(rec: Any, path: Path, meta: dict[str, Any]) -> None:
+    """The laps' truth and commands as a recorded episode (``racing.world_model.dataset``)."""
+    from racing.track import load_track
+    from services.train.record import episode_arrays
+
+    ego, world, action = episode_arrays(rec.truth, rec.commands, load_track(DEFAULT_TRACK), 100.0)
+    np.savez_compressed(path, ego=ego, world=world, action=action, meta=np.array(json.dumps(meta)))
+
+
+def deploy_trial(seed: int, models: str, policy: str, folder: str) -> dict[str, Any]:
+    """One deployed scenario (an engine job): the ``world_model`` planner deciding by the
+    round's π (its mean), the round's W and envelope. Writes the planning cycles
+    (``cycles_{seed:05d}.npz``, the format of ``limitrace train policy``'s D_real) and the
+    truth (``episode_{seed:05d}.npz``, a recorded episode); returns the trial's row."""
+    from racing.planning.learned import load_actor
+    from racing.track import load_track
+    from services.harness.stack import Tape
+    from services.train.policy import record_episode
+    from services.train.record import episode_arrays
+
+    cmds: list[tuple[float, float, float]] = []
+    tape = Tape(
+        ("sim/ground_truth",),
+        on={"control/command": lambda c: cmds.append((c.header.stamp, c.a_x, c.delta))},
+    )
+    actor = load_actor("world_model", policy)
+    ep = record_episode(
+        seed, 0.0, planner="world_model", actor=actor, models=models, explore=False, extra=(tape,)
+    )
+    row = ep.pop("row")
+    out = Path(folder)
+    np.savez_compressed(out / f"cycles_{seed:05d}.npz", **ep, row=json.dumps(row), sigma=0.0)
+    ego, world, action = episode_arrays(
+        tape.of("sim/ground_truth"), cmds, load_track(DEFAULT_TRACK), 100.0
+    )
+    meta = {"seed": seed, "track": DEFAULT_TRACK, "status": row["status"], "source": "deployed"}
+    np.savez_compressed(
+        out / f"episode_{seed:05d}.npz",
+        ego=ego,
+        world=world,
+        action=action,
+        meta=np.array(json.dumps(meta)),
+    )
+    return row
+
+
+def files_digest(paths: list[Path]) -> str:
+    h = hashlib.sha256()
+    for p in sorted(paths):
+        h.update(p.name.encode())
+        h.update(hashlib.sha256(p.read_bytes()).digest())
+    return h.hexdigest()
+
+
+# --------------------------------------------------------------------------- the loop
+class Refinement:
+    """The loop's state on disk (module docstring); each method one stage of a round."""
+
+    def __init__(self, st: RefineSettings) -> None:
+        from racing.vehicle import car_envelope
+
+        self.st = st
+        self.root = Path(st.out)
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.true_envelope = car_envelope()
+
+    def folder(self, r: int) -> Path:
+        return self.root / f"round_{r:02d}"
+
+    def models(self, r: int) -> Path:
+        return self.folder(r) / "models" / "world_model"
+
+    def policy(self, r: int) -> Path:
+        return self.folder(r) / "models" / "policy"
+
+    def done(self, r: int) -> bool:
+        return (self.folder(r) / "round.json").is_file()
+
+    def record(self, r: int) -> dict[str, Any]:
+        return json.loads((self.folder(r) / "round.json").read_text())
+
+    # ---- round 0 ---------------------------------------------------------------------------
+    def start(self) -> dict[str, Any]:
+        """The conservative, identified start: the shipped W, E0(θ̂), ρ_e = rho_start, π_0."""
+        from racing.planning.learned import POLICY_DIR
+        from racing.world_model import DEFAULT_BUNDLE, load_bundle, save_bundle
+
+        b = load_bundle(DEFAULT_BUNDLE)
+        mu_hat = float(b.dynamics.params().mu)
+        rho = (self.st.rho_start,) * 3
+        meta = {
+            **b.metadata,
+            "envelope": {
+                "source": "Algorithm alg_nominal_ggv on the prior with the identified mu_hat",
+                "mu_hat_backbone": mu_hat,
+                "rho_e": list(rho),
+                "refine_round": 0,
+            },
+        }
+        b = replace(b, E0=identified_envelope(mu_hat), metadata=meta, rho_e=_rho(rho))
+        save_bundle(b, self.models(0))
+        pol = self.policy(0)
+        pol.mkdir(parents=True, exist_ok=True)
+        shutil.copy(Path(POLICY_DIR) / f"{self.st.start_policy}.npz", pol / "world_model.npz")
+        index = json.loads((Path(POLICY_DIR) / "metadata.json").read_text())
+        start_meta = {**index[self.st.start_policy], "refine_round": 0}
+        (pol / "metadata.json").write_text(json.dumps({"world_model": start_meta}, indent=2))
+        return {"mu_hat": mu_hat, "rho_e": list(rho), "policy": self.st.start_policy}
+
+    # ---- deployment ------------------------------------------------------------------------
+    def deploy(self, r: int) -> dict[str, Any]:
+        """Round r's agent on the car: the laps and the M trials (cached per seed)."""
+        from racing.world_model import load_envelope
+        from services.harness.engine import EngineSettings, run_jobs
+        from services.harness.outcomes import summarize
+
+        out = self.folder(r) / "deploy"
+        out.mkdir(parents=True, exist_ok=True)
+        models, policy = str(self.models(r)), str(self.policy(r))
+        t0 = time.perf_counter()
+        rec, laps, t_from = _run_laps(models, self.st.laps)
+        agent = load_envelope(models)
+        limits = deployed_limits(rec, agent, self.true_envelope, t_from)
+        _lap_episode(rec, out / "laps.npz", {"track": DEFAULT_TRACK, "round": r, "laps": laps})
+        lap_s = time.perf_counter() - t0
+
+        t0 = time.perf_counter()
+        seeds = [s for s in range(self.st.trials) if not (out / f"cycles_{s:05d}.npz").is_file()]
+        eng = EngineSettings(
+            engine=self.st.engine,  # type: ignore[arg-type]
+            workers=self.st.workers,
+            address=self.st.address,
+        )
+        jobs = [(s, models, policy, str(out)) for s in seeds]
+        for i, row in enumerate(
+            run_jobs(deploy_trial, jobs, eng, track=DEFAULT_TRACK, models=models), start=1
+        ):
+            progress_bar(
+                i,
+                len(jobs),
+                f"round {r}: trial {i}/{len(jobs)}, seed {row['seed']} {row['status']} "
+                f"({time.perf_counter() - t0:.0f} s)",
+            )
+        if jobs:
+            print()
+        rows = []
+        for s in range(self.st.trials):
+            with np.load(out / f"cycles_{s:05d}.npz") as z:
+                rows.append(json.loads(str(z["row"])))
+        with (out / "trials.csv").open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+        summ = summarize(rows)
+        from racing.track import load_track
+
+        lap_km = load_track(DEFAULT_TRACK).L / 1000.0
+        flying = np.asarray(rec.t) >= t_from
+        return {
+            "lap_time_s": float(np.mean(laps)),
+            "lap_times_s": laps,
+            "lap_v_avg_mps": float(np.mean(np.asarray(rec.vx)[flying])),
+            **limits,
+            "success": summ["success_rate"],
+            "success_ci": [summ["success_rate_ci_lo"], summ["success_rate_ci_hi"]],
+            "collision_per_interaction": summ["collision_per_interaction"],
+            "overtakes_per_lap": summ["overtakes_per_km"] * lap_km,
+            "scenario_v_avg_mps": summ["v_avg_mps"],
+            "safe_mileage_km": summ["safe_mileage_km"],
+            "deploy_laps_s": lap_s,
+            "deploy_trials_s": time.perf_counter() - t0,
+            "data_hash": files_digest(sorted(out.glob("*.npz"))),
+        }
+
+    # ---- W ---------------------------------------------------------------------------------
+    def _real_episodes(self, upto: int) -> list[Path]:
+        return [
+            p
+            for q in range(upto + 1)
+            for p in sorted((self.folder(q) / "deploy").glob("*.npz"))
+            if p.name.startswith(("episode_", "laps"))
+        ]
+
+    def update_world_model(self, r: int) -> tuple[Any, dict[str, Any]]:
+        """Step 2: ego dynamics and interaction fine-tuned on D_real, θ̂ and E0(θ̂) anew."""
+        import torch
+
+        from racing.world_model import WorldModelBundle, ego_sequence, load_bundle, load_episodes
+        from racing.world_model import dynamics as dyn
+        from racing.world_model import interaction as inter
+        from services.train.world_model import epoch_bar
+
+        torch.set_num_threads(max(1, self.st.threads))
+        prev = load_bundle(self.models(r - 1))
+        real = load_episodes(self._real_episodes(r - 1))
+        original = sorted(Path(ORIGINAL_WM_DATA).glob("episode_*.npz"))[: self.st.dyn_original]
+        mixed = real + (load_episodes(original) if original else [])
+        model = prev.dynamics
+        st = replace(model.settings, epochs=self.st.dyn_epochs, seed=self.st.seed + r)
+        seqs = [ego_sequence(ep, st.dt) for ep in mixed]
+        t0 = time.perf_counter()
+        rep = dyn.train_dynamics(
+            model, seqs, st, progress=epoch_bar(f"round {r}: W ego", st.epochs)
+        )
+        print()
+        dyn_s = time.perf_counter() - t0
+        mu_hat = float(model.params().mu)
+
+        t0 = time.perf_counter()
+        imodel = prev.interaction
+        trials = [ep for ep in real if ep.meta.get("source") == "deployed"]
+        ist = replace(
+            imodel.settings, epochs=self.st.int_epochs, lr=imodel.settings.lr / 10, seed=r
+        )
+        irep: dict[str, Any] = {}
+        if self.st.int_epochs and trials:
+            out = inter.train_interaction(
+                imodel, trials, ist, progress=epoch_bar(f"round {r}: W interaction", ist.epochs)
+            )
+            print()
+            irep = {"epoch_losses": list(getattr(out, "epoch_losses", []))}
+        int_s = time.perf_counter() - t0
+        meta = {
+            **prev.metadata,
+            "version": f"refine-r{r}-{files_digest(self._real_episodes(r - 1))[:8]}",
+            "command": f"limitrace refine --rounds {self.st.rounds} (round {r})",
+            "dynamics": {
+                **prev.metadata.get("dynamics", {}),
+                "params": asdict(rep.params),
+                "refine_epoch_losses": list(rep.epoch_losses),
+                "refine_rmse_after": asdict(rep.rmse_after),
+            },
+            "interaction": {**prev.metadata.get("interaction", {}), "refine": irep},
+        }
+        E0 = identified_envelope(mu_hat)
+        bundle = WorldModelBundle(model, imodel, E0, meta, None, prev.rho_e)
+        info = {
+            "mu_hat": mu_hat,
+            "dyn_train_s": dyn_s,
+            "int_train_s": int_s,
+            "dyn_rmse_after": asdict(rep.rmse_after),
+            "real_episodes": len(real),
+            "real_hash": files_digest(self._real_episodes(r - 1)),
+        }
+        return bundle, info
+
+    # ---- π ---------------------------------------------------------------------------------
+    def update_policy(self, r: int, bundle: Any) -> dict[str, Any]:
+        """Steps 3–5: D_wm in the new W with π sampled, D = D_real ∪ D_wm, SAC + CQL + BC."""
+        import torch
+
+        from racing.planning import ReferenceLine, racing_line
+        from racing.planning.imagination import imagine_episode
+        from racing.planning.learned import (
+            RewardSettings,
+            episode_transitions,
+            load_actor,
+            save_actor,
+        )
+        from racing.planning.policy import OfflineSAC, SACSettings, Transitions
+        from racing.track import load_track
+        from racing.vehicle import Envelope
+        from services.train.policy import INCIDENTS, load_transitions
+
+        torch.set_num_threads(max(1, self.st.threads))
+        track = load_track(DEFAULT_TRACK)
+        E = Envelope(bundle.E0, rho_e=bundle.rho_e)
+        ref = ReferenceLine(racing_line(track, E), track)
+        model = bundle.world_model(track)
+        actor = load_actor("world_model", self.policy(r - 1))
+        parts, outcomes = [], dict.fromkeys(("success", *INCIDENTS), 0)
+        t0 = time.perf_counter()
+        seeds = [400_000 + 1000 * r + i for i in range(self.st.wm_episodes)]
+        for i, seed in enumerate(seeds, start=1):
+            ep = imagine_episode(seed, track, ref, model, E, actor=actor)
+            outcomes[ep.outcome] += 1
+            if len(ep.cycles) >= 2:
+                parts.append(
+                    episode_transitions(
+                        ep.cycles, ep.outcome in INCIDENTS, track.L, RewardSettings(macro_cycles=1)
+                    )
+                )
+            progress_bar(
+                i,
+                len(seeds),
+                f"round {r}: D_wm {i}/{len(seeds)} ({time.perf_counter() - t0:.0f} s)",
+            )
+        print()
+        wm_s = time.perf_counter() - t0
+        imagined = Transitions.concat(parts) if parts else None
+        if imagined is not None:
+            imagined = replace(imagined, source=np.ones(imagined.N, dtype=np.int8))
+        deployed = [
+            p for q in range(r) for p in sorted((self.folder(q) / "deploy").glob("cycles_*.npz"))
+        ]
+        original = sorted(Path(ORIGINAL_POLICY_DATA).glob("episode_*.npz"))
+        real, _ = load_transitions(deployed + original, float(track.L))
+        data = Transitions.concat([real, imagined]) if imagined is not None else real
+        t0 = time.perf_counter()
+        learner = OfflineSAC(data, SACSettings(), seed=self.st.seed + r)
+        steps = self.st.policy_steps
+
+        def progress(i: int, total: int) -> None:
+            progress_bar(
+                i, total, f"round {r}: π step {i}/{total} ({time.perf_counter() - t0:.0f} s)"
+            )
+
+        curves = learner.train(steps, every=max(1, steps // 20), progress=progress)
+        print()
+        meta = {
+            "command": f"limitrace refine (round {r})",
+            "refine_round": r,
+            "transitions_real": int(real.N),
+            "transitions_wm": int(data.N - real.N),
+            "deployed_episodes": len(deployed),
+            "original_episodes": len(original),
+            "wm_episodes": len(seeds),
+            "wm_outcomes": outcomes,
+            "steps": steps,
+            "curves": curves,
+            "learner": asdict(SACSettings()),
+            "data_sha256": files_digest(deployed + original)[:16],
+        }
+        save_actor(self.policy(r), "world_model", learner.nets.mean_actor(), meta)
+        return {
+            "wm_transitions": int(data.N - real.N),
+            "wm_rollout_s": wm_s,
+            "policy_train_s": time.perf_counter() - t0,
+            "real_transitions": int(real.N),
+            "wm_outcomes": outcomes,
+        }
+
+    # ---- E ---------------------------------------------------------------------------------
+    def refine_envelope(self, r: int, bundle: Any) -> tuple[Any, dict[str, Any]]:
+        """Step 6: S4.4 in world-model rollouts, then the deployed check (module docstring)."""
+        from racing.planning import racing_line
+        from racing.planning.min_curvature import LineGeometry
+        from racing.track import load_track
+        from racing.vehicle import Envelope
+        from racing.world_model import save_bundle
+        from racing.world_model.exploration import (
+            ExplorationPolicy,
+            ExplorationSettings,
+            SegmentProbe,
+            explore,
+            segment_features,
+        )
+
+        track = load_track(DEFAULT_TRACK)
+        E0 = Envelope(bundle.E0)
+        line = racing_line(track, E0)
+        geo = LineGeometry(
+            s=line.s, x=line.x, y=line.y, psi=line.psi, kappa=line.kappa, l=line.l,
+            s_center=line.s_center, length=line.length, track_length=line.track_length,
+        )  # fmt: skip
+        est = ExplorationSettings(passes=self.st.passes)
+        probe = SegmentProbe(bundle.world_model(track), geo, E0, est)
+        prev_file = self.folder(r - 1) / "exploration_policy.npz"
+        policy = ExplorationPolicy.load(prev_file) if prev_file.is_file() else ExplorationPolicy()
+        rho0 = _rho(bundle.rho_e)
+        backed_off = 0
+        # the identified E0 changed with θ̂: the carried factor must pass the criterion too
+        while probe(rho0).eta.max() > est.eta_accept and min(rho0) > 0.3:
+            rho0 = _rho(np.asarray(rho0) - 0.02)
+            backed_off += 1
+        t0 = time.perf_counter()
+
+        def progress(i: int, total: int) -> None:
+            progress_bar(i, total, f"round {r}: exploration step {i}/{total}")
+
+        res = explore(
+            rho0, probe, segment_features(geo.kappa, est.segments), policy, est,
+            seed=self.st.seed * 1000 + r, progress=progress,
+        )  # fmt: skip
+        print()
+        explore_s = time.perf_counter() - t0
+        with (self.folder(r) / "explore.csv").open("w", newline="") as f:
+            rows = res.rows()
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+        policy.save(self.folder(r) / "exploration_policy.npz")
+
+        # the deployed check: a lap on the car under the proposed factor, halved back on a miss
+        t0 = time.perf_counter()
+        candidate, checks = res.rho_e, []
+        trial_dir = self.folder(r) / "check"
+        for _ in range(4):
+            save_bundle(replace(bundle, rho_e=candidate), trial_dir)
+            try:
+                rec, _, t_from = _run_laps(str(trial_dir), 1)
+                lim = deployed_limits(
+                    rec, Envelope(bundle.E0, rho_e=candidate), self.true_envelope, t_from
+                )
+                ok = lim["eta_lim_max"] <= est.eta_accept and lim["eta_env_agent_max"] <= 1.0
+            except RuntimeError as exc:
+                lim, ok = {"error": str(exc)}, False
+            checks.append({"rho_e": list(candidate), "accepted": ok, **lim})
+            if ok:
+                break
+            candidate = _rho(0.5 * (np.asarray(candidate) + np.asarray(rho0)))
+        else:
+            candidate = rho0
+        shutil.rmtree(trial_dir, ignore_errors=True)
+        info = {
+            "rho_e_before": list(rho0),
+            "rho_e_backed_off_steps": backed_off,
+            "rho_e_proposed": list(res.rho_e),
+            "rho_e": list(candidate),
+            "explore_steps": len(res.steps),
+            "explore_accepted": res.accepted,
+            "explore_eta_max": res.eta_max,
+            "explore_planned_lap_s": res.lap_time_s,
+            "explore_s": explore_s,
+            "deployed_checks": checks,
+            "deployed_check_s": time.perf_counter() - t0,
+            "wm_rollouts": len(probe._cache) * est.segments,
+        }
+        return replace(bundle, rho_e=candidate), info
+
+    # ---- the loop --------------------------------------------------------------------------
+    def run(self) -> list[dict[str, Any]]:
+        from racing.world_model import save_bundle
+
+        st = self.st
+        for r in range(st.rounds + 1):
+            if self.done(r):
+                print(f"round {r}: on record in {self.folder(r)}")
+                continue
+            t0 = time.perf_counter()
+            self.folder(r).mkdir(parents=True, exist_ok=True)
+            if r == 0:
+                info: dict[str, Any] = {"start": self.start()}
+            else:
+                bundle, w_info = self.update_world_model(r)
+                p_info = self.update_policy(r, bundle)
+                bundle, e_info = self.refine_envelope(r, bundle)
+                bundle.metadata["envelope"] = {
+                    "source": "Algorithm alg_nominal_ggv on the prior with the identified mu_hat",
+                    "mu_hat_backbone": w_info["mu_hat"],
+                    "rho_e": list(bundle.rho_e),
+                    "refine_round": r,
+                }
+                save_bundle(bundle, self.models(r))
+                info = {"world_model": w_info, "policy": p_info, "envelope": e_info}
+            metrics = self.deploy(r)
+            from racing.world_model import load_envelope
+
+            env = load_envelope(self.models(r))
+            record = {
+                "round": r,
+                "rho_e": list(env.rho_e),
+                **info,
+                "metrics": metrics,
+                "round_s": time.perf_counter() - t0,
+                "models_hash": files_digest(sorted((self.folder(r) / "models").rglob("*.*"))),
+            }
+            (self.folder(r) / "round.json").write_text(json.dumps(record, indent=2) + "\n")
+            m = metrics
+            print(
+                f"round {r}: lap {m['lap_time_s']:.2f} s, success {m['success']:.2f}, coverage "
+                f"{m['coverage']:.3f}, rho_e {np.round(env.rho_e, 3).tolist()}, "
+                f"eta_lim {m['eta_lim_max']:.2f} ({record['round_s']:.0f} s)"
+            )
+        return [self.record(r) for r in range(st.rounds + 1)]
+
+    def true_envelope_lap(self) -> float:
+        """The lap on the simulated car's true envelope (E0 of its own θ, ρ_e = 1), cached."""
+        from racing.vehicle import car_envelope
+        from racing.world_model import DEFAULT_BUNDLE, load_bundle, save_bundle
+
+        cache = self.root / "true_envelope.json"
+        if cache.is_file():
+            return float(json.loads(cache.read_text())["lap_time_s"])
+        folder = self.root / "true_envelope"
+        b = load_bundle(DEFAULT_BUNDLE)
+        save_bundle(replace(b, E0=car_envelope().E0, rho_e=(1.0, 1.0, 1.0)), folder)
+        _, laps, _ = _run_laps(str(folder), self.st.laps)
+        shutil.rmtree(folder, ignore_errors=True)
+        lap = float(np.mean(laps))
+        cache.write_text(json.dumps({"lap_time_s": lap, "laps_s": laps}) + "\n")
+        return lap
+
+
+# --------------------------------------------------------------------------- outputs
+METRIC_COLUMNS = (
+    "round", "lap_time_s", "lap_v_avg_mps", "success", "collision_per_interaction",
+    "overtakes_per_lap", "scenario_v_avg_mps", "coverage", "eta_lim_max", "eta_env_agent_max",
+    "eta_env_true_max", "rho_dec", "rho_acc", "rho_y", "mu_hat", "wm_data_cum",
+    "wm_rollouts_cum", "real_transitions",
+)  # fmt: skip
+
+
+def metric_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    rows, wm_data, wm_rollouts = [], 0, 0
+    for rec in records:
+        m = rec["metrics"]
+        w = rec.get("world_model", {})
+        p = rec.get("policy", {})
+        e = rec.get("envelope", {})
+        wm_data += int(p.get("wm_transitions", 0))
+        wm_rollouts += int(e.get("wm_rollouts", 0)) + int(sum(p.get("wm_outcomes", {}).values()))
+        mu = w.get("mu_hat", rec.get("start", {}).get("mu_hat", math.nan))
+        rows.append(
+            {
+                "round": rec["round"],
+                **{k: m[k] for k in METRIC_COLUMNS if k in m},
+                "rho_dec": rec["rho_e"][0],
+                "rho_acc": rec["rho_e"][1],
+                "rho_y": rec["rho_e"][2],
+                "mu_hat": mu,
+                "wm_data_cum": wm_data,
+                "wm_rollouts_cum": wm_rollouts,
+                "real_transitions": p.get("real_transitions", 0),
+            }
+        )
+    return rows
+
+
+def summary_of(rows: list[dict[str, Any]], true_lap: float) -> dict[str, float]:
+    first, last = rows[0], rows[-1]
+    return {
+        "rounds": float(len(rows) - 1),
+        "lap_time_first_s": float(first["lap_time_s"]),
+        "lap_time_last_s": float(last["lap_time_s"]),
+        "lap_time_true_envelope_s": float(true_lap),
+        "success_first": float(first["success"]),
+        "success_last": float(last["success"]),
+        "coverage_first": float(first["coverage"]),
+        "coverage_last": float(last["coverage"]),
+    }
+
+
+def plot_evolution(
+    root: Path, rows: list[dict[str, Any]], records: list[dict[str, Any]]
+) -> list[Path]:
+    """Fig. 5a–c of the run: lap time and speed against cumulative world-model data, the
+    reachable a_x–a_y region per round against the true limit, and the interaction metrics
+    against cumulative world-model rollouts."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from racing.vehicle import car_envelope
+    from racing.world_model import load_episodes
+
+    out = []
+    x = [r["wm_data_cum"] for r in rows]
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    ax.plot(x, [r["lap_time_s"] for r in rows], "o-", color="C0", label="lap time")
+    for r, xi in zip(rows, x, strict=True):
+        ax.annotate(
+            f"r{r['round']}", (xi, r["lap_time_s"]), textcoords="offset points", xytext=(4, 4)
+        )
+    ax.set_xlabel("cumulative world-model data D_wm [transitions]")
+    ax.set_ylabel("lap time [s]", color="C0")
+    ax2 = ax.twinx()
+    ax2.plot(x, [r["lap_v_avg_mps"] for r in rows], "s--", color="C1", label="v_avg")
+    ax2.set_ylabel("lap v_avg [m/s]", color="C1")
+    ax.set_title("Fig. 5a: lap time and speed through refinement (Yas North)")
+    fig.tight_layout()
+    out.append(root / "fig5a.png")
+    fig.savefig(out[-1], dpi=120)
+    plt.close(fig)
+
+    true = car_envelope()
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
+    th = np.linspace(-math.pi, math.pi, 181)
+    for v, ls in ((30.0, ":"), (50.0, "-")):
+        vv = np.full(th.size, v)
+        c = true.limits(vv).c
+        rad = true.eta(np.cos(th), np.sin(th), vv) ** (-1.0 / c)
+        axes[0].plot(
+            rad * np.sin(th), rad * np.cos(th), "k" + ls, lw=1, label=f"true limit, {v:.0f} m/s"
+        )
+    for rec in records:
+        ep = load_episodes([root / f"round_{rec['round']:02d}" / "deploy" / "laps.npz"])[0]
+        cols = ep.ego
+        axes[0].scatter(cols[::10, 8], cols[::10, 7], s=2, alpha=0.5, label=f"round {rec['round']}")
+    axes[0].set_xlabel("a_y [m/s²]")
+    axes[0].set_ylabel("a_x [m/s²]")
+    axes[0].set_aspect("equal")
+    axes[0].legend(fontsize=7, markerscale=4)
+    axes[0].set_title("reached a_x–a_y per round")
+    axes[1].plot([r["round"] for r in rows], [r["coverage"] for r in rows], "o-")
+    axes[1].set_xlabel("round")
+    axes[1].set_ylabel("coverage of the true a_x–a_y–v_x limit [-]")
+    axes[1].set_ylim(0, 1)
+    axes[1].set_title("Fig. 5b: reachable coverage")
+    fig.tight_layout()
+    out.append(root / "fig5b.png")
+    fig.savefig(out[-1], dpi=120)
+    plt.close(fig)
+
+    x = [r["wm_rollouts_cum"] for r in rows]
+    fig, ax = plt.subplots(figsize=(6.4, 3.8))
+    ax.plot(x, [r["success"] for r in rows], "o-", label="success")
+    ax.plot(
+        x, [r["collision_per_interaction"] for r in rows], "s-", label="collision / interaction"
+    )
+    ax.set_xlabel("cumulative world-model rollouts")
+    ax.set_ylabel("rate [-]")
+    ax2 = ax.twinx()
+    ax2.plot(x, [r["overtakes_per_lap"] for r in rows], "^--", color="C2", label="overtakes / lap")
+    ax2.set_ylabel("overtakes per lap", color="C2")
+    ax.legend(loc="center right", fontsize=8)
+    ax.set_title("Fig. 5c: interaction through refinement (100 seeded trials)")
+    fig.tight_layout()
+    out.append(root / "fig5c.png")
+    fig.savefig(out[-1], dpi=120)
+    plt.close(fig)
+    return out
+
+
+def ship(root: Path, last: int, summary: dict[str, float]) -> None:
+    """The last round into the shipped models/ (world model, envelope, π) and its summary
+    into models/refine/summary.json."""
+    from racing.planning.learned import POLICY_DIR
+    from racing.world_model import DEFAULT_BUNDLE
+
+    src = root / f"round_{last:02d}" / "models"
+    for name in ("ego_dynamics.pt", "interaction.pt", "envelope.npz", "metadata.json"):
+        shutil.copy(src / "world_model" / name, Path(DEFAULT_BUNDLE) / name)
+    shutil.copy(src / "policy" / "world_model.npz", Path(POLICY_DIR) / "world_model.npz")
+    index_path = Path(POLICY_DIR) / "metadata.json"
+    index = json.loads(index_path.read_text())
+    index["world_model"] = json.loads((src / "policy" / "metadata.json").read_text())["world_model"]
+    index_path.write_text(json.dumps(index, indent=2, sort_keys=True) + "\n")
+    dest = Path(DEFAULT_BUNDLE).parent / "refine"
+    dest.mkdir(parents=True, exist_ok=True)
+    (dest / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    shutil.copy(root / "metrics.csv", dest / "metrics.csv")
+
+
+def refine(st: RefineSettings) -> dict[str, float]:
+    loop = Refinement(st)
+    records = loop.run()
+    rows = metric_rows(records)
+    with (loop.root / "metrics.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    summary = summary_of(rows, loop.true_envelope_lap())
+    (loop.root / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    for p in plot_evolution(loop.root, rows, records):
+        print(f"wrote {p}")
+    if st.ship:
+        ship(loop.root, st.rounds, summary)
+        print("shipped the last round into models/ and models/refine/summary.json")
+    return summary
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        st = settings_from_args(RefineSettings, args)
+        summary = refine(st)
+    except (FileNotFoundError, ValueError, RuntimeError) as exc:
+        print(f"limitrace refine: {exc}", file=sys.stderr)
+        return 2
+    for k in SUMMARY_KEYS:
+        print(f"{k}: {summary[k]:.4g}")
+    if st.json:
+        write_json(st.json, summary)
+    return 0
