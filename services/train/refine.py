@@ -15,10 +15,13 @@ default the behaviour-cloned actor: the policy before any reinforcement learning
    flying laps of Yas North with the controller under ρ_e ⊙ E0(θ̂). Together D_real^r: the
    truth and the commands (for W), the planning cycles (for π), the laps' slips and
    accelerations (for the limit criterion and the coverage);
-2. *update W*: the ego dynamics fine-tuned on every lap and trial recorded so far plus a
-   share of the original training set (eq. supp_s7_update_dyn), from round r − 1's weights;
-   θ̂_dyn and E0(θ̂_dyn) re-identified; the interaction model fine-tuned on the trials
-   (eq. supp_s7_update_int);
+2. *update W*: the ego dynamics fine-tuned on every lap deployed so far, plus a share of
+   the original training set where it is on disk (eq. supp_s7_update_dyn), from round
+   r − 1's weights; θ̂_dyn and E0(θ̂_dyn) re-identified; the interaction model fine-tuned
+   on the trials (eq. supp_s7_update_int). The trials do not train the ego model: their
+   scenarios draw μ and tire temperatures it has no input for, and fitted on them its μ̂
+   is the average car over the scenarios (0.86 → 0.63 in one round), not the car at μ_ref
+   that E0 describes;
 3. *D_wm = Rollout(W, π, φ, E)*: ``--wm-episodes`` imagined episodes in the new W under
    ρ_e ⊙ E0(θ̂) with π sampled (racing.planning.imagination);
 4. *D = D_real ∪ D_wm*: every deployed episode so far, the original D_real of
@@ -314,6 +317,11 @@ class Refinement:
         b = replace(b, E0=identified_envelope(mu_hat), metadata=meta, rho_e=_rho(rho))
         save_bundle(b, self.models(0))
         pol = self.policy(0)
+        if not (Path(POLICY_DIR) / f"{self.st.start_policy}.npz").is_file():
+            raise FileNotFoundError(
+                f"--start-policy {self.st.start_policy}: no {self.st.start_policy}.npz in "
+                f"{POLICY_DIR} (`limitrace train policy` writes bc, sac and world_model)"
+            )
         pol.mkdir(parents=True, exist_ok=True)
         shutil.copy(Path(POLICY_DIR) / f"{self.st.start_policy}.npz", pol / "world_model.npz")
         index = json.loads((Path(POLICY_DIR) / "metadata.json").read_text())
@@ -335,7 +343,8 @@ class Refinement:
         rec, laps, t_from = _run_laps(models, self.st.laps)
         agent = load_envelope(models)
         limits = deployed_limits(rec, agent, self.true_envelope, t_from)
-        _lap_episode(rec, out / "laps.npz", {"track": DEFAULT_TRACK, "round": r, "laps": laps})
+        meta = {"track": DEFAULT_TRACK, "round": r, "laps": laps, "source": "laps"}
+        _lap_episode(rec, out / "laps.npz", meta)
         lap_s = time.perf_counter() - t0
 
         t0 = time.perf_counter()
@@ -407,8 +416,12 @@ class Refinement:
         torch.set_num_threads(max(1, self.st.threads))
         prev = load_bundle(self.models(r - 1))
         real = load_episodes(self._real_episodes(r - 1))
+        # θ_dyn is the car at μ_ref on warm tires (E0's conditions; ρ_a carries μ_t and T̄
+        # online): the laps are driven there, the trials' scenarios draw μ and cold tires,
+        # which the ego model has no input for, so they would identify an average car
+        laps = [ep for ep in real if ep.meta.get("source") == "laps"]
         original = sorted(Path(ORIGINAL_WM_DATA).glob("episode_*.npz"))[: self.st.dyn_original]
-        mixed = real + (load_episodes(original) if original else [])
+        mixed = laps + (load_episodes(original) if original else [])
         model = prev.dynamics
         st = replace(model.settings, epochs=self.st.dyn_epochs, seed=self.st.seed + r)
         seqs = [ego_sequence(ep, st.dt) for ep in mixed]
@@ -428,11 +441,14 @@ class Refinement:
         )
         irep: dict[str, Any] = {}
         if self.st.int_epochs and trials:
-            out = inter.train_interaction(
-                imodel, trials, ist, progress=epoch_bar(f"round {r}: W interaction", ist.epochs)
-            )
-            print()
-            irep = {"epoch_losses": list(getattr(out, "epoch_losses", []))}
+            try:
+                out = inter.train_interaction(
+                    imodel, trials, ist, progress=epoch_bar(f"round {r}: W interaction", ist.epochs)
+                )
+                print()
+                irep = {"epoch_losses": list(getattr(out, "epoch_losses", []))}
+            except ValueError as exc:  # no deployed trial met an opponent closely enough
+                irep = {"skipped": str(exc)}
         int_s = time.perf_counter() - t0
         meta = {
             **prev.metadata,
@@ -454,6 +470,7 @@ class Refinement:
             "int_train_s": int_s,
             "dyn_rmse_after": asdict(rep.rmse_after),
             "real_episodes": len(real),
+            "dyn_episodes": len(mixed),
             "real_hash": files_digest(self._real_episodes(r - 1)),
         }
         return bundle, info
@@ -827,24 +844,24 @@ def plot_evolution(
     return out
 
 
-def ship(root: Path, last: int, summary: dict[str, float]) -> None:
-    """The last round into the shipped models/ (world model, envelope, π) and its summary
-    into models/refine/summary.json."""
-    from racing.planning.learned import POLICY_DIR
+def ship(root: Path, last: int, summary: dict[str, float], models: Path | None = None) -> None:
+    """The last round into the shipped ``models`` folder (the repository's by default): the
+    world model with its envelope, π as ``policy/world_model.npz``, and the run's summary
+    and metrics as ``refine/summary.json`` and ``refine/metrics.csv``."""
     from racing.world_model import DEFAULT_BUNDLE
 
+    dest = Path(models) if models is not None else Path(DEFAULT_BUNDLE).parent
     src = root / f"round_{last:02d}" / "models"
     for name in ("ego_dynamics.pt", "interaction.pt", "envelope.npz", "metadata.json"):
-        shutil.copy(src / "world_model" / name, Path(DEFAULT_BUNDLE) / name)
-    shutil.copy(src / "policy" / "world_model.npz", Path(POLICY_DIR) / "world_model.npz")
-    index_path = Path(POLICY_DIR) / "metadata.json"
-    index = json.loads(index_path.read_text())
+        shutil.copy(src / "world_model" / name, dest / "world_model" / name)
+    shutil.copy(src / "policy" / "world_model.npz", dest / "policy" / "world_model.npz")
+    index_path = dest / "policy" / "metadata.json"
+    index = json.loads(index_path.read_text()) if index_path.is_file() else {}
     index["world_model"] = json.loads((src / "policy" / "metadata.json").read_text())["world_model"]
     index_path.write_text(json.dumps(index, indent=2, sort_keys=True) + "\n")
-    dest = Path(DEFAULT_BUNDLE).parent / "refine"
-    dest.mkdir(parents=True, exist_ok=True)
-    (dest / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    shutil.copy(root / "metrics.csv", dest / "metrics.csv")
+    (dest / "refine").mkdir(parents=True, exist_ok=True)
+    (dest / "refine" / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    shutil.copy(root / "metrics.csv", dest / "refine" / "metrics.csv")
 
 
 def refine(st: RefineSettings) -> dict[str, float]:
