@@ -45,7 +45,7 @@ from benchmarks.report import (
 )
 from racing.planning import PLANNERS
 from racing.track import DEFAULT_TRACK
-from services.harness.engine import EngineSettings, engine_of, run_jobs
+from services.harness.engine import EngineSettings, content_of, engine_of, run_jobs
 from services.harness.outcomes import summarize, wilson
 from services.harness.trial import FIELDS, TrialSettings, run_trial
 from services.runtime.settings import add_settings_args, settings_from_args
@@ -85,9 +85,20 @@ def _label(track: str) -> str:
     return load_track(track).name
 
 
-def _read(path: Path) -> list[dict[str, Any]]:
-    """The rows of a trial CSV. A file with other columns (an older version's) is moved
-    aside to ``*.old.csv``, and its trials run again."""
+def _read(path: Path, digest: str = "") -> list[dict[str, Any]]:
+    """The rows of a trial CSV. A file with other columns (an older version's), or one made
+    from other inputs than ``digest`` (``content_of``: the circuit and the weights, kept
+    beside it in ``*.content``), is moved aside to ``*.old.csv``, and its trials run again."""
+    stamp = path.with_suffix(".content")
+    if digest and path.is_file():
+        made_from = stamp.read_text().strip() if stamp.is_file() else "unknown inputs"
+        if made_from != digest:
+            old = path.with_suffix(".old.csv")
+            path.replace(old)
+            print(f"{path}: trials of other weights or circuit; moved to {old}, they run again")
+    if digest:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        stamp.write_text(digest + "\n")
     if not path.is_file():
         return []
     with path.open() as f:
@@ -116,7 +127,8 @@ def run_trials(
     finish (an interrupted run resumes where it stopped). Rows in the order of ``seeds``;
     ``timing``, where given, receives how many trials ran and their wall time."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    done = {int(r["seed"]): r for r in _read(path)}
+    digest = content_of(trial.track, models=trial.models).digest
+    done = {int(r["seed"]): r for r in _read(path, digest)}
     todo = [s for s in seeds if s not in done]
     if done:
         print(f"{path}: {len(done)} trials on record, {len(todo)} to run")

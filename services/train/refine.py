@@ -31,7 +31,9 @@ default the behaviour-cloned actor: the policy before any reinforcement learning
    per-segment expansions, each accepted only if η_lim^max ≤ 1 in world-model rollouts of
    the whole lap; then the deployed check: a lap on the car under the new factor, kept only
    if its hybrid η_lim (tire slips, tracking errors, yaw-rate mismatch, S3.2) and its η_env
-   against the agent's own E_t stay ≤ 1, else halved back towards the last factor.
+   against the agent's own E_t stay ≤ 1; on a miss each direction is tried alone at a half,
+   a quarter and an eighth of its step (the passing ones together), else the last factor
+   stays.
 
 Then round r's agent is deployed (step 1 of round r + 1) and measured: success, collision
 per interaction and overtakes of the trials, lap time and speed, the coverage of the true
@@ -51,6 +53,7 @@ from __future__ import annotations
 import argparse
 import csv
 import hashlib
+import itertools
 import json
 import math
 import shutil
@@ -62,7 +65,7 @@ from typing import Any
 
 import numpy as np
 
-from benchmarks.report import progress_bar, write_json
+from benchmarks.report import format_table, progress_bar, update_doc_section, write_json
 from racing.track import DEFAULT_TRACK
 from services.runtime.settings import add_settings_args, settings_from_args
 
@@ -73,7 +76,12 @@ __all__ = [
     "deployed_limits",
     "identified_envelope",
     "main",
+    "metric_rows",
     "refine",
+    "refine_bars",
+    "run_bars",
+    "ship",
+    "summary_of",
 ]
 
 #: the keys of ``--json`` and ``models/refine/summary.json``
@@ -114,6 +122,8 @@ class RefineSettings:
     address: str = ""  # Ray head HOST:PORT ("": a local Ray)
     threads: int = 1  # torch threads (1: bitwise reproducible)
     json: str = ""  # write the summary keys here
+    plots: str = ""  # also copy Fig. 5a–c here
+    doc: str = ""  # write the per-round table and the bars into this Markdown file
 
     def __post_init__(self) -> None:
         if self.rounds < 1:
@@ -612,26 +622,44 @@ class Refinement:
             w.writerows(rows)
         policy.save(self.folder(r) / "exploration_policy.npz")
 
-        # the deployed check: a lap on the car under the proposed factor, halved back on a miss
+        # the deployed check: a lap on the car under the proposed factor; on a miss, each
+        # direction alone at a half, a quarter, an eighth of its step, and the passing ones
+        # together (a factor that passes only direction by direction keeps the best one)
         t0 = time.perf_counter()
-        candidate, checks = res.rho_e, []
+        checks: list[dict[str, Any]] = []
         trial_dir = self.folder(r) / "check"
-        for _ in range(4):
-            save_bundle(replace(bundle, rho_e=candidate), trial_dir)
+
+        def passes(rho: Any) -> bool:
+            cand = _rho(rho)
+            save_bundle(replace(bundle, rho_e=cand), trial_dir)
             try:
                 rec, _, t_from = _run_laps(str(trial_dir), 1)
                 lim = deployed_limits(
-                    rec, Envelope(bundle.E0, rho_e=candidate), self.true_envelope, t_from
+                    rec, Envelope(bundle.E0, rho_e=cand), self.true_envelope, t_from
                 )
                 ok = lim["eta_lim_max"] <= est.eta_accept and lim["eta_env_agent_max"] <= 1.0
             except RuntimeError as exc:
                 lim, ok = {"error": str(exc)}, False
-            checks.append({"rho_e": list(candidate), "accepted": ok, **lim})
-            if ok:
+            checks.append({"rho_e": list(cand), "accepted": ok, **lim})
+            return ok
+
+        start = np.asarray(rho0)
+        step = np.asarray(res.rho_e) - start
+        candidate = rho0
+        if step.max() > 1e-9 and passes(res.rho_e):
+            candidate = res.rho_e
+        elif step.max() > 1e-9:
+            for frac in (0.5, 0.25, 0.125):
+                moves = [frac * step * np.eye(3)[i] for i in range(3) if step[i] > 1e-9]
+                ok = [m for m in moves if passes(start + m)]
+                if not ok:
+                    continue
+                both = start + np.sum(ok, axis=0)
+                if len(ok) == 1 or passes(both):
+                    candidate = _rho(both)
+                else:
+                    candidate = _rho(start + max(ok, key=lambda m: float(m.sum())))
                 break
-            candidate = _rho(0.5 * (np.asarray(candidate) + np.asarray(rho0)))
-        else:
-            candidate = rho0
         shutil.rmtree(trial_dir, ignore_errors=True)
         info = {
             "rho_e_before": list(rho0),
@@ -864,6 +892,72 @@ def ship(root: Path, last: int, summary: dict[str, float], models: Path | None =
     shutil.copy(root / "metrics.csv", dest / "refine" / "metrics.csv")
 
 
+def refine_bars(rows: list[dict[str, Any]], summary: dict[str, float]) -> list[tuple[str, bool]]:
+    """The issue's bars for a run (what, met)."""
+    s = summary
+    gap = (s["lap_time_last_s"] - s["lap_time_true_envelope_s"]) / s["lap_time_true_envelope_s"]
+    rise = s["success_last"] - s["success_first"]
+    cov = [float(r["coverage"]) for r in rows]
+    grows = all(b > a for a, b in itertools.pairwise(cov))
+    over = [
+        int(r["round"])
+        for r in rows
+        if float(r["eta_env_agent_max"]) > 1.0 or float(r["eta_lim_max"]) > 1.0
+    ]
+    return [
+        (f"{s['rounds']:.0f} rounds ≥ 4", s["rounds"] >= 4),
+        (
+            f"final lap {s['lap_time_last_s']:.2f} s within 2 % of the true envelope's "
+            f"{s['lap_time_true_envelope_s']:.2f} s ({100 * gap:+.1f} %)",
+            abs(gap) <= 0.02,
+        ),
+        (
+            f"success {s['success_first']:.2f} → {s['success_last']:.2f}: rises ≥ 20 points "
+            "or reaches ≥ 0.92",
+            rise >= 0.20 - 1e-9 or s["success_last"] >= 0.92,
+        ),
+        (f"coverage grows every round ({', '.join(f'{c:.3f}' for c in cov)})", grows),
+        (
+            "no deployed round over η_env = 1 (agent's E_t) or η_lim = 1"
+            + (f" (rounds {over})" if over else ""),
+            not over,
+        ),
+    ]
+
+
+def run_bars(root: str | Path) -> list[tuple[str, bool]]:
+    """The bars of the run in ``root`` from its ``metrics.csv`` and ``summary.json``."""
+    folder = Path(root)
+    with (folder / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    return refine_bars(rows, json.loads((folder / "summary.json").read_text()))
+
+
+def _doc(st: RefineSettings, rows: list[dict[str, Any]], bars: list[tuple[str, bool]]) -> str:
+    table = format_table(
+        ["round", "lap [s]", "lap v_avg [m/s]", "success", "collision / interaction",
+         "overtakes / lap", "coverage", "ρ_e (dec, acc, y)", "μ̂", "η_lim max", "η_env max",
+         "D_wm (cum.)"],
+        [[r["round"], f"{r['lap_time_s']:.2f}", f"{r['lap_v_avg_mps']:.1f}",
+          f"{r['success']:.2f}", f"{r['collision_per_interaction']:.3f}",
+          f"{r['overtakes_per_lap']:.2f}", f"{r['coverage']:.3f}",
+          f"{r['rho_dec']:.3f}, {r['rho_acc']:.3f}, {r['rho_y']:.3f}", f"{r['mu_hat']:.3f}",
+          f"{r['eta_lim_max']:.2f}", f"{r['eta_env_agent_max']:.2f}", r["wm_data_cum"]]
+         for r in rows],
+    )  # fmt: skip
+    lines = [
+        f"`limitrace refine --rounds {st.rounds} --trials {st.trials} --laps {st.laps}` "
+        f"(round 0 is the start; {st.trials} seeded trials and {st.laps} flying laps of Yas "
+        "North per round; η from the deployed laps over 0.1 s; coverage of the true "
+        "a_x–a_y–v_x limit by the round's laps):",
+        "",
+        table,
+        "",
+        *[f"- {'met' if ok else '**missed**'}: {what}" for what, ok in bars],
+    ]
+    return "\n".join(lines)
+
+
 def refine(st: RefineSettings) -> dict[str, float]:
     loop = Refinement(st)
     records = loop.run()
@@ -876,6 +970,14 @@ def refine(st: RefineSettings) -> dict[str, float]:
     (loop.root / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     for p in plot_evolution(loop.root, rows, records):
         print(f"wrote {p}")
+        if st.plots:
+            Path(st.plots).mkdir(parents=True, exist_ok=True)
+            shutil.copy(p, Path(st.plots) / p.name)
+    bars = refine_bars(rows, summary)
+    for what, ok in bars:
+        print(f"{'met' if ok else 'MISSED'}: {what}")
+    if st.doc:
+        update_doc_section(st.doc, "refine", _doc(st, rows, bars))
     if st.ship:
         ship(loop.root, st.rounds, summary)
         print("shipped the last round into models/ and models/refine/summary.json")

@@ -107,3 +107,27 @@ def test_learned_candidates_run_and_get_a_csv_of_their_own(tmp_path: Path) -> No
     path = tmp_path / f"world_model_rule-phi-{delta_version()}_yas_north_ground_truth.csv"
     rows = _rows(path)
     assert len(rows) == 1 and float(rows[0]["t_s"]) > 1.0 and rows[0]["wm_errors"] == "0"
+
+
+def test_trials_of_other_weights_are_not_reused(
+    tmp_path: Path, tiny_bundle: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """The CSV remembers the digest of what its trials read (circuit and weights): a run
+    with other weights moves it aside instead of mixing its rows in."""
+    import shutil
+
+    bundle = tmp_path / "bundle"
+    shutil.copytree(tiny_bundle, bundle)
+    p = argparse.ArgumentParser()
+    add_arguments(p)
+    argv = ["--planner", "rule", "--trials", "1", "--seed", "5", "--out", str(tmp_path / "o"),
+            "--models", str(bundle), "--workers", "1"]  # fmt: skip
+    assert main(p.parse_args(argv)) == 0
+    path = tmp_path / "o" / "rule_yas_north_ground_truth.csv"
+    assert path.with_suffix(".content").is_file()
+    meta = bundle / "metadata.json"
+    meta.write_text(meta.read_text().replace('"test"', '"retrained"'))
+    capsys.readouterr()
+    assert main(p.parse_args(argv)) == 0
+    assert "trials of other weights or circuit" in capsys.readouterr().out
+    assert path.with_suffix(".old.csv").is_file() and len(_rows(path)) == 1

@@ -23,6 +23,7 @@ from services.train.refine import (
     identified_envelope,
     metric_rows,
     refine,
+    refine_bars,
     ship,
     summary_of,
 )
@@ -39,7 +40,9 @@ def test_the_identified_envelope_of_the_true_friction_is_the_cars_own() -> None:
 def test_a_lower_identified_friction_gives_a_smaller_envelope() -> None:
     low, true = identified_envelope(0.8), car_envelope().E0
     assert np.all(low.a_y_max < true.a_y_max)
-    assert np.all(low.a_x_max_dec < true.a_x_max_dec)
+    # braking is the tire's until the brakes' torque caps it at high speed
+    assert np.all(low.a_x_max_dec <= true.a_x_max_dec + 1e-9)
+    assert low.a_x_max_dec[0] < true.a_x_max_dec[0]
     assert np.all(low.a_x_max_acc <= true.a_x_max_acc + 1e-9)  # the engine is not the tire
 
 
@@ -183,3 +186,21 @@ def test_a_small_refinement_runs_resumes_and_ships(tmp_path: Path) -> None:
     assert load_envelope(models / "world_model").rho_e == tuple(r1["rho_e"])
     index = json.loads((models / "policy" / "metadata.json").read_text())
     assert index["world_model"]["refine_round"] == 1 and "bc" in index
+
+
+def test_the_bars_of_a_run() -> None:
+    rows = metric_rows(_records())
+    bars = refine_bars(rows, summary_of(rows, 58.0))
+    assert [ok for _, ok in bars] == [
+        False,  # 2 rounds, not 4
+        True,  # 59.0 s is within 2 % of 58.0 s
+        True,  # 0.6 → 0.8 is 20 points
+        True,  # 0.3 → 0.35 → 0.4
+        True,  # no deployed round over 1
+    ]
+    rows[1]["coverage"] = 0.3  # a round that did not grow
+    rows[2]["eta_env_agent_max"] = 1.05  # and one over its envelope
+    rows[2]["lap_time_s"] = 60.0
+    bars = refine_bars(rows, summary_of(rows, 58.0))
+    assert [ok for _, ok in bars][1:] == [False, True, False, False]
+    assert "rounds [2]" in bars[4][0]
