@@ -32,8 +32,8 @@ default the behaviour-cloned actor: the policy before any reinforcement learning
    the whole lap; then the deployed check: a lap on the car under the new factor, kept only
    if its hybrid η_lim (tire slips, tracking errors, yaw-rate mismatch, S3.2) and its η_env
    against the agent's own E_t stay ≤ 1; on a miss each direction is tried alone at a half,
-   a quarter and an eighth of its step (the passing ones together), else the last factor
-   stays.
+   a quarter and an eighth of its step, and the directions that pass are added one by one,
+   each sum checked again; if none passes the last factor stays.
 
 Then round r's agent is deployed (step 1 of round r + 1) and measured: success, collision
 per interaction and overtakes of the trials, lap time and speed, the coverage of the true
@@ -116,6 +116,7 @@ class RefineSettings:
     policy_steps: int = 4000  # SAC + CQL + BC updates per round
     passes: int = 2  # exploration passes over the lap's segments per round
     seed: int = 0  # seeds of training and exploration
+    from_round: int = -1  # recompute this round and the later ones (-1: resume where it stopped)
     ship: bool = False  # copy the last round into models/ and write models/refine/summary.json
     engine: str = "local"  # trials on: local process pool | ray
     workers: int = 2  # processes (local) or CPUs of a local Ray
@@ -135,6 +136,8 @@ class RefineSettings:
         for name in ("dyn_epochs", "int_epochs", "wm_episodes", "policy_steps", "passes"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 0")
+        if self.from_round > self.rounds:
+            raise ValueError(f"--from-round {self.from_round} is beyond --rounds {self.rounds}")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -623,8 +626,8 @@ class Refinement:
         policy.save(self.folder(r) / "exploration_policy.npz")
 
         # the deployed check: a lap on the car under the proposed factor; on a miss, each
-        # direction alone at a half, a quarter, an eighth of its step, and the passing ones
-        # together (a factor that passes only direction by direction keeps the best one)
+        # direction alone at a half, a quarter, an eighth of its step (the largest that
+        # passes), then the passing directions added one by one, each sum checked again
         t0 = time.perf_counter()
         checks: list[dict[str, Any]] = []
         trial_dir = self.folder(r) / "check"
@@ -649,17 +652,18 @@ class Refinement:
         if step.max() > 1e-9 and passes(res.rho_e):
             candidate = res.rho_e
         elif step.max() > 1e-9:
-            for frac in (0.5, 0.25, 0.125):
-                moves = [frac * step * np.eye(3)[i] for i in range(3) if step[i] > 1e-9]
-                ok = [m for m in moves if passes(start + m)]
-                if not ok:
-                    continue
-                both = start + np.sum(ok, axis=0)
-                if len(ok) == 1 or passes(both):
-                    candidate = _rho(both)
-                else:
-                    candidate = _rho(start + max(ok, key=lambda m: float(m.sum())))
-                break
+            moves = []
+            for i in np.flatnonzero(step > 1e-9):
+                for frac in (0.5, 0.25, 0.125):
+                    m = frac * step[i] * np.eye(3)[i]
+                    if passes(start + m):
+                        moves.append(m)
+                        break
+            total = start.copy()
+            for k, m in enumerate(sorted(moves, key=lambda m: -float(m.sum()))):
+                if k == 0 or passes(total + m):  # the first passed alone
+                    total = total + m
+            candidate = _rho(total)
         shutil.rmtree(trial_dir, ignore_errors=True)
         info = {
             "rho_e_before": list(rho0),
@@ -682,6 +686,13 @@ class Refinement:
         from racing.world_model import save_bundle
 
         st = self.st
+        if st.from_round >= 0:  # the rounds to recompute are moved aside, not lost
+            for r in range(st.from_round, st.rounds + 1):
+                if self.folder(r).is_dir():
+                    aside = self.folder(r).with_name(f"{self.folder(r).name}.replaced")
+                    shutil.rmtree(aside, ignore_errors=True)
+                    self.folder(r).rename(aside)
+                    print(f"round {r}: recomputed; the old one is in {aside}")
         for r in range(st.rounds + 1):
             if self.done(r):
                 print(f"round {r}: on record in {self.folder(r)}")
@@ -962,10 +973,13 @@ def refine(st: RefineSettings) -> dict[str, float]:
     loop = Refinement(st)
     records = loop.run()
     rows = metric_rows(records)
-    with (loop.root / "metrics.csv").open("w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    for path, these in [(loop.root, rows)] + [
+        (loop.folder(r), [rows[r]]) for r in range(len(rows))
+    ]:
+        with (path / "metrics.csv").open("w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(these)
     summary = summary_of(rows, loop.true_envelope_lap())
     (loop.root / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     for p in plot_evolution(loop.root, rows, records):

@@ -8,6 +8,7 @@ import csv
 import json
 import math
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -132,7 +133,9 @@ def test_the_summary_has_the_documented_keys_and_counts_world_model_data() -> No
 
 
 def test_bad_settings_are_refused() -> None:
-    for bad in ({"rounds": 0}, {"trials": 0}, {"rho_start": 3.0}, {"passes": -1}):
+    bad_settings = ({"rounds": 0}, {"trials": 0}, {"rho_start": 3.0}, {"passes": -1},
+                    {"rounds": 2, "from_round": 3})  # fmt: skip
+    for bad in bad_settings:
         with pytest.raises(ValueError):
             RefineSettings(**bad)  # type: ignore[arg-type]
 
@@ -176,6 +179,11 @@ def test_a_small_refinement_runs_resumes_and_ships(tmp_path: Path) -> None:
 
     again = refine(st)  # every round on record: nothing reruns
     assert again == summary
+    assert (run / "round_01" / "metrics.csv").is_file()
+    # recomputing round 1 moves the old one aside and, seeded, gives the same round
+    redo = refine(replace(st, from_round=1))
+    assert (run / "round_01.replaced" / "round.json").is_file()
+    assert redo == summary
 
     models = tmp_path / "models"
     shutil.copytree(REPO / "models", models)
