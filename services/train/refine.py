@@ -601,30 +601,6 @@ class Refinement:
         probe = SegmentProbe(bundle.world_model(track), geo, E0, est)
         prev_file = self.folder(r - 1) / "exploration_policy.npz"
         policy = ExplorationPolicy.load(prev_file) if prev_file.is_file() else ExplorationPolicy()
-        rho0 = _rho(bundle.rho_e)
-        backed_off = 0
-        # the identified E0 changed with θ̂: the carried factor must pass the criterion too
-        while probe(rho0).eta.max() > est.eta_accept and min(rho0) > 0.3:
-            rho0 = _rho(np.asarray(rho0) - 0.02)
-            backed_off += 1
-        t0 = time.perf_counter()
-
-        def progress(i: int, total: int) -> None:
-            progress_bar(i, total, f"round {r}: exploration step {i}/{total}")
-
-        res = explore(
-            rho0, probe, segment_features(geo.kappa, est.segments), policy, est,
-            seed=self.st.seed * 1000 + r, progress=progress,
-        )  # fmt: skip
-        print()
-        explore_s = time.perf_counter() - t0
-        with (self.folder(r) / "explore.csv").open("w", newline="") as f:
-            rows = res.rows()
-            w = csv.DictWriter(f, fieldnames=list(rows[0]))
-            w.writeheader()
-            w.writerows(rows)
-        policy.save(self.folder(r) / "exploration_policy.npz")
-
         # the deployed check: a lap on the car under the proposed factor; on a miss, each
         # direction alone at a half, a quarter, an eighth of its step (the largest that
         # passes), then the passing directions added one by one, each sum checked again
@@ -645,6 +621,36 @@ class Refinement:
                 lim, ok = {"error": str(exc)}, False
             checks.append({"rho_e": list(cand), "accepted": ok, **lim})
             return ok
+
+        rho0 = _rho(bundle.rho_e)
+        backed_off = 0
+        # the identified E0 changed with θ̂: the carried factor must pass the criterion too
+        while probe(rho0).eta.max() > est.eta_accept and min(rho0) > 0.3:
+            rho0 = _rho(np.asarray(rho0) - 0.02)
+            backed_off += 1
+        # ... and on the car: the last round's laps drove under the last E0(θ̂)
+        backed_off_deployed = 0
+        while not passes(rho0) and min(rho0) > 0.3:
+            rho0 = _rho(np.asarray(rho0) - 0.02)
+            backed_off_deployed += 1
+        t0 = time.perf_counter()
+
+        def progress(i: int, total: int) -> None:
+            progress_bar(i, total, f"round {r}: exploration step {i}/{total}")
+
+        res = explore(
+            rho0, probe, segment_features(geo.kappa, est.segments), policy, est,
+            seed=self.st.seed * 1000 + r, progress=progress,
+        )  # fmt: skip
+        print()
+        explore_s = time.perf_counter() - t0
+        with (self.folder(r) / "explore.csv").open("w", newline="") as f:
+            rows = res.rows()
+            w = csv.DictWriter(f, fieldnames=list(rows[0]))
+            w.writeheader()
+            w.writerows(rows)
+        policy.save(self.folder(r) / "exploration_policy.npz")
+        t0 = time.perf_counter()  # the deployed check of the proposal
 
         start = np.asarray(rho0)
         step = np.asarray(res.rho_e) - start
@@ -668,6 +674,7 @@ class Refinement:
         info = {
             "rho_e_before": list(rho0),
             "rho_e_backed_off_steps": backed_off,
+            "rho_e_backed_off_steps_deployed": backed_off_deployed,
             "rho_e_proposed": list(res.rho_e),
             "rho_e": list(candidate),
             "explore_steps": len(res.steps),
