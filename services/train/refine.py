@@ -689,17 +689,22 @@ class Refinement:
         return replace(bundle, rho_e=candidate), info
 
     # ---- the loop --------------------------------------------------------------------------
+    def set_aside(self) -> None:
+        """``--from-round R``: rounds R and later are moved to ``round_NN.replaced``."""
+        if self.st.from_round < 0:
+            return
+        for r in range(self.st.from_round, self.st.rounds + 1):
+            if self.folder(r).is_dir():
+                aside = self.folder(r).with_name(f"{self.folder(r).name}.replaced")
+                shutil.rmtree(aside, ignore_errors=True)
+                self.folder(r).rename(aside)
+                print(f"round {r}: recomputed; the old one is in {aside}")
+
     def run(self) -> list[dict[str, Any]]:
         from racing.world_model import save_bundle
 
         st = self.st
-        if st.from_round >= 0:  # the rounds to recompute are moved aside, not lost
-            for r in range(st.from_round, st.rounds + 1):
-                if self.folder(r).is_dir():
-                    aside = self.folder(r).with_name(f"{self.folder(r).name}.replaced")
-                    shutil.rmtree(aside, ignore_errors=True)
-                    self.folder(r).rename(aside)
-                    print(f"round {r}: recomputed; the old one is in {aside}")
+        self.set_aside()
         for r in range(st.rounds + 1):
             if self.done(r):
                 print(f"round {r}: on record in {self.folder(r)}")

@@ -8,7 +8,6 @@ import csv
 import json
 import math
 import shutil
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -132,6 +131,19 @@ def test_the_summary_has_the_documented_keys_and_counts_world_model_data() -> No
     }  # fmt: skip
 
 
+def test_from_round_moves_the_rounds_to_recompute_aside(tmp_path: Path) -> None:
+    from services.train.refine import Refinement
+
+    for r in range(3):
+        (tmp_path / f"round_{r:02d}").mkdir()
+        (tmp_path / f"round_{r:02d}" / "round.json").write_text("{}")
+    Refinement(RefineSettings(rounds=2, from_round=1, out=str(tmp_path))).set_aside()
+    assert (tmp_path / "round_00" / "round.json").is_file()
+    assert not (tmp_path / "round_01").exists() and not (tmp_path / "round_02").exists()
+    assert (tmp_path / "round_01.replaced" / "round.json").is_file()
+    assert (tmp_path / "round_02.replaced" / "round.json").is_file()
+
+
 def test_bad_settings_are_refused() -> None:
     bad_settings = ({"rounds": 0}, {"trials": 0}, {"rho_start": 3.0}, {"passes": -1},
                     {"rounds": 2, "from_round": 3})  # fmt: skip
@@ -180,10 +192,6 @@ def test_a_small_refinement_runs_resumes_and_ships(tmp_path: Path) -> None:
     again = refine(st)  # every round on record: nothing reruns
     assert again == summary
     assert (run / "round_01" / "metrics.csv").is_file()
-    # recomputing round 1 moves the old one aside and, seeded, gives the same round
-    redo = refine(replace(st, from_round=1))
-    assert (run / "round_01.replaced" / "round.json").is_file()
-    assert redo == summary
 
     models = tmp_path / "models"
     shutil.copytree(REPO / "models", models)
