@@ -79,7 +79,6 @@ def _plant_grip(T: FloatArray) -> FloatArray:
 def lap_surface(st: ConditionsSettings) -> Surface:
     """The planned and the plant-limited lap times over ``st``'s grid (module docstring)."""
     from racing.planning import racing_line
-    from racing.planning.min_curvature import LineGeometry
     from racing.planning.raceline import RacelineSettings, speed_profile
     from racing.track import load_track
     from racing.vehicle import adaptive_factor, car_envelope
@@ -87,10 +86,7 @@ def lap_surface(st: ConditionsSettings) -> Surface:
     track = load_track(st.track)
     E0 = car_envelope()
     line = racing_line(track, E0)
-    geo = LineGeometry(
-        s=line.s, x=line.x, y=line.y, psi=line.psi, kappa=line.kappa, l=line.l,
-        s_center=line.s_center, length=line.length, track_length=line.track_length,
-    )  # fmt: skip
+    geo = line.geometry()
     cfg = RacelineSettings(use_nominal=False)
     laps: dict[float, float] = {}  # scale → lap time: many grid points share one
 

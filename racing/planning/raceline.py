@@ -197,6 +197,13 @@ class RacingLine:
         """Lateral acceleration ``v² κ`` [m/s²], (N,)."""
         return np.asarray(self.v**2 * self.kappa, dtype=np.float64)
 
+    def geometry(self) -> LineGeometry:
+        """The line without its speeds: what `speed_profile` plans another envelope on."""
+        return LineGeometry(
+            s=self.s, x=self.x, y=self.y, psi=self.psi, kappa=self.kappa, l=self.l,
+            s_center=self.s_center, length=self.length, track_length=self.track_length,
+        )  # fmt: skip
+
     def to_array(self) -> FloatArray:
         """(N, 7) columns ``s, x, y, psi, kappa, v, a_x`` (the ``sim/track`` ``raceline``)."""
         return np.column_stack([self.s, self.x, self.y, self.psi, self.kappa, self.v, self.a_x])

@@ -578,7 +578,6 @@ class Refinement:
     def refine_envelope(self, r: int, bundle: Any) -> tuple[Any, dict[str, Any]]:
         """Step 6: S4.4 in world-model rollouts, then the deployed check (module docstring)."""
         from racing.planning import racing_line
-        from racing.planning.min_curvature import LineGeometry
         from racing.track import load_track
         from racing.vehicle import Envelope
         from racing.world_model import save_bundle
@@ -593,10 +592,7 @@ class Refinement:
         track = load_track(DEFAULT_TRACK)
         E0 = Envelope(bundle.E0)
         line = racing_line(track, E0)
-        geo = LineGeometry(
-            s=line.s, x=line.x, y=line.y, psi=line.psi, kappa=line.kappa, l=line.l,
-            s_center=line.s_center, length=line.length, track_length=line.track_length,
-        )  # fmt: skip
+        geo = line.geometry()
         est = ExplorationSettings(passes=self.st.passes)
         probe = SegmentProbe(bundle.world_model(track), geo, E0, est)
         prev_file = self.folder(r - 1) / "exploration_policy.npz"

@@ -162,7 +162,6 @@ def test_coverage_known_answers() -> None:
 
 def test_the_probe_times_the_lap_and_reports_finite_limit_use(tiny_bundle: Path) -> None:
     from racing.planning import racing_line
-    from racing.planning.min_curvature import LineGeometry
     from racing.planning.raceline import speed_profile
     from racing.track import load_track
     from racing.world_model import load_bundle
@@ -171,10 +170,7 @@ def test_the_probe_times_the_lap_and_reports_finite_limit_use(tiny_bundle: Path)
     track = load_track("yas_north")
     E0 = car_envelope()
     line = racing_line(track, E0)
-    geo = LineGeometry(
-        s=line.s, x=line.x, y=line.y, psi=line.psi, kappa=line.kappa, l=line.l,
-        s_center=line.s_center, length=line.length, track_length=line.track_length,
-    )  # fmt: skip
+    geo = line.geometry()
     model = load_bundle(tiny_bundle).world_model(track)
     probe = SegmentProbe(model, geo, E0, ExplorationSettings(segments=8))
     slow, fast = probe((0.7, 0.7, 0.7)), probe((0.9, 0.9, 0.9))
