@@ -223,11 +223,14 @@ def run_case(
     row: dict[str, Any] = {"fault": case.name, "expected": "/".join(m.name for m in case.expected)}
     try:
         if not wait_until(lambda: fleet.query("sim/track", TrackRequest(), 1.0) is not None, 60):
-            raise RuntimeError("the sim_bridge did not answer sim/track")
+            raise RuntimeError(
+                f"the sim_bridge did not answer sim/track\n{fleet.fleet.log_tails()}"
+            )
         geo = fleet.query("sim/track", TrackRequest())
         if not wait_until(lambda: _ready(fleet, v_min), 60):
             raise RuntimeError(
-                f"the car did not reach {v_min} m/s in Normal: {fleet.obs.mode_now()}"
+                f"the car did not reach {v_min} m/s in Normal: {fleet.obs.mode_now()}, "
+                f"v = {fleet.obs.speed():.1f} m/s\n{fleet.fleet.log_tails()}"
             )
         time.sleep(settle_s)
         t_inject = fleet.obs.t_now()

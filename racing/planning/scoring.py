@@ -129,8 +129,9 @@ class ScoreSettings:
     beta_reject: float = 0.15  # [rad] |sideslip| atan(vy / vx) above this rejects
     yaw_mismatch_reject: float = 0.6  # [rad/s] |r − v_x κ_path| above this rejects
     reject_hold_s: float = 0.2  # [s] a loss-of-control test must fail this long to reject
-    control_v_min: float = 8.0  # [m/s] below this speed no loss-of-control rejection, and
-    # S_violation fades in linearly up to it
+    control_v_min: float = 8.0  # [m/s] below this speed no loss-of-control rejection
+    launch_v_max: float = 5.0  # [m/s] below this speed no S_violation (a launch); it fades
+    # in linearly from here to control_v_min
     tie_tol: float = 0.02  # [-] scores this close to the best tie; the one nearest τ_ref wins
     impact_tie: float = 0.5  # [m/s] fallback impact speeds this close tie (the later wins)
 
@@ -138,6 +139,8 @@ class ScoreSettings:
         for name in ("w_car", "l_car", "d_s_th", "d_l_th", "v_ref_min", "eta_lim_reject"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"ScoreSettings.{name} must be > 0")
+        if not 0.0 <= self.launch_v_max < self.control_v_min:
+            raise ValueError("ScoreSettings needs 0 <= launch_v_max < control_v_min")
         for name in ("lambda_opponent", "lambda_track", "lambda_r", "lambda_eta", "tie_tol"):
             if getattr(self, name) < 0.0:
                 raise ValueError(f"ScoreSettings.{name} must be >= 0")
@@ -228,12 +231,13 @@ def score_futures(
         -st.lambda_opponent * rho_opp - st.lambda_track * rho_track - st.lambda_r * r_max
     )
     eta_max = np.max(futures.eta_lim, axis=1)
-    # a car slower than control_v_min cannot lose control: there the η tests do not reject,
-    # and their penalty fades in linearly with the speed now (else a stopped car, whose
-    # launch the model predicts poorly, would prefer to stay stopped for ever)
+    # a car slower than control_v_min cannot lose control: there the η tests do not reject.
+    # Their penalty is off below launch_v_max and fades in linearly up to control_v_min: the
+    # model predicts a launch poorly (it has seen none), and any penalty at a crawl outweighs
+    # S_speed's small gain, so a stopped or crawling car would brake for ever
     v_now = float(futures.ego[0, 0, 3])
     control = v_now >= st.control_v_min
-    fade = min(max(v_now / st.control_v_min, 0.0), 1.0)
+    fade = min(max((v_now - st.launch_v_max) / (st.control_v_min - st.launch_v_max), 0.0), 1.0)
     s_violation = fade * st.lambda_eta * np.maximum(eta_max - st.eta_th, 0.0) ** 2
     s_speed = ego[:, -1, 3] / np.maximum(np.asarray(v_ref, dtype=np.float64), st.v_ref_min)
     score = s_safety + s_speed - s_violation

@@ -85,6 +85,18 @@ class ProcessFleet:
     ) -> None:
         self.stop()
 
+    def log_tails(self, lines: int = 6) -> str:
+        """The last ``lines`` lines of each service's log, for an error message."""
+        for log in self._logs:
+            log.flush()
+        out = []
+        for name, proc in self.procs.items():
+            rc = proc.poll()
+            text = (self.log_dir / f"{name}.log").read_text(errors="replace").splitlines()
+            out.append(f"--- {name} ({'running' if rc is None else f'exited {rc}'}):")
+            out.extend(text[-lines:])
+        return "\n".join(out)
+
     def stop(self, timeout_s: float = 10.0) -> None:
         """SIGTERM every process, SIGKILL what is left after ``timeout_s``; close the logs."""
         for p in self.procs.values():

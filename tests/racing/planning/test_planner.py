@@ -135,3 +135,32 @@ def _canned_futures() -> Any:
 def test_settings_validate() -> None:
     with pytest.raises(ValueError):
         PlannerSettings(degradation_envelope_scale=1.5)
+
+
+@pytest.mark.parametrize("name", ["world_model", "world_model_rule"])
+def test_a_stopped_or_crawling_car_launches_with_the_shipped_world_model(name: str) -> None:
+    """After an Emergency stop, or a start before the world model answered, the car stands
+    or crawls; the shipped model predicts launches poorly (η_lim near its clip), and a
+    penalty at a crawl would brake for ever. At every speed below launch_v_max, on four
+    stretches of the lap, the plan accelerates."""
+    from racing.world_model.bundle import load_bundle
+
+    bundle = load_bundle()
+    wm = bundle.world_model(TRACK)
+    dyn = wm.dynamics
+    h, dt = int(getattr(dyn, "h", 2)), float(dyn.dt)
+
+    def fn(w: WorldState, candidates: np.ndarray, step: float) -> PredictedFutures:
+        return PredictedFutures.from_futures(wm.rollout(w, candidates, ENV, step))
+
+    planner = make_planner(name, TRACK, REF, futures_fn=fn)
+    for i in (50, 300, 800, 1150):
+        for v0 in (0.0, 1.0, 2.0, 3.0, 4.0):
+            w = on_line(i, v=v0)
+            back = np.arange(h - 1, -1, -1)[:, None] * dt * v0
+            x = np.repeat(w.x_hist[-1:], h, axis=0)
+            x[:, :2] -= back * np.array([np.cos(x[0, 2]), np.sin(x[0, 2])])
+            w = WorldState(x, np.zeros((h, 2)), w.ego_frenet, w.opponents, w.ids)
+            planner.reset()
+            res = planner.plan(w, ENV)
+            assert res.trajectory[-1, 4] > v0 + 10.0, (i, v0, res.names[res.selected])

@@ -91,10 +91,15 @@ def test_limit_violation_is_penalised_and_loss_of_control_rejected() -> None:
 
 def test_a_car_below_control_v_min_is_not_rejected_for_loss_of_control() -> None:
     """From rest every launch the model predicts poorly would be "loss of control", and a
-    stopped car would brake for ever: below control_v_min η does not reject, and its
-    penalty fades in with the speed."""
+    stopped car would brake for ever: below control_v_min η does not reject, below
+    launch_v_max it costs nothing, and in between its penalty fades in with the speed."""
     st = ScoreSettings()
-    for v0, rejected in ((0.5 * st.control_v_min, False), (st.control_v_min + 0.5, True)):
+    mid = 0.5 * (st.launch_v_max + st.control_v_min)
+    for v0, rejected, fade in (
+        (0.5 * st.launch_v_max, False, 0.0),
+        (mid, False, 0.5),
+        (st.control_v_min + 0.5, True, 1.0),
+    ):
         f = _futures([v0, v0], [0.0, 0.0])
         f.ego[:, 0, 3] = v0  # the speed now
         eta = f.eta_lim.copy()
@@ -102,9 +107,14 @@ def test_a_car_below_control_v_min_is_not_rejected_for_loss_of_control() -> None
         f = PredictedFutures(**{**f.__dict__, "eta_lim": eta})
         sc = score_futures(f, TRACK, np.full(2, 50.0), settings=st)
         assert bool(sc.rejected[0]) is rejected
-        fade = min(v0 / st.control_v_min, 1.0)
         assert sc.s_violation[0] == pytest.approx(fade * st.lambda_eta * 0.95**2)
-        assert select(sc, braking=[]).selected == 1  # the penalty still ranks them
+        if fade > 0.0:
+            assert select(sc, braking=[]).selected == 1  # the penalty still ranks them
+
+
+def test_launch_speeds_must_lie_below_control_v_min() -> None:
+    with pytest.raises(ValueError, match="launch_v_max"):
+        ScoreSettings(launch_v_max=9.0, control_v_min=8.0)
 
 
 def test_collisions_and_boundaries_are_rejected_at_any_speed() -> None:
