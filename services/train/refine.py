@@ -29,11 +29,22 @@ default the behaviour-cloned actor: the policy before any reinforcement learning
 5. *update π*: SAC + CQL + BC (eqs. supp_cql_loss, supp_policy_loss) on D;
 6. *refine E* (S4.4, racing.world_model.exploration): the safe-RL exploration proposes
    per-segment expansions, each accepted only if η_lim^max ≤ 1 in world-model rollouts of
-   the whole lap; then the deployed check: a lap on the car under the new factor, kept only
-   if its hybrid η_lim (tire slips, tracking errors, yaw-rate mismatch, S3.2) and its η_env
-   against the agent's own E_t stay ≤ 1; on a miss each direction is tried alone at a half,
-   a quarter and an eighth of its step, and the directions that pass are added one by one,
-   each sum checked again; if none passes the last factor stays.
+   the whole lap; then the deployed check: ``--laps`` laps on the car under the new factor
+   (what the round will deploy), kept only if their hybrid η_lim (tire slips, tracking
+   errors, yaw-rate mismatch, S3.2) and their η_env against the agent's own E_t stay ≤ 1;
+   on a miss each direction is tried alone at a half, a quarter and an eighth of its step,
+   and the directions that pass are added one by one, each sum checked again; if none
+   passes the last factor stays. At most ``--max-checks`` checks a round.
+
+The check's thresholds are the car's: the tire's peak slips, and for the three engineering
+thresholds of S3.2 (e_y^th, e_v^th, r^th) the largest 0.1 s value the car shows on laps
+driven on its own true envelope, never less than the planner's defaults
+(:func:`calibrated_limits`). With the defaults the true envelope's own laps read η_lim 1.5
+(their yaw-rate mismatch at 41 m/s corner exits, where the yaw rate lags the unwinding
+steering: r^des is the steady-state gain), so η_lim ≤ 1 would stop the factor well short
+of the limit it measures. E0(θ̂) is re-identified only when μ̂ moves by more than
+``--mu-tol``: a refit wanders by about 1 %, and each move shifts the envelope that ρ_e,
+checked on the car, scales.
 
 Then round r's agent is deployed (step 1 of round r + 1) and measured: success, collision
 per interaction and overtakes of the trials, lap time and speed, the coverage of the true
@@ -73,7 +84,9 @@ __all__ = [
     "SUMMARY_KEYS",
     "RefineSettings",
     "add_arguments",
+    "calibrated_limits",
     "deployed_limits",
+    "e0_friction",
     "identified_envelope",
     "main",
     "metric_rows",
@@ -115,6 +128,8 @@ class RefineSettings:
     wm_episodes: int = 100  # D_wm imagined episodes per round
     policy_steps: int = 4000  # SAC + CQL + BC updates per round
     passes: int = 2  # exploration passes over the lap's segments per round
+    max_checks: int = 16  # deployed checks (``--laps`` laps on the car each) per round at most
+    mu_tol: float = 0.02  # [-] E0(θ̂) is re-identified only when μ̂ moves by more than this share
     seed: int = 0  # seeds of training and exploration
     from_round: int = -1  # recompute this round and the later ones (-1: resume where it stopped)
     ship: bool = False  # copy the last round into models/ and write models/refine/summary.json
@@ -133,6 +148,10 @@ class RefineSettings:
             raise ValueError("--trials and --laps must be >= 1")
         if not 0.1 <= self.rho_start <= 1.5:
             raise ValueError(f"--rho-start must be in [0.1, 1.5], not {self.rho_start}")
+        if self.max_checks < 1:
+            raise ValueError(f"--max-checks must be >= 1, not {self.max_checks}")
+        if not 0.0 <= self.mu_tol < 0.5:
+            raise ValueError(f"--mu-tol must be in [0, 0.5), not {self.mu_tol}")
         for name in ("dyn_epochs", "int_epochs", "wm_episodes", "policy_steps", "passes"):
             if getattr(self, name) < 0:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 0")
@@ -155,6 +174,12 @@ def identified_envelope(mu_hat: float) -> Any:
     return nominal_envelope(theta, settings=NominalSettings(c_rule=CAR_C_RULE)).E0
 
 
+def e0_friction(mu_fit: float, mu_e0: float, tol: float) -> float:
+    """The μ̂ E0(θ̂) is identified at: the refit's ``mu_fit`` if it left the band of relative
+    half-width ``tol`` around the last E0's ``mu_e0``, else ``mu_e0`` (it stays put)."""
+    return mu_fit if abs(mu_fit - mu_e0) > tol * mu_e0 else mu_e0
+
+
 def _rho(x: Any) -> tuple[float, float, float]:
     a = [float(v) for v in x]
     return (a[0], a[1], a[2])
@@ -166,28 +191,54 @@ def _window(x: np.ndarray, k: int = 5) -> np.ndarray:
     return np.convolve(x, np.ones(k) / k, mode="valid") if x.size >= k else x
 
 
-def deployed_limits(rec: Any, agent: Any, true: Any, t_from: float) -> dict[str, float]:
+def _flying(rec: Any, t_from: float) -> Any:
+    """The record's fields from ``t_from`` [s] on, as float arrays (``get(name)``)."""
+    keep = np.asarray(rec.t) >= t_from
+    if not keep.any():
+        raise ValueError("the deployed record has no sample after its out-lap")
+    return lambda name: np.asarray(getattr(rec, name), dtype=np.float64)[keep]
+
+
+def calibrated_limits(rec: Any, t_from: float) -> Any:
+    """The S3.2 thresholds the deployed check measures with (a ``LimitSettings``), from a lap
+    record of the car on its own true envelope: η = 1 is the car at its limit.
+
+    The tire thresholds are the tire's peaks already (physics). e_y^th, e_v^th and r^th are
+    engineering choices; each becomes the largest 0.1 s value its quantity (|e_y|, |e_v|,
+    |r − r^des(v_x, δ)|) reaches on that lap, never less than the default. The defaults
+    stay what the planner scores with."""
+    from racing.world_model.limits import LimitSettings, r_des
+
+    st = LimitSettings()
+    get = _flying(rec, t_from)
+    vx = np.maximum(get("vx"), 1.0)
+    yaw = _window(np.abs(get("r") - r_des(vx, get("delta"), st)))
+    return replace(
+        st,
+        e_y_th=max(st.e_y_th, float(_window(np.abs(get("e_y"))).max())),
+        e_v_th=max(st.e_v_th, float(_window(np.abs(get("e_v"))).max())),
+        r_th=max(st.r_th, float(yaw.max())),
+    )
+
+
+def deployed_limits(
+    rec: Any, agent: Any, true: Any, t_from: float, settings: Any = None
+) -> dict[str, float]:
     """The S3.2 indicators of a deployed lap record (``services.harness.laps.LapRecord``) from
     ``t_from`` [s] on: hybrid η_lim from the plant's own slips, the controller's tracking
-    errors and the yaw-rate mismatch r − r^des(v_x, δ); η_env against the agent's E_t
-    (``agent``) and the true car (``true``); the coverage of the true limit (Fig. 5b)."""
+    errors and the yaw-rate mismatch r − r^des(v_x, δ) (thresholds of ``settings``, a
+    ``LimitSettings``; its defaults if None); η_env against the agent's E_t (``agent``) and
+    the true car (``true``); the coverage of the true limit (Fig. 5b)."""
     from racing.world_model.exploration import coverage
     from racing.world_model.limits import eta_control, eta_stability, eta_tire
 
-    t = np.asarray(rec.t)
-    keep = t >= t_from
-    if not keep.any():
-        raise ValueError("the deployed record has no sample after its out-lap")
-
-    def arr(name: str) -> np.ndarray:
-        return np.asarray(getattr(rec, name), dtype=np.float64)[keep]
-
+    arr = _flying(rec, t_from)
     vx = np.maximum(arr("vx"), 1.0)
     # the indicators over 0.1 s (5 controller cycles), the world-model rollout's step: an
     # excursion lasts, one noisy 20 ms sample of a measured yaw rate is not one
-    e_tire = _window(eta_tire(arr("slip_ratio"), arr("slip_angle")))
-    e_ctrl = _window(eta_control(arr("e_y"), arr("e_v")))
-    e_stab = _window(eta_stability(arr("r"), vx, arr("delta")))
+    e_tire = _window(eta_tire(arr("slip_ratio"), arr("slip_angle"), settings))
+    e_ctrl = _window(eta_control(arr("e_y"), arr("e_v"), settings))
+    e_stab = _window(eta_stability(arr("r"), vx, arr("delta"), settings))
     e_lim = np.maximum(np.maximum(e_tire, e_ctrl), e_stab)
     ax, ay = arr("a_x"), arr("a_y")
     env_agent = _window(agent.eta(ax, ay, vx))
@@ -293,6 +344,7 @@ class Refinement:
         self.root = Path(st.out)
         self.root.mkdir(parents=True, exist_ok=True)
         self.true_envelope = car_envelope()
+        self._true: dict[str, Any] | None = None
 
     def folder(self, r: int) -> Path:
         return self.root / f"round_{r:02d}"
@@ -323,6 +375,7 @@ class Refinement:
             "envelope": {
                 "source": "Algorithm alg_nominal_ggv on the prior with the identified mu_hat",
                 "mu_hat_backbone": mu_hat,
+                "mu_hat_e0": mu_hat,
                 "rho_e": list(rho),
                 "refine_round": 0,
             },
@@ -355,7 +408,7 @@ class Refinement:
         t0 = time.perf_counter()
         rec, laps, t_from = _run_laps(models, self.st.laps)
         agent = load_envelope(models)
-        limits = deployed_limits(rec, agent, self.true_envelope, t_from)
+        limits = deployed_limits(rec, agent, self.true_envelope, t_from, self.limits)
         meta = {"track": DEFAULT_TRACK, "round": r, "laps": laps, "source": "laps"}
         _lap_episode(rec, out / "laps.npz", meta)
         lap_s = time.perf_counter() - t0
@@ -475,10 +528,16 @@ class Refinement:
             },
             "interaction": {**prev.metadata.get("interaction", {}), "refine": irep},
         }
-        E0 = identified_envelope(mu_hat)
-        bundle = WorldModelBundle(model, imodel, E0, meta, None, prev.rho_e)
+        # E0(θ̂) moves only when μ̂ does, clearly: a refit's ~1 % wander would move the
+        # envelope ρ_e scales under the factor the last round checked on the car
+        env_meta = prev.metadata.get("envelope", {})
+        mu_prev = float(env_meta.get("mu_hat_e0", env_meta.get("mu_hat_backbone", mu_hat)))
+        mu_e0 = e0_friction(mu_hat, mu_prev, self.st.mu_tol)
+        bundle = WorldModelBundle(model, imodel, identified_envelope(mu_e0), meta, None, prev.rho_e)
         info = {
             "mu_hat": mu_hat,
+            "mu_hat_e0": mu_e0,
+            "e0_reidentified": mu_e0 != mu_prev,
             "dyn_train_s": dyn_s,
             "int_train_s": int_s,
             "dyn_rmse_after": asdict(rep.rmse_after),
@@ -597,7 +656,7 @@ class Refinement:
         probe = SegmentProbe(bundle.world_model(track), geo, E0, est)
         prev_file = self.folder(r - 1) / "exploration_policy.npz"
         policy = ExplorationPolicy.load(prev_file) if prev_file.is_file() else ExplorationPolicy()
-        # the deployed check: a lap on the car under the proposed factor; on a miss, each
+        # the deployed check: the round's laps on the car under the proposed factor; on a miss, each
         # direction alone at a half, a quarter, an eighth of its step (the largest that
         # passes), then the passing directions added one by one, each sum checked again
         t0 = time.perf_counter()
@@ -606,11 +665,14 @@ class Refinement:
 
         def passes(rho: Any) -> bool:
             cand = _rho(rho)
+            if len(checks) >= self.st.max_checks:
+                return False  # the round's budget of laps on the car is spent
             save_bundle(replace(bundle, rho_e=cand), trial_dir)
             try:
-                rec, _, t_from = _run_laps(str(trial_dir), 1)
+                # as many laps as the deployment drives: the check is what the round deploys
+                rec, _, t_from = _run_laps(str(trial_dir), self.st.laps)
                 lim = deployed_limits(
-                    rec, Envelope(bundle.E0, rho_e=cand), self.true_envelope, t_from
+                    rec, Envelope(bundle.E0, rho_e=cand), self.true_envelope, t_from, self.limits
                 )
                 ok = lim["eta_lim_max"] <= est.eta_accept and lim["eta_env_agent_max"] <= 1.0
             except RuntimeError as exc:
@@ -716,6 +778,7 @@ class Refinement:
                 bundle.metadata["envelope"] = {
                     "source": "Algorithm alg_nominal_ggv on the prior with the identified mu_hat",
                     "mu_hat_backbone": w_info["mu_hat"],
+                    "mu_hat_e0": w_info["mu_hat_e0"],
                     "rho_e": list(bundle.rho_e),
                     "refine_round": r,
                 }
@@ -742,29 +805,55 @@ class Refinement:
             )
         return [self.record(r) for r in range(st.rounds + 1)]
 
-    def true_envelope_lap(self) -> float:
-        """The lap on the simulated car's true envelope (E0 of its own θ, ρ_e = 1), cached."""
+    def true_reference(self) -> dict[str, Any]:
+        """``--laps`` laps on the simulated car's true envelope (E0 of its own θ, ρ_e = 1):
+        their lap time (the bar's reference) and the thresholds the deployed check measures
+        with, calibrated on them (:func:`calibrated_limits`); cached in true_envelope.json."""
         from racing.vehicle import car_envelope
         from racing.world_model import DEFAULT_BUNDLE, load_bundle, save_bundle
 
+        if self._true is not None:
+            return self._true
         cache = self.root / "true_envelope.json"
         if cache.is_file():
-            return float(json.loads(cache.read_text())["lap_time_s"])
+            rec = json.loads(cache.read_text())
+            if "limits" in rec and rec.get("laps") == self.st.laps:
+                self._true = rec
+                return rec
         folder = self.root / "true_envelope"
         b = load_bundle(DEFAULT_BUNDLE)
         save_bundle(replace(b, E0=car_envelope().E0, rho_e=(1.0, 1.0, 1.0)), folder)
-        _, laps, _ = _run_laps(str(folder), self.st.laps)
+        lap_rec, laps, t_from = _run_laps(str(folder), self.st.laps)
         shutil.rmtree(folder, ignore_errors=True)
-        lap = float(np.mean(laps))
-        cache.write_text(json.dumps({"lap_time_s": lap, "laps_s": laps}) + "\n")
-        return lap
+        limits = calibrated_limits(lap_rec, t_from)
+        true = self.true_envelope
+        self._true = {
+            "lap_time_s": float(np.mean(laps)),
+            "laps_s": laps,
+            "laps": self.st.laps,
+            "limits": asdict(limits),
+            "indicators": deployed_limits(lap_rec, true, true, t_from, limits),
+        }
+        cache.write_text(json.dumps(self._true, indent=2) + "\n")
+        return self._true
+
+    def true_envelope_lap(self) -> float:
+        """The mean lap [s] on the simulated car's true envelope (:meth:`true_reference`)."""
+        return float(self.true_reference()["lap_time_s"])
+
+    @property
+    def limits(self) -> Any:
+        """The deployed check's S3.2 thresholds (``LimitSettings``, :meth:`true_reference`)."""
+        from racing.world_model.limits import LimitSettings
+
+        return LimitSettings(**self.true_reference()["limits"])
 
 
 # --------------------------------------------------------------------------- outputs
 METRIC_COLUMNS = (
     "round", "lap_time_s", "lap_v_avg_mps", "success", "collision_per_interaction",
     "overtakes_per_lap", "scenario_v_avg_mps", "coverage", "eta_lim_max", "eta_env_agent_max",
-    "eta_env_true_max", "rho_dec", "rho_acc", "rho_y", "mu_hat", "wm_data_cum",
+    "eta_env_true_max", "rho_dec", "rho_acc", "rho_y", "mu_hat", "mu_hat_e0", "wm_data_cum",
     "wm_rollouts_cum", "real_transitions",
 )  # fmt: skip
 
@@ -787,6 +876,7 @@ def metric_rows(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
                 "rho_acc": rec["rho_e"][1],
                 "rho_y": rec["rho_e"][2],
                 "mu_hat": mu,
+                "mu_hat_e0": w.get("mu_hat_e0", mu),
                 "wm_data_cum": wm_data,
                 "wm_rollouts_cum": wm_rollouts,
                 "real_transitions": p.get("real_transitions", 0),
@@ -955,20 +1045,23 @@ def run_bars(root: str | Path) -> list[tuple[str, bool]]:
 def _doc(st: RefineSettings, rows: list[dict[str, Any]], bars: list[tuple[str, bool]]) -> str:
     table = format_table(
         ["round", "lap [s]", "lap v_avg [m/s]", "success", "collision / interaction",
-         "overtakes / lap", "coverage", "ρ_e (dec, acc, y)", "μ̂", "η_lim max", "η_env max",
+         "overtakes / lap", "coverage", "ρ_e (dec, acc, y)", "μ̂ (E0's)", "η_lim max",
+         "η_env max",
          "D_wm (cum.)"],
         [[r["round"], f"{r['lap_time_s']:.2f}", f"{r['lap_v_avg_mps']:.1f}",
           f"{r['success']:.2f}", f"{r['collision_per_interaction']:.3f}",
           f"{r['overtakes_per_lap']:.2f}", f"{r['coverage']:.3f}",
-          f"{r['rho_dec']:.3f}, {r['rho_acc']:.3f}, {r['rho_y']:.3f}", f"{r['mu_hat']:.3f}",
+          f"{r['rho_dec']:.3f}, {r['rho_acc']:.3f}, {r['rho_y']:.3f}",
+          f"{r['mu_hat']:.3f} ({r['mu_hat_e0']:.3f})",
           f"{r['eta_lim_max']:.2f}", f"{r['eta_env_agent_max']:.2f}", r["wm_data_cum"]]
          for r in rows],
     )  # fmt: skip
     lines = [
         f"`limitrace refine --rounds {st.rounds} --trials {st.trials} --laps {st.laps}` "
         f"(round 0 is the start; {st.trials} seeded trials and {st.laps} flying laps of Yas "
-        "North per round; η from the deployed laps over 0.1 s; coverage of the true "
-        "a_x–a_y–v_x limit by the round's laps):",
+        "North per round; η from the deployed laps over 0.1 s, with the thresholds calibrated "
+        "on the true envelope's laps; coverage of the true a_x–a_y–v_x limit by the round's "
+        "laps):",
         "",
         table,
         "",

@@ -19,7 +19,9 @@ from services.harness.laps import LapRecord
 from services.train.refine import (
     SUMMARY_KEYS,
     RefineSettings,
+    calibrated_limits,
     deployed_limits,
+    e0_friction,
     identified_envelope,
     metric_rows,
     refine,
@@ -97,6 +99,29 @@ def test_one_noisy_sample_is_not_an_excursion() -> None:
     assert deployed_limits(rec, car_envelope(), car_envelope(), 0.0)["eta_control_max"] == 2.0
 
 
+def test_thresholds_calibrated_on_the_true_envelope_are_never_below_the_defaults() -> None:
+    """0.2 s of a 0.15 rad/s yaw-rate mismatch on the car at its limit makes r^th 0.15 and
+    that lap's η_stability 1; e_y (0.25 m) and e_v (0) stay under their defaults."""
+    rec = _record()
+    rec.r[100:110] = [v + 0.15 for v in rec.r[100:110]]
+    st = calibrated_limits(rec, 0.0)
+    d = LimitSettings()
+    assert st.r_th == pytest.approx(0.15)
+    assert (st.e_y_th, st.e_v_th, st.s_x_th, st.s_y_th) == (d.e_y_th, d.e_v_th, d.s_x_th, d.s_y_th)
+    E = car_envelope()
+    assert deployed_limits(rec, E, E, 0.0)["eta_stability_max"] == pytest.approx(1.5)
+    assert deployed_limits(rec, E, E, 0.0, st)["eta_stability_max"] == pytest.approx(1.0)
+    # a lap that stays under the defaults keeps them
+    assert calibrated_limits(_record(), 0.0) == d
+
+
+def test_e0_is_reidentified_only_when_the_friction_clearly_moves() -> None:
+    assert e0_friction(0.857, 0.862, 0.02) == 0.862  # a refit's wander
+    assert e0_friction(0.80, 0.862, 0.02) == 0.80  # the data moved it
+    assert e0_friction(0.90, 0.862, 0.02) == 0.90
+    assert e0_friction(0.857, 0.862, 0.0) == 0.857  # tol 0: every refit
+
+
 def _records() -> list[dict]:
     def rec(r: int, lap: float, success: float, cov: float, wm: int) -> dict:
         metrics = {"lap_time_s": lap, "lap_v_avg_mps": 3000 / lap, "success": success,
@@ -146,7 +171,7 @@ def test_from_round_moves_the_rounds_to_recompute_aside(tmp_path: Path) -> None:
 
 def test_bad_settings_are_refused() -> None:
     bad_settings = ({"rounds": 0}, {"trials": 0}, {"rho_start": 3.0}, {"passes": -1},
-                    {"rounds": 2, "from_round": 3})  # fmt: skip
+                    {"rounds": 2, "from_round": 3}, {"max_checks": 0}, {"mu_tol": 0.6})  # fmt: skip
     for bad in bad_settings:
         with pytest.raises(ValueError):
             RefineSettings(**bad)  # type: ignore[arg-type]
@@ -158,7 +183,7 @@ def test_a_small_refinement_runs_resumes_and_ships(tmp_path: Path) -> None:
     last round ships into a copy of models/."""
     st = RefineSettings(
         rounds=1, trials=2, laps=1, wm_episodes=2, policy_steps=20, dyn_epochs=1, int_epochs=1,
-        passes=1, dyn_original=2, out=str(tmp_path / "run"),
+        passes=1, dyn_original=2, max_checks=2, out=str(tmp_path / "run"),
     )  # fmt: skip
     summary = refine(st)
     run = tmp_path / "run"
@@ -175,13 +200,16 @@ def test_a_small_refinement_runs_resumes_and_ships(tmp_path: Path) -> None:
     assert r1["envelope"]["explore_steps"] == 12
     # the deployed check kept a factor that passed it, or fell back to the last one
     checks = r1["envelope"]["deployed_checks"]
-    assert checks and (
+    assert 1 <= len(checks) <= st.max_checks and (
         any(c["accepted"] for c in checks) or r1["rho_e"] == r1["envelope"]["rho_e_before"]
     )
     start = json.loads((run / "round_00" / "round.json").read_text())
     assert start["rho_e"] == [0.8, 0.8, 0.8] and start["start"]["policy"] == "bc"
     assert tuple(summary) == SUMMARY_KEYS
     assert summary["rounds"] == 1.0 and 50.0 < summary["lap_time_true_envelope_s"] < 70.0
+    true = json.loads((run / "true_envelope.json").read_text())
+    assert true["limits"]["r_th"] >= LimitSettings().r_th and true["laps"] == 1
+    assert true["indicators"]["eta_stability_max"] <= 1.0 + 1e-9  # calibrated on these laps
     # the conservative start drives under 0.8 of an envelope identified below the car's own
     assert summary["lap_time_first_s"] > summary["lap_time_true_envelope_s"] + 3.0
     assert all(math.isfinite(v) for v in summary.values())
