@@ -340,13 +340,17 @@ class SegmentProbe:
             hit = self._cache[key] = self._evaluate(rho)
         return hit
 
-    def _evaluate(self, rho: tuple[float, float, float]) -> Evaluation:
+    def profile(self, rho: tuple[float, float, float]) -> Any:
+        """The racing line's speed profile the car drives under ρ̃ (at ``line_rho`` of
+        ρ̃ ⊙ E0; ``racing.planning.raceline.SpeedProfile``, its ``lap_time`` in s)."""
         from racing.planning.raceline import speed_profile
 
+        return speed_profile(self.geo, self.E0.scaled(rho_e=_rho3(self.line_rho * np.asarray(rho))))
+
+    def _evaluate(self, rho: tuple[float, float, float]) -> Evaluation:
         g, K = self.geo, self.st.segments
         E = self.envelope(rho)
-        drive = self.E0.scaled(rho_e=_rho3(self.line_rho * np.asarray(rho)))
-        prof = speed_profile(g, drive)
+        prof = self.profile(rho)
         v = prof.v
         N = v.size
         ds = g.length / N

@@ -656,9 +656,10 @@ class Refinement:
         probe = SegmentProbe(bundle.world_model(track), geo, E0, est)
         prev_file = self.folder(r - 1) / "exploration_policy.npz"
         policy = ExplorationPolicy.load(prev_file) if prev_file.is_file() else ExplorationPolicy()
-        # the deployed check: the round's laps on the car under the proposed factor; on a miss, each
-        # direction alone at a half, a quarter, an eighth of its step (the largest that
-        # passes), then the passing directions added one by one, each sum checked again
+        # the deployed check: the round's laps on the car under the proposed factor; on a
+        # miss, each direction alone at a half, a quarter, an eighth of its step (the largest
+        # that passes), then the passing directions added one by one in the order of the lap
+        # time each gains alone, each sum checked again
         t0 = time.perf_counter()
         checks: list[dict[str, Any]] = []
         trial_dir = self.folder(r) / "check"
@@ -723,8 +724,11 @@ class Refinement:
                     if passes(start + m):
                         moves.append(m)
                         break
+            # the move that gains the most lap time first (the planned lap under it alone)
             total = start.copy()
-            for k, m in enumerate(sorted(moves, key=lambda m: -float(m.sum()))):
+            for k, m in enumerate(
+                sorted(moves, key=lambda m: probe.profile(_rho(start + m)).lap_time)
+            ):
                 if k == 0 or passes(total + m):  # the first passed alone
                     total = total + m
             candidate = _rho(total)

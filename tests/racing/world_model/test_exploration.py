@@ -176,6 +176,7 @@ def test_the_probe_times_the_lap_and_reports_finite_limit_use(tiny_bundle: Path)
     slow, fast = probe((0.7, 0.7, 0.7)), probe((0.9, 0.9, 0.9))
     lap = speed_profile(geo, E0.scaled(rho_e=(0.85 * 0.7,) * 3)).lap_time
     assert slow.T.sum() == pytest.approx(lap, rel=1e-9)
+    assert probe.profile((0.7, 0.7, 0.7)).lap_time == pytest.approx(lap, rel=1e-12)
     assert np.all(fast.T < slow.T)
     assert slow.eta.shape == (8,) and np.all(np.isfinite(slow.eta)) and np.all(slow.eta >= 0)
     assert probe((0.7, 0.7, 0.7)) is slow  # cached per factor
