@@ -295,7 +295,13 @@ def test_schemathesis_finds_no_server_error(core: WorldModelCore) -> None:
 
 def test_the_shipped_bundle_loads_and_names_its_data() -> None:
     b = load_bundle(DEFAULT_BUNDLE)
-    assert b.metadata["command"].startswith("limitrace train world-model")
+    command = b.metadata["command"]
+    assert command.startswith(("limitrace train world-model", "limitrace refine"))
+    if command.startswith("limitrace refine"):  # a refinement round, its run's summary beside
+        import json
+
+        summary = json.loads((DEFAULT_BUNDLE.parent / "refine" / "summary.json").read_text())
+        assert b.metadata["envelope"]["refine_round"] == summary["rounds"]
     assert len(b.metadata["data"]["train"]["data_hash"]) == 64
     assert b.dynamics.kernel().dt == pytest.approx(0.1)
 
