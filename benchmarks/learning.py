@@ -61,8 +61,10 @@ def _row(name: str, m: dict[str, Any]) -> list[Any]:
         eps = sum(r["episodes"] for r in m["online"])
         data, episodes = "its own, online", f"{eps} online ({m['held_out_episodes']})"
     else:
-        data = f"{m.get('transitions_real', m['transitions'])} / {m.get('transitions_wm', 0)}"
-        episodes = f"{m['episodes']} ({m['held_out_episodes']})"
+        data = f"{m.get('transitions_real', m.get('transitions'))} / {m.get('transitions_wm', 0)}"
+        # a refinement round's π trains on every episode it has (none held out)
+        n = m.get("episodes", m.get("original_episodes", 0) + m.get("deployed_episodes", 0))
+        episodes = f"{n} ({m.get('held_out_episodes', 0)})"
     return [
         name,
         _learner(m),

@@ -9,6 +9,8 @@ from typing import Any
 
 from benchmarks.learning import add_arguments, main
 
+REPO = Path(__file__).resolve().parents[2]
+
 
 def _run(*argv: str) -> int:
     p = argparse.ArgumentParser()
@@ -26,7 +28,13 @@ def test_the_shipped_record_gives_a_row_per_policy_curves_and_flat_json(
         assert f"| {name} " in text
     assert (tmp_path / "learning_curves.png").stat().st_size > 0
     metrics = json.loads(out.read_text())
-    assert metrics["world_model_bc_error"] >= 0.0 and "sac_td_error" in metrics
+    assert metrics["bc_bc_error"] >= 0.0 and "sac_td_error" in metrics
+    # every policy evaluated on held-out episodes has its errors in the flat JSON (a
+    # refinement round's π trains on every episode it has: it holds none out)
+    index = json.loads((REPO / "models" / "policy" / "metadata.json").read_text())
+    for name, m in index.items():
+        for k in m.get("held_out", {}):
+            assert f"{name}_{k}" in metrics
     assert "<!-- bench:learning -->" in (tmp_path / "l.md").read_text()
 
 
