@@ -40,11 +40,13 @@ __all__ = [
     "RuleDecisionPolicy",
     "RuleDecisionSettings",
     "TransitionSettings",
+    "YieldSettings",
     "make_decision_policy",
     "quintic_step",
     "soft_clip",
     "transition",
     "with_speed_cap",
+    "yield_lane",
 ]
 
 FloatArray = npt.NDArray[np.float64]
@@ -522,3 +524,71 @@ def transition(
 def with_speed_cap(decision: Decision, v_cap: float) -> Decision:
     """ξ_d with v_d ≤ v_cap [m/s] (the Degradation speed limit, S9.4)."""
     return replace(decision, v_d=min(decision.v_d, v_cap))
+
+
+@dataclass(frozen=True)
+class YieldSettings:
+    """When ξ_d keeps clear of the lane of a car closing from behind (engineering choices)."""
+
+    enabled: bool = True
+    t_reach_s: float = 2.0  # [s] a car that reaches the ego's s within this time counts
+    dv_min: float = 2.0  # [m/s] ... if it closes at least this fast
+    behind_max_m: float = 60.0  # [m] ... and is at most this far behind
+    w_car: float = 1.9  # [m] car width
+    margin_m: float = 0.6  # [m] room left beyond a car's width each side
+
+    def __post_init__(self) -> None:
+        for name in ("t_reach_s", "behind_max_m", "w_car"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"YieldSettings.{name} must be > 0")
+        if self.dv_min < 0.0 or self.margin_m < 0.0:
+            raise ValueError("YieldSettings.dv_min and margin_m must be >= 0")
+
+
+def yield_lane(
+    decision: Decision,
+    w: WorldState,
+    track: Track,
+    reference: ReferenceLine,
+    settings: YieldSettings | None = None,
+) -> Decision:
+    """ξ_d whose lateral target l_d stays out of the lane of every car closing from behind.
+
+    A car behind that reaches the ego's s within ``t_reach_s`` at its present closing speed
+    owns the band l_j ± (w_car + margin) of its present lateral place: the faster car
+    brakes later than the ego can (its line into the corner is not the ego's), and a turn-in
+    across its nose leaves it no room, whatever the world model predicts of its braking. The
+    target is kept on the ego's side of that band (moved out of it, to the ego's side, when
+    the ego is inside). An on-line decision stays on the line unless the line enters such a
+    band within ``t_reach_s`` at the ego's speed; it then holds the line's present offset,
+    so clamped. Between two such cars (no side left) the target stays as it is, and the
+    candidates' futures decide. Without such a car ξ_d is returned as it is.
+    """
+    st = settings or YieldSettings()
+    opp = np.asarray(w.opponents, dtype=np.float64).reshape(-1, 4)
+    if not st.enabled or opp.shape[0] == 0:
+        return decision
+    s0, l0 = float(w.ego_frenet[0]), float(w.ego_frenet[1])
+    v0 = float(w.x[3])
+    behind = -np.asarray(track.delta_s(opp[:, 0], s0), dtype=np.float64)  # > 0: behind
+    closing = opp[:, 2] - v0
+    near = (behind > 0.0) & (behind < st.behind_max_m) & (closing > st.dv_min)
+    near &= behind < st.t_reach_s * np.maximum(closing, 1e-9)
+    if not np.any(near):
+        return decision
+    half = st.w_car + st.margin_m
+    lo, hi = -math.inf, math.inf
+    for l_j in opp[near, 1]:
+        if l0 <= l_j:
+            hi = min(hi, float(l_j) - half)
+        else:
+            lo = max(lo, float(l_j) + half)
+    if decision.on_line:
+        ahead = s0 + np.linspace(0.0, max(v0, 1.0) * st.t_reach_s, 16)
+        line = np.asarray(reference.l(ahead), dtype=np.float64)
+        if np.all((line >= lo) & (line <= hi)):
+            return decision
+    l_d = float(np.clip(decision.l_d, lo, hi)) if lo <= hi else float(decision.l_d)
+    if not decision.on_line and l_d == decision.l_d:
+        return decision
+    return replace(decision, l_d=l_d, on_line=False)

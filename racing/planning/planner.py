@@ -40,9 +40,11 @@ from racing.planning.decision import (
     DecisionContext,
     ReferenceLine,
     TransitionSettings,
+    YieldSettings,
     make_decision_policy,
     transition,
     with_speed_cap,
+    yield_lane,
 )
 from racing.planning.policy_state import intentions
 from racing.planning.scoring import (
@@ -84,6 +86,7 @@ class PlannerSettings:
     candidates: CandidateSettings = field(default_factory=CandidateSettings)
     speed: SpeedSettings = field(default_factory=SpeedSettings)
     scores: ScoreSettings = field(default_factory=ScoreSettings)
+    yielding: YieldSettings = field(default_factory=YieldSettings)  # yield_lane
     field: FieldSettings = field(default_factory=FieldSettings)
     degradation_v_max: float = 30.0  # [m/s] speed limit in Degradation (S9.4)
     degradation_envelope_scale: float = 0.7  # [-] E_t contraction in Degradation (S9.4)
@@ -195,7 +198,9 @@ class Planner:
         m = _as_mode(mode)
         env, speed, trans, cap = envelope, st.speed, st.transition, None
         ctx = self.context(w, envelope)
-        decision = self.policy.decide(w, ctx)
+        decision = yield_lane(
+            self.policy.decide(w, ctx), w, self.track, self.reference, st.yielding
+        )
         if m is Mode.degradation:
             cap = st.degradation_v_max
             env = envelope.scaled(

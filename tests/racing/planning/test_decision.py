@@ -7,10 +7,12 @@ import pytest
 
 from racing.planning.decision import (
     Decision,
+    YieldSettings,
     make_decision_policy,
     quintic_step,
     soft_clip,
     transition,
+    yield_lane,
 )
 from racing.world_model.rollout import WorldState
 from tests.racing.planning.test_planner import REF, TRACK
@@ -90,3 +92,56 @@ def test_quintic_step_and_soft_clip() -> None:
     y = soft_clip(x, -5.0, 5.0, 0.3)
     assert np.all(y >= -5.0) and np.all(y <= 5.0) and np.all(np.diff(y) >= 0.0)
     assert abs(float(soft_clip(0.0, -5.0, 5.0, 0.3))) < 1e-6
+
+
+def test_a_turn_in_across_a_faster_car_closing_from_behind_is_held_on_the_ego_side() -> None:
+    # the ego wide on the right, a car 25 m behind in the middle at +20 m/s: 1.25 s away
+    w = _w([[S0 - 25.0, -0.3, 50.0, 0.0]], v=30.0, l0=-4.0)
+    d = yield_lane(Decision(v_d=60.0, l_d=3.0, mode="learned"), w, TRACK, REF)
+    assert d.l_d == pytest.approx(-0.3 - (1.9 + 0.6)) and not d.on_line
+    assert d.v_d == 60.0 and d.mode == "learned"  # only the lateral target moves
+    # on its left instead: the target is kept left of the band
+    w = _w([[S0 - 25.0, -0.3, 50.0, 0.0]], v=30.0, l0=3.0)
+    assert yield_lane(Decision(60.0, -4.0), w, TRACK, REF).l_d == pytest.approx(2.2)
+
+
+def test_inside_the_band_the_target_moves_out_to_the_ego_side() -> None:
+    w = _w([[S0 - 20.0, -0.3, 50.0, 0.0]], v=30.0, l0=0.5)
+    assert yield_lane(Decision(60.0, 0.5), w, TRACK, REF).l_d == pytest.approx(2.2)
+
+
+@pytest.mark.parametrize(
+    "car",
+    [
+        [S0 - 25.0, -0.3, 31.0, 0.0],  # behind but not closing fast enough
+        [S0 - 70.0, -0.3, 60.0, 0.0],  # too far behind
+        [S0 - 50.0, -0.3, 45.0, 0.0],  # closing, but 3.3 s away
+        [S0 + 20.0, -0.3, 50.0, 0.0],  # ahead: the decision's own business
+    ],
+)
+def test_no_car_closing_from_behind_leaves_the_decision_as_it_is(car: list[float]) -> None:
+    w = _w([car], v=30.0, l0=-4.0)
+    d = Decision(v_d=60.0, l_d=3.0, mode="learned")
+    assert yield_lane(d, w, TRACK, REF) is d
+    assert yield_lane(d, _w([], v=30.0, l0=-4.0), TRACK, REF) is d
+
+
+def test_an_on_line_decision_is_held_only_when_the_line_enters_the_band() -> None:
+    l_line = float(REF.l(S0))
+    on_line = Decision(v_d=60.0, l_d=l_line, on_line=True)
+    clear = _w([[S0 - 25.0, l_line + 6.0, 50.0, 0.0]], v=30.0, l0=l_line)
+    assert yield_lane(on_line, clear, TRACK, REF) is on_line
+    # the car is where the line goes: the ego keeps its side of it, off the line
+    across = _w([[S0 - 25.0, l_line - 1.0, 50.0, 0.0]], v=30.0, l0=l_line + 0.5)
+    d = yield_lane(on_line, across, TRACK, REF)
+    assert not d.on_line and d.l_d == pytest.approx(l_line - 1.0 + 2.5)
+
+
+def test_yield_settings_validate_and_can_be_switched_off() -> None:
+    w = _w([[S0 - 25.0, -0.3, 50.0, 0.0]], v=30.0, l0=-4.0)
+    d = Decision(v_d=60.0, l_d=3.0)
+    assert yield_lane(d, w, TRACK, REF, YieldSettings(enabled=False)) is d
+    with pytest.raises(ValueError, match="t_reach_s"):
+        YieldSettings(t_reach_s=0.0)
+    with pytest.raises(ValueError, match="margin_m"):
+        YieldSettings(margin_m=-1.0)
