@@ -132,6 +132,7 @@ class RefineSettings:
     mu_tol: float = 0.02  # [-] E0(θ̂) is re-identified only when μ̂ moves by more than this share
     seed: int = 0  # seeds of training and exploration
     from_round: int = -1  # recompute this round and the later ones (-1: resume where it stopped)
+    redeploy: bool = False  # deploy the last round on record again with the code as it is now
     ship: bool = False  # copy the last round into models/ and write models/refine/summary.json
     engine: str = "local"  # trials on: local process pool | ray
     workers: int = 2  # processes (local) or CPUs of a local Ray
@@ -157,6 +158,8 @@ class RefineSettings:
                 raise ValueError(f"--{name.replace('_', '-')} must be >= 0")
         if self.from_round > self.rounds:
             raise ValueError(f"--from-round {self.from_round} is beyond --rounds {self.rounds}")
+        if self.redeploy and self.from_round >= 0:
+            raise ValueError("--redeploy measures a run on record again: not with --from-round")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -762,11 +765,41 @@ class Refinement:
                 self.folder(r).rename(aside)
                 print(f"round {r}: recomputed; the old one is in {aside}")
 
+    def redeploy(self) -> None:
+        """``--redeploy``: the last round's agent (its W, π and E_t stay) deployed again with
+        the code as it is now, after a change of the planner or the controller the loop did
+        not train against. Its old deployment moves to ``deploy.replaced``; the round's
+        record gets the new metrics and a ``redeployed`` entry with the old ones. Only the
+        last round: an earlier round's deployment is data later rounds learnt from."""
+        r = self.st.rounds
+        if not self.done(r):
+            raise RuntimeError(f"--redeploy: round {r} is not on record in {self.root}")
+        out = self.folder(r) / "deploy"
+        aside = out.with_name("deploy.replaced")
+        shutil.rmtree(aside, ignore_errors=True)
+        if out.is_dir():
+            out.rename(aside)
+        record = self.record(r)
+        old = record["metrics"]
+        record["metrics"] = self.deploy(r)
+        record["redeployed"] = {
+            "at": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "metrics_before": old,
+        }
+        (self.folder(r) / "round.json").write_text(json.dumps(record, indent=2) + "\n")
+        m = record["metrics"]
+        print(
+            f"round {r}: redeployed, success {old['success']:.2f} -> {m['success']:.2f}, lap "
+            f"{old['lap_time_s']:.2f} -> {m['lap_time_s']:.2f} s"
+        )
+
     def run(self) -> list[dict[str, Any]]:
         from racing.world_model import save_bundle
 
         st = self.st
         self.set_aside()
+        if st.redeploy:
+            self.redeploy()
         for r in range(st.rounds + 1):
             if self.done(r):
                 print(f"round {r}: on record in {self.folder(r)}")

@@ -8,6 +8,7 @@ import csv
 import json
 import math
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -171,7 +172,8 @@ def test_from_round_moves_the_rounds_to_recompute_aside(tmp_path: Path) -> None:
 
 def test_bad_settings_are_refused() -> None:
     bad_settings = ({"rounds": 0}, {"trials": 0}, {"rho_start": 3.0}, {"passes": -1},
-                    {"rounds": 2, "from_round": 3}, {"max_checks": 0}, {"mu_tol": 0.6})  # fmt: skip
+                    {"rounds": 2, "from_round": 3}, {"max_checks": 0}, {"mu_tol": 0.6},
+                    {"redeploy": True, "from_round": 1})  # fmt: skip
     for bad in bad_settings:
         with pytest.raises(ValueError):
             RefineSettings(**bad)  # type: ignore[arg-type]
@@ -220,6 +222,15 @@ def test_a_small_refinement_runs_resumes_and_ships(tmp_path: Path) -> None:
     again = refine(st)  # every round on record: nothing reruns
     assert again == summary
     assert (run / "round_01" / "metrics.csv").is_file()
+
+    # the last round deployed again (the same code: the same trials), the old one kept
+    assert refine(replace(st, redeploy=True)) == summary
+    r1_again = json.loads((run / "round_01" / "round.json").read_text())
+    assert (run / "round_01" / "deploy.replaced" / "trials.csv").is_file()
+    assert (run / "round_01" / "deploy" / "trials.csv").is_file()
+    before = r1_again["redeployed"]["metrics_before"]
+    assert before["success"] == r1_again["metrics"]["success"] == r1["metrics"]["success"]
+    assert before["lap_time_s"] == r1_again["metrics"]["lap_time_s"]
 
     models = tmp_path / "models"
     shutil.copytree(REPO / "models", models)
