@@ -328,6 +328,14 @@ def deploy_trial(seed: int, models: str, policy: str, folder: str) -> dict[str, 
     return row
 
 
+def _move_aside(folder: Path) -> Path:
+    """``folder`` renamed to ``<name>.replaced`` beside it (an older one there is removed)."""
+    aside = folder.with_name(f"{folder.name}.replaced")
+    shutil.rmtree(aside, ignore_errors=True)
+    folder.rename(aside)
+    return aside
+
+
 def files_digest(paths: list[Path]) -> str:
     h = hashlib.sha256()
     for p in sorted(paths):
@@ -760,9 +768,7 @@ class Refinement:
             return
         for r in range(self.st.from_round, self.st.rounds + 1):
             if self.folder(r).is_dir():
-                aside = self.folder(r).with_name(f"{self.folder(r).name}.replaced")
-                shutil.rmtree(aside, ignore_errors=True)
-                self.folder(r).rename(aside)
+                aside = _move_aside(self.folder(r))
                 print(f"round {r}: recomputed; the old one is in {aside}")
 
     def redeploy(self) -> None:
@@ -775,10 +781,8 @@ class Refinement:
         if not self.done(r):
             raise RuntimeError(f"--redeploy: round {r} is not on record in {self.root}")
         out = self.folder(r) / "deploy"
-        aside = out.with_name("deploy.replaced")
-        shutil.rmtree(aside, ignore_errors=True)
         if out.is_dir():
-            out.rename(aside)
+            _move_aside(out)
         record = self.record(r)
         old = record["metrics"]
         record["metrics"] = self.deploy(r)
