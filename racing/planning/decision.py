@@ -573,7 +573,7 @@ def yield_lane(
     behind = -np.asarray(track.delta_s(opp[:, 0], s0), dtype=np.float64)  # > 0: behind
     closing = opp[:, 2] - v0
     near = (behind > 0.0) & (behind < st.behind_max_m) & (closing > st.dv_min)
-    near &= behind < st.t_reach_s * np.maximum(closing, 1e-9)
+    near &= behind < st.t_reach_s * closing
     if not np.any(near):
         return decision
     half = st.w_car + st.margin_m
